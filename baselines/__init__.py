@@ -1,0 +1,1 @@
+"""mcloc baselines package."""

@@ -1,0 +1,1 @@
+"""mcloc walker package."""

@@ -1,0 +1,115 @@
+"""Frozen, validated configuration dataclasses for worlds and rendering.
+
+Every config is a frozen dataclass with defaults; ``from_dict`` refuses unknown keys, and each class
+validates its values at construction, so a bad configuration fails before any work starts.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import math
+from typing import Any, TypeVar
+
+T = TypeVar("T")
+
+
+class ConfigError(ValueError):
+    """A configuration value or key is invalid."""
+
+
+def from_dict(cls: type[T], data: dict[str, Any] | None) -> T:
+    """Build ``cls`` from a mapping, refusing keys that are not fields (with a suggestion)."""
+    data = dict(data or {})
+    names = [f.name for f in dataclasses.fields(cls)]  # type: ignore[arg-type]
+    unknown = [k for k in data if k not in names]
+    if unknown:
+        hints = []
+        for k in unknown:
+            close = difflib.get_close_matches(k, names, n=1)
+            hints.append(f"{k!r}" + (f" (did you mean {close[0]!r}?)" if close else ""))
+        raise ConfigError(f"unknown {cls.__name__} key(s): {', '.join(hints)}; valid keys: {', '.join(names)}")
+    return cls(**data)
+
+
+def to_dict(cfg: Any) -> dict[str, Any]:
+    """Plain-dict form of a config dataclass (for storing inside output files)."""
+    return dataclasses.asdict(cfg)
+
+
+def _check(cond: bool, msg: str) -> None:
+    if not cond:
+        raise ConfigError(msg)
+
+
+def _finite(name: str, v: float) -> None:
+    _check(isinstance(v, (int, float)) and math.isfinite(v), f"{name} must be a finite number, got {v!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class WorldConfig:
+    """How a world is generated. Distances are in blocks; the world is unbounded horizontally.
+
+    Chunks of ``chunk_size`` x ``chunk_size`` columns are generated on demand as a pure function of
+    (seed, config, chunk coordinates), so any part of the world is the same whichever order it is built in.
+    """
+
+    height: int = 128
+    chunk_size: int = 32
+    sea_level: int = 48
+    biome_scale: float = 320.0
+    terrain_scale: float = 72.0
+    tree_density: float = 1.0
+    plant_density: float = 1.0
+    cloud_height: float = 132.0
+    cloud_cover: float = 0.35
+    lighting: str = "auto"
+
+    def __post_init__(self) -> None:
+        _check(isinstance(self.height, int) and 32 <= self.height <= 256, f"height must be an int in [32, 256], got {self.height!r}")
+        _check(isinstance(self.chunk_size, int) and 8 <= self.chunk_size <= 128, f"chunk_size must be an int in [8, 128], got {self.chunk_size!r}")
+        _check(isinstance(self.sea_level, int) and 8 <= self.sea_level < self.height - 40,
+               f"sea_level must be an int in [8, height-40), got {self.sea_level!r}")
+        for name in ("biome_scale", "terrain_scale"):
+            v = getattr(self, name)
+            _finite(name, v)
+            _check(v > 0, f"{name} must be > 0, got {v!r}")
+        for name in ("tree_density", "plant_density"):
+            v = getattr(self, name)
+            _finite(name, v)
+            _check(v >= 0, f"{name} must be >= 0, got {v!r}")
+        _finite("cloud_height", self.cloud_height)
+        _check(self.cloud_height >= self.height, f"cloud_height must be >= height ({self.height}), got {self.cloud_height!r}")
+        _finite("cloud_cover", self.cloud_cover)
+        _check(0 <= self.cloud_cover <= 1, f"cloud_cover must be in [0, 1], got {self.cloud_cover!r}")
+        from .lighting import PRESETS
+
+        _check(self.lighting == "auto" or self.lighting in PRESETS,
+               f"lighting must be 'auto' or one of {sorted(PRESETS)}, got {self.lighting!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class RenderConfig:
+    """How frames are rendered: square images of ``size`` pixels, vertical field of view in degrees."""
+
+    size: int = 128
+    fov: float = 70.0
+    view_distance: float = 64.0
+    fog_start: float = 0.6
+    underwater_view: float = 10.0
+    near: float = 0.05
+
+    def __post_init__(self) -> None:
+        _check(isinstance(self.size, int) and not isinstance(self.size, bool) and self.size > 0,
+               f"image size must be a positive int, got {self.size!r}")
+        _check(self.size <= 4096, f"image size must be <= 4096, got {self.size!r}")
+        _finite("fov", self.fov)
+        _check(0 < self.fov < 180, f"fov must be in (0, 180) degrees, got {self.fov!r}")
+        _finite("view_distance", self.view_distance)
+        _check(self.view_distance >= 8, f"view_distance must be >= 8 blocks, got {self.view_distance!r}")
+        _finite("fog_start", self.fog_start)
+        _check(0 <= self.fog_start < 1, f"fog_start (fraction of view distance) must be in [0, 1), got {self.fog_start!r}")
+        _finite("underwater_view", self.underwater_view)
+        _check(self.underwater_view > 0, f"underwater_view must be > 0, got {self.underwater_view!r}")
+        _finite("near", self.near)
+        _check(0 < self.near < 1, f"near must be in (0, 1), got {self.near!r}")

@@ -1,0 +1,83 @@
+"""Deterministic, vectorized 2D gradient noise and hashing for unbounded worlds.
+
+Lattice gradients come from an integer hash of (ix, iy, seed), so noise is defined everywhere without a
+permutation table and any region evaluates to the same values whatever the order it is built in.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+_M1 = np.uint64(0x9E3779B97F4A7C15)
+_M2 = np.uint64(0xBF58476D1CE4E5B9)
+_M3 = np.uint64(0x94D049BB133111EB)
+
+
+def hash2(ix: np.ndarray, iy: np.ndarray, seed: int) -> np.ndarray:
+    """64-bit hash (splitmix64 finalizer) of integer lattice coordinates and a seed, as uint64."""
+    with np.errstate(over="ignore"):
+        h = (np.asarray(ix, dtype=np.int64).astype(np.uint64) * _M1) ^ (
+            np.asarray(iy, dtype=np.int64).astype(np.uint64) * _M3
+        )
+        h = h ^ (np.uint64(seed & 0xFFFFFFFFFFFFFFFF) * _M2)
+        h = (h ^ (h >> np.uint64(30))) * _M2
+        h = (h ^ (h >> np.uint64(27))) * _M3
+        return h ^ (h >> np.uint64(31))
+
+
+def uniform2(ix: np.ndarray, iy: np.ndarray, seed: int) -> np.ndarray:
+    """Uniform floats in [0, 1) hashed from integer coordinates."""
+    return (hash2(ix, iy, seed) >> np.uint64(11)).astype(np.float64) * (1.0 / (1 << 53))
+
+
+def _fade(t: np.ndarray) -> np.ndarray:
+    return t * t * t * (t * (t * 6.0 - 15.0) + 10.0)
+
+
+def perlin(x: np.ndarray, y: np.ndarray, seed: int) -> np.ndarray:
+    """Gradient (Perlin) noise at float coordinates, roughly in [-1, 1], zero on lattice points."""
+    x = np.asarray(x, dtype=np.float64)
+    y = np.asarray(y, dtype=np.float64)
+    x0 = np.floor(x)
+    y0 = np.floor(y)
+    fx = x - x0
+    fy = y - y0
+    ix = x0.astype(np.int64)
+    iy = y0.astype(np.int64)
+
+    def grad(dx: int, dy: int) -> np.ndarray:
+        a = uniform2(ix + dx, iy + dy, seed) * (2.0 * np.pi)
+        return np.cos(a) * (fx - dx) + np.sin(a) * (fy - dy)
+
+    u = _fade(fx)
+    v = _fade(fy)
+    n00, n10, n01, n11 = grad(0, 0), grad(1, 0), grad(0, 1), grad(1, 1)
+    nx0 = n00 + u * (n10 - n00)
+    nx1 = n01 + u * (n11 - n01)
+    return (nx0 + v * (nx1 - nx0)) * 1.4142135623730951
+
+
+def fbm(x: np.ndarray, y: np.ndarray, seed: int, octaves: int = 4, lacunarity: float = 2.0,
+        gain: float = 0.5) -> np.ndarray:
+    """Fractal sum of ``octaves`` Perlin layers, normalized to roughly [-1, 1]."""
+    total = np.zeros(np.broadcast(np.asarray(x), np.asarray(y)).shape)
+    amp, freq, norm = 1.0, 1.0, 0.0
+    for o in range(octaves):
+        total += amp * perlin(np.asarray(x) * freq, np.asarray(y) * freq, seed + 7919 * o)
+        norm += amp
+        amp *= gain
+        freq *= lacunarity
+    return total / norm
+
+
+def ridged(x: np.ndarray, y: np.ndarray, seed: int, octaves: int = 4) -> np.ndarray:
+    """Ridged multifractal in [0, 1]: sharp crests, for mountain ranges."""
+    total = np.zeros(np.broadcast(np.asarray(x), np.asarray(y)).shape)
+    amp, freq, norm = 1.0, 1.0, 0.0
+    for o in range(octaves):
+        r = 1.0 - np.abs(perlin(np.asarray(x) * freq, np.asarray(y) * freq, seed + 104729 * o))
+        total += amp * r * r
+        norm += amp
+        amp *= 0.5
+        freq *= 2.0
+    return total / norm

@@ -1,0 +1,230 @@
+"""Off-screen rendering of worlds with pyrender (EGL or OSMesa), one renderer reused across worlds.
+
+Chunks are meshed when they first come within the view distance and dropped (with their GL buffers) when
+they fall far behind, so memory stays bounded over long walks and many worlds. Shading is baked into vertex
+colours (pyrender's FLAT mode, no lights); the sky gradient, the square sun, Minecraft-style flat clouds,
+distance fog and the underwater look are composited from the depth buffer in numpy.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from typing import Any
+
+import numpy as np
+
+from .config import RenderConfig, from_dict
+from .glplatform import select_platform
+from .lighting import Lighting
+from .mesher import mesh_chunk
+from .pose import Pose, camera_rotation, pixel_rays
+from .textures import atlas
+from .world import World
+
+log = logging.getLogger(__name__)
+
+UNDERWATER_FOG = np.array([0.09, 0.20, 0.45])
+UNDERWATER_TINT = np.array([0.55, 0.70, 1.0])
+SUN_COLOR = np.array([1.0, 0.98, 0.82])
+CLOUD_VIEW = 420.0  # horizontal distance (blocks) over which clouds fade into the horizon
+
+
+def _as_pose(pose: Any) -> Pose:
+    if isinstance(pose, Pose):
+        return pose
+    return Pose.from_array(pose)
+
+
+class Renderer:
+    """Renders RGB frames (uint8, size x size x 3) of a :class:`World` for 5-DoF poses.
+
+    Use one instance for all frames of a world and for successive worlds; call :meth:`close` (or use it as
+    a context manager) to release the GL context.
+    """
+
+    def __init__(self, config: RenderConfig | dict[str, Any] | None = None):
+        self.config = config if isinstance(config, RenderConfig) else from_dict(RenderConfig, config)
+        self.platform = select_platform()
+        import pyrender  # imported after the platform is chosen
+
+        self._pr = pyrender
+        c = self.config
+        self._r = pyrender.OffscreenRenderer(c.size, c.size)
+        self._scene = pyrender.Scene(bg_color=[0.0, 0.0, 0.0, 1.0], ambient_light=[1.0, 1.0, 1.0])
+        self._cam = pyrender.PerspectiveCamera(yfov=math.radians(c.fov), znear=c.near, zfar=c.view_distance * 2.0,
+                                               aspectRatio=1.0)
+        self._cam_node = self._scene.add(self._cam, pose=np.eye(4))
+        tex = pyrender.Texture(source=np.asarray(atlas()), source_channels="RGBA",
+                               sampler=pyrender.Sampler(magFilter=9728, minFilter=9986))  # NEAREST, NEAREST_MIPMAP_LINEAR
+        self._materials = {
+            "opaque": pyrender.MetallicRoughnessMaterial(baseColorTexture=tex, baseColorFactor=[1.0, 1.0, 1.0, 1.0],
+                                                         alphaMode="OPAQUE"),
+            "water": pyrender.MetallicRoughnessMaterial(baseColorTexture=tex, baseColorFactor=[1.0, 1.0, 1.0, 1.0],
+                                                        alphaMode="BLEND", doubleSided=True),
+            "plants": pyrender.MetallicRoughnessMaterial(baseColorTexture=tex, baseColorFactor=[1.0, 1.0, 1.0, 1.0],
+                                                         alphaMode="BLEND", doubleSided=True),
+        }
+        self._rays = pixel_rays(c.size, c.fov)
+        self._ray_len = np.linalg.norm(self._rays, axis=-1)
+        self._world: World | None = None
+        self._nodes: dict[tuple[int, int], tuple[Any, float, float]] = {}
+        self.stats = {"chunks_meshed": 0, "triangles_drawn": 0}
+        log.info("renderer %dx%d on %s", c.size, c.size, self.platform)
+
+    # -- lifecycle -----------------------------------------------------------------------------
+    def close(self) -> None:
+        """Release the GL context and all GL objects."""
+        if getattr(self, "_r", None) is not None:
+            self._drop_all()
+            self._r.delete()
+            self._r = None
+
+    def __enter__(self) -> Renderer:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def __del__(self) -> None:
+        try:
+            self.close()
+        except Exception:  # noqa: BLE001 - interpreter shutdown may have torn GL down already
+            pass
+
+    def _drop_all(self) -> None:
+        for node, _, _ in self._nodes.values():
+            self._scene.remove_node(node)
+        self._nodes.clear()
+
+    def set_world(self, world: World) -> None:
+        """Switch to another world, dropping the previous world's meshes."""
+        if world is not self._world:
+            self._drop_all()
+            self._world = world
+
+    # -- chunk streaming -----------------------------------------------------------------------
+    def _add_chunk(self, world: World, cx: int, cy: int) -> None:
+        ch = world.chunk(cx, cy)
+        n = world.chunk_size
+        # Mesh needs each neighbour column's blocks only through the padding, which the chunk carries.
+        meshes = mesh_chunk(ch.padded, ch.grass_tint, ch.foliage_tint, world.lighting)
+        prims = []
+        zlo, zhi = float(world.config.height), 0.0
+        for key in ("opaque", "water", "plants"):
+            m = meshes.get(key)
+            if m is None:
+                continue
+            prims.append(self._pr.Primitive(positions=m.positions, texcoord_0=m.uvs, color_0=m.colors,
+                                            indices=m.indices, material=self._materials[key]))
+            zlo, zhi = min(zlo, float(m.positions[:, 2].min())), max(zhi, float(m.positions[:, 2].max()))
+        self.stats["chunks_meshed"] += 1
+        if not prims:
+            self._nodes[(cx, cy)] = (None, 0.0, 0.0)
+            return
+        pose = np.eye(4)
+        pose[:2, 3] = (cx * n, cy * n)
+        node = self._scene.add(self._pr.Mesh(prims), pose=pose)
+        self._nodes[(cx, cy)] = (node, zlo, zhi)
+
+    def _update_chunks(self, world: World, pose: Pose) -> None:
+        n = world.chunk_size
+        vd = self.config.view_distance
+        r = int(math.ceil(vd / n)) + 1
+        ccx, ccy = math.floor(pose.x / n), math.floor(pose.y / n)
+        keys = []
+        for cx in range(ccx - r, ccx + r + 1):
+            for cy in range(ccy - r, ccy + r + 1):
+                dx = max(cx * n - pose.x, 0.0, pose.x - (cx + 1) * n)
+                dy = max(cy * n - pose.y, 0.0, pose.y - (cy + 1) * n)
+                if dx * dx + dy * dy <= vd * vd:
+                    keys.append((cx, cy))
+        for k in keys:
+            if k not in self._nodes:
+                self._add_chunk(world, *k)
+        # Drop chunks well outside the view distance so GL memory stays bounded on long walks.
+        keep = r + 2
+        for k in [k for k in self._nodes if max(abs(k[0] - ccx), abs(k[1] - ccy)) > keep]:
+            node = self._nodes.pop(k)[0]
+            if node is not None:
+                self._scene.remove_node(node)
+        self._cull(set(keys), pose, n)
+
+    def _cull(self, in_range: set[tuple[int, int]], pose: Pose, n: int) -> None:
+        items = [(k, v) for k, v in self._nodes.items() if v[0] is not None]
+        if not items:
+            return
+        rot = camera_rotation(pose.yaw, pose.pitch)
+        t = math.tan(math.radians(self.config.fov) / 2.0) * 1.05
+        corners = []
+        for (cx, cy), (_, zlo, zhi) in items:
+            xs, ys, zs = (cx * n, (cx + 1) * n), (cy * n, (cy + 1) * n), (zlo, zhi)
+            corners.append([(x, y, z) for x in xs for y in ys for z in zs])
+        cam = (np.asarray(corners) - pose.position) @ rot  # (k, 8, 3): right, up, backward
+        d = -cam[..., 2]
+        outside = ((cam[..., 0] > t * d).all(1) | (-cam[..., 0] > t * d).all(1) | (cam[..., 1] > t * d).all(1)
+                   | (-cam[..., 1] > t * d).all(1) | (d < 0).all(1))
+        tris = 0
+        for ((k, (node, _, _)), out) in zip(items, outside, strict=True):
+            vis = (k in in_range) and not out
+            node.mesh.is_visible = vis
+            if vis:
+                tris += sum(int(p.indices.shape[0]) for p in node.mesh.primitives)
+        self.stats["triangles_drawn"] = tris
+
+    # -- rendering -----------------------------------------------------------------------------
+    def render(self, world: World, pose: Any, depth: bool = False) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
+        """RGB image (size, size, 3) uint8 of ``world`` from ``pose``; with ``depth`` also the per-pixel
+        distance along the view axis in blocks (float32, 0 where only sky is seen)."""
+        if self._r is None:
+            raise RuntimeError("renderer is closed")
+        p = _as_pose(pose)
+        self.set_world(world)
+        self._update_chunks(world, p)
+        self._scene.set_pose(self._cam_node, p.camera_to_world())
+        color, zbuf = self._r.render(self._scene, flags=self._pr.RenderFlags.FLAT)
+        img = self._composite(world, p, color, zbuf)
+        return (img, zbuf.astype(np.float32)) if depth else img
+
+    def _sky(self, light: Lighting, dirs: np.ndarray) -> np.ndarray:
+        e = np.clip(dirs[..., 2], 0.0, 1.0)
+        k = np.clip(e / 0.55, 0.0, 1.0) ** 0.8
+        hor, zen = np.asarray(light.horizon), np.asarray(light.zenith)
+        return hor + (zen - hor) * k[..., None]
+
+    def _composite(self, world: World, pose: Pose, color: np.ndarray, zbuf: np.ndarray) -> np.ndarray:
+        c = self.config
+        light = world.lighting
+        rot = camera_rotation(pose.yaw, pose.pitch)
+        dirs = self._rays @ rot.T
+        dirs /= self._ray_len[..., None]
+        geom = zbuf > 0
+        dist = zbuf * self._ray_len
+        rgb = color.astype(np.float32) * (1.0 / 255.0)
+
+        if world.is_water(pose.x, pose.y, pose.z):
+            f = np.where(geom, np.clip(dist / c.underwater_view, 0.0, 1.0), 1.0)[..., None]
+            rgb = rgb * UNDERWATER_TINT
+            rgb = rgb * (1 - f) + UNDERWATER_FOG * light.brightness * f
+        else:
+            sky = self._sky(light, dirs)
+            if light.show_sun:
+                s = light.sun_direction
+                a1 = np.cross(s, [0.0, 0.0, 1.0])
+                a1 /= np.linalg.norm(a1)
+                a2 = np.cross(a1, s)
+                sun = (dirs @ s > 0) & (np.abs(dirs @ a1) < 0.055) & (np.abs(dirs @ a2) < 0.055)
+                sky[sun] = SUN_COLOR
+            up = dirs[..., 2] > 0.02
+            if up.any():
+                tz = (world.config.cloud_height - pose.z) / dirs[..., 2][up]
+                hx = pose.x + tz * dirs[..., 0][up]
+                hy = pose.y + tz * dirs[..., 1][up]
+                hd = tz * np.sqrt(np.maximum(0.0, 1.0 - dirs[..., 2][up] ** 2))
+                a = np.where(world.clouds_at(hx, hy), 0.85 * (1.0 - np.clip(hd / CLOUD_VIEW, 0.0, 1.0) ** 2), 0.0)
+                cl = sky[up]
+                sky[up] = cl * (1 - a[:, None]) + np.asarray(light.cloud_color) * a[:, None]
+            fs, fe = c.fog_start * c.view_distance, c.view_distance
+            f = np.where(geom, np.clip((dist - fs) / (fe - fs), 0.0, 1.0), 1.0)[..., None]
+            rgb = rgb * (1 - f) + sky * f
+        return np.clip(rgb * 255.0 + 0.5, 0, 255).astype(np.uint8)

@@ -98,6 +98,7 @@ class RenderConfig:
     fog_start: float = 0.6
     underwater_view: float = 10.0
     near: float = 0.05
+    msaa: int = 0
 
     def __post_init__(self) -> None:
         _check(isinstance(self.size, int) and not isinstance(self.size, bool) and self.size > 0,
@@ -113,3 +114,4 @@ class RenderConfig:
         _check(self.underwater_view > 0, f"underwater_view must be > 0, got {self.underwater_view!r}")
         _finite("near", self.near)
         _check(0 < self.near < 1, f"near must be in (0, 1), got {self.near!r}")
+        _check(self.msaa in (0, 2, 4, 8), f"msaa must be one of 0, 2, 4, 8 samples, got {self.msaa!r}")

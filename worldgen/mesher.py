@@ -75,6 +75,24 @@ def _quads(corners: np.ndarray, uv_rect: np.ndarray, colors: np.ndarray) -> Mesh
     )
 
 
+def _both_sides(m: MeshData) -> MeshData:
+    """The mesh plus a copy with reversed winding, so it shows from both sides under back-face culling."""
+    n = m.positions.shape[0]
+    return MeshData(np.concatenate([m.positions, m.positions]), np.concatenate([m.uvs, m.uvs]),
+                    np.concatenate([m.colors, m.colors]),
+                    np.concatenate([m.indices, m.indices[:, ::-1] + np.uint32(n)]))
+
+
+def merge_meshes(meshes: list[MeshData]) -> MeshData | None:
+    """Concatenate meshes in order (their triangles draw in that order), or None if there are none."""
+    if not meshes:
+        return None
+    offs = np.cumsum([0] + [m.positions.shape[0] for m in meshes[:-1]]).astype(np.uint32)
+    return MeshData(np.concatenate([m.positions for m in meshes]), np.concatenate([m.uvs for m in meshes]),
+                    np.concatenate([m.colors for m in meshes]),
+                    np.concatenate([m.indices + o for m, o in zip(meshes, offs, strict=True)]))
+
+
 def mesh_chunk(vox: np.ndarray, grass_tint: np.ndarray, foliage_tint: np.ndarray, light: Lighting,
                water_alpha: float = 0.72) -> dict[str, MeshData]:
     """Mesh the interior of a padded chunk.
@@ -132,6 +150,8 @@ def mesh_chunk(vox: np.ndarray, grass_tint: np.ndarray, foliage_tint: np.ndarray
         if ps:
             out[key] = _quads(np.concatenate([p[0] for p in ps]), np.concatenate([p[1] for p in ps]),
                               np.concatenate([p[2] for p in ps]))
+    if "water" in out:  # seen from below by a swimming camera too
+        out["water"] = _both_sides(out["water"])
 
     i, j, k = np.nonzero(B.CROSS[core])
     if i.size:
@@ -144,5 +164,5 @@ def mesh_chunk(vox: np.ndarray, grass_tint: np.ndarray, foliage_tint: np.ndarray
         uv = np.repeat(_UV_SIDE[bid], 2, axis=0)
         tint = np.where(_TINT_SIDE[bid][:, None], grass_tint[i + 1, j + 1], 1.0) * light.cross_shade()[None, :]
         col = np.repeat(np.concatenate([tint, np.ones((i.size, 1))], axis=1), 2, axis=0)
-        out["plants"] = _quads(corners, uv, col)
+        out["plants"] = _both_sides(_quads(corners, uv, col))
     return out

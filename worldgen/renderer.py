@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import logging
 import math
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -17,17 +18,40 @@ import numpy as np
 from .config import RenderConfig, from_dict
 from .glplatform import select_platform
 from .lighting import Lighting
-from .mesher import mesh_chunk
+from .mesher import merge_meshes, mesh_chunk
 from .pose import Pose, camera_rotation, pixel_rays
 from .textures import atlas
 from .world import World
 
 log = logging.getLogger(__name__)
 
+SHADER_DIR = Path(__file__).with_name("shaders")
+
 UNDERWATER_FOG = np.array([0.09, 0.20, 0.45])
 UNDERWATER_TINT = np.array([0.55, 0.70, 1.0])
 SUN_COLOR = np.array([1.0, 0.98, 0.82])
 CLOUD_VIEW = 420.0  # horizontal distance (blocks) over which clouds fade into the horizon
+
+
+_MSAA = {"samples": 0}
+
+
+def _set_msaa_samples(samples: int) -> None:
+    """Make pyrender's off-screen framebuffer use ``samples`` MSAA samples instead of its fixed 4.
+
+    On llvmpipe 4x MSAA costs about 40% of a 128x128 frame; pyrender offers no option, so the one GL
+    call it uses to allocate the multisample buffers is wrapped. Applies to framebuffers made afterwards.
+    """
+    import pyrender.renderer as prr
+    from OpenGL import GL
+
+    _MSAA["samples"] = int(samples)
+    if not getattr(prr, "_mcloc_msaa_patched", False):
+        def storage(target: int, _samples: int, fmt: int, w: int, h: int) -> None:
+            GL.glRenderbufferStorageMultisample(target, _MSAA["samples"], fmt, w, h)
+
+        prr.glRenderbufferStorageMultisample = storage
+        prr._mcloc_msaa_patched = True
 
 
 def _as_pose(pose: Any) -> Pose:
@@ -51,26 +75,48 @@ class Renderer:
         self._pr = pyrender
         c = self.config
         self._r = pyrender.OffscreenRenderer(c.size, c.size)
+        # Our own FLAT shaders (alpha-tested cut-outs); pyrender's interface, in worldgen/shaders.
+        from pyrender.shader_program import ShaderProgramCache
+
+        self._r._renderer._program_cache = ShaderProgramCache(shader_dir=str(SHADER_DIR))
         self._scene = pyrender.Scene(bg_color=[0.0, 0.0, 0.0, 1.0], ambient_light=[1.0, 1.0, 1.0])
         self._cam = pyrender.PerspectiveCamera(yfov=math.radians(c.fov), znear=c.near, zfar=c.view_distance * 2.0,
                                                aspectRatio=1.0)
         self._cam_node = self._scene.add(self._cam, pose=np.eye(4))
         tex = pyrender.Texture(source=np.asarray(atlas()), source_channels="RGBA",
                                sampler=pyrender.Sampler(magFilter=9728, minFilter=9986))  # NEAREST, NEAREST_MIPMAP_LINEAR
-        self._materials = {
-            "opaque": pyrender.MetallicRoughnessMaterial(baseColorTexture=tex, baseColorFactor=[1.0, 1.0, 1.0, 1.0],
-                                                         alphaMode="OPAQUE"),
-            "water": pyrender.MetallicRoughnessMaterial(baseColorTexture=tex, baseColorFactor=[1.0, 1.0, 1.0, 1.0],
-                                                        alphaMode="BLEND", doubleSided=True),
-            "plants": pyrender.MetallicRoughnessMaterial(baseColorTexture=tex, baseColorFactor=[1.0, 1.0, 1.0, 1.0],
-                                                         alphaMode="BLEND", doubleSided=True),
-        }
+        # One blended, single-sided material for all chunk geometry: opaque texels (alpha 1) blend to
+        # themselves, and each chunk is a single draw call (pyrender's per-draw Python cost dominates).
+        # Water and plants are emitted with both windings by the mesher instead of being double-sided.
+        self._material = pyrender.MetallicRoughnessMaterial(baseColorTexture=tex,
+                                                            baseColorFactor=[1.0, 1.0, 1.0, 1.0], alphaMode="BLEND")
+        _set_msaa_samples(c.msaa)
+        self._limit_mip_levels(tex)
         self._rays = pixel_rays(c.size, c.fov)
         self._ray_len = np.linalg.norm(self._rays, axis=-1)
         self._world: World | None = None
         self._nodes: dict[tuple[int, int], tuple[Any, float, float]] = {}
         self.stats = {"chunks_meshed": 0, "triangles_drawn": 0}
         log.info("renderer %dx%d on %s", c.size, c.size, self.platform)
+
+    def _limit_mip_levels(self, tex: Any, max_level: int = 4) -> None:
+        """Stop mipmapping at 1 texel per tile so atlas tiles (and cut-out alpha) never mix.
+
+        pyrender builds the full mip chain when it uploads the texture; the texture exists on the GPU
+        only after a render that uses it, so one tiny mesh is rendered once here.
+        """
+        from OpenGL import GL
+
+        pr = self._pr
+        tri = pr.Primitive(positions=np.zeros((3, 3), np.float32), texcoord_0=np.zeros((3, 2), np.float32),
+                           indices=np.array([[0, 1, 2]], np.uint32), material=self._material)
+        node = self._scene.add(pr.Mesh([tri]))
+        self._r.render(self._scene, flags=pr.RenderFlags.FLAT)
+        GL.glBindTexture(GL.GL_TEXTURE_2D, tex._texid)
+        GL.glTexParameteri(GL.GL_TEXTURE_2D, GL.GL_TEXTURE_MAX_LEVEL, max_level)
+        GL.glBindTexture(GL.GL_TEXTURE_2D, 0)
+        self._scene.remove_node(node)
+        self._tex = tex
 
     # -- lifecycle -----------------------------------------------------------------------------
     def close(self) -> None:
@@ -109,19 +155,15 @@ class Renderer:
         n = world.chunk_size
         # Mesh needs each neighbour column's blocks only through the padding, which the chunk carries.
         meshes = mesh_chunk(ch.padded, ch.grass_tint, ch.foliage_tint, world.lighting)
-        prims = []
-        zlo, zhi = float(world.config.height), 0.0
-        for key in ("opaque", "water", "plants"):
-            m = meshes.get(key)
-            if m is None:
-                continue
-            prims.append(self._pr.Primitive(positions=m.positions, texcoord_0=m.uvs, color_0=m.colors,
-                                            indices=m.indices, material=self._materials[key]))
-            zlo, zhi = min(zlo, float(m.positions[:, 2].min())), max(zhi, float(m.positions[:, 2].max()))
         self.stats["chunks_meshed"] += 1
-        if not prims:
+        # Draw order inside the chunk matters for blending: opaque first, then water, then plants.
+        m = merge_meshes([meshes[k] for k in ("opaque", "water", "plants") if k in meshes])
+        if m is None:
             self._nodes[(cx, cy)] = (None, 0.0, 0.0)
             return
+        prims = [self._pr.Primitive(positions=m.positions, texcoord_0=m.uvs, color_0=m.colors, indices=m.indices,
+                                    material=self._material)]
+        zlo, zhi = float(m.positions[:, 2].min()), float(m.positions[:, 2].max())
         pose = np.eye(4)
         pose[:2, 3] = (cx * n, cy * n)
         node = self._scene.add(self._pr.Mesh(prims), pose=pose)
@@ -182,6 +224,7 @@ class Renderer:
         self.set_world(world)
         self._update_chunks(world, p)
         self._scene.set_pose(self._cam_node, p.camera_to_world())
+        self._scene.bg_color = [*world.lighting.horizon, 1.0]
         color, zbuf = self._r.render(self._scene, flags=self._pr.RenderFlags.FLAT)
         img = self._composite(world, p, color, zbuf)
         return (img, zbuf.astype(np.float32)) if depth else img

@@ -34,6 +34,7 @@ CLOUD_VIEW = 420.0  # horizontal distance (blocks) over which clouds fade into t
 
 
 _MSAA = {"samples": 0}
+_LIVE: set[int] = set()  # ids of open renderers in this process
 
 
 def _set_msaa_samples(samples: int) -> None:
@@ -92,6 +93,7 @@ class Renderer:
                                                             baseColorFactor=[1.0, 1.0, 1.0, 1.0], alphaMode="BLEND")
         _set_msaa_samples(c.msaa)
         self._limit_mip_levels(tex)
+        _LIVE.add(id(self))
         self._rays = pixel_rays(c.size, c.fov)
         self._ray_len = np.linalg.norm(self._rays, axis=-1)
         self._world: World | None = None
@@ -123,8 +125,24 @@ class Renderer:
         """Release the GL context and all GL objects."""
         if getattr(self, "_r", None) is not None:
             self._drop_all()
-            self._r.delete()
-            self._r = None
+            _LIVE.discard(id(self))
+            r, self._r = self._r, None
+            plat = r._platform
+            plat.make_current()
+            r._renderer.delete()
+            if self.platform == "egl" and _LIVE:
+                # pyrender would eglTerminate the display, which all renderers of the process share,
+                # killing the others' contexts: destroy only this context while others are alive.
+                from OpenGL import EGL
+
+                EGL.eglMakeCurrent(plat._egl_display, EGL.EGL_NO_SURFACE, EGL.EGL_NO_SURFACE, EGL.EGL_NO_CONTEXT)
+                EGL.eglDestroyContext(plat._egl_display, plat._egl_context)
+                plat._egl_context = None
+                plat._egl_display = None
+            else:
+                plat.delete_context()
+            r._renderer = None
+            r._platform = None
 
     def __enter__(self) -> Renderer:
         return self

@@ -66,8 +66,10 @@ class WorldConfig:
     lighting: str = "auto"
 
     def __post_init__(self) -> None:
-        _check(isinstance(self.height, int) and 32 <= self.height <= 256, f"height must be an int in [32, 256], got {self.height!r}")
-        _check(isinstance(self.chunk_size, int) and 8 <= self.chunk_size <= 128, f"chunk_size must be an int in [8, 128], got {self.chunk_size!r}")
+        _check(isinstance(self.height, int) and 32 <= self.height <= 256,
+               f"height must be an int in [32, 256], got {self.height!r}")
+        _check(isinstance(self.chunk_size, int) and 8 <= self.chunk_size <= 128,
+               f"chunk_size must be an int in [8, 128], got {self.chunk_size!r}")
         _check(isinstance(self.sea_level, int) and 8 <= self.sea_level < self.height - 40,
                f"sea_level must be an int in [8, height-40), got {self.sea_level!r}")
         for name in ("biome_scale", "terrain_scale"):

@@ -17,7 +17,6 @@ import numpy as np
 
 from .config import RenderConfig, from_dict
 from .glplatform import select_platform
-from .lighting import Lighting
 from .mesher import merge_meshes, mesh_chunk
 from .pose import Pose, camera_rotation, pixel_rays
 from .textures import atlas
@@ -247,45 +246,53 @@ class Renderer:
         img = self._composite(world, p, color, zbuf)
         return (img, zbuf.astype(np.float32)) if depth else img
 
-    def _sky(self, light: Lighting, dirs: np.ndarray) -> np.ndarray:
-        e = np.clip(dirs[..., 2], 0.0, 1.0)
-        k = np.clip(e / 0.55, 0.0, 1.0) ** 0.8
-        hor, zen = np.asarray(light.horizon), np.asarray(light.zenith)
-        return hor + (zen - hor) * k[..., None]
+    def _sky(self, world: World, pose: Pose, dirs: np.ndarray, open_sky: np.ndarray) -> np.ndarray:
+        """Sky colour (n, 3) along unit rays ``dirs`` (n, 3): gradient, square sun, and clouds on the rays
+        flagged ``open_sky`` (nothing drawn in front: terrain is always below the cloud plane)."""
+        light = world.lighting
+        k = np.clip(dirs[:, 2] * (1.0 / 0.55), 0.0, 1.0) ** 0.8
+        hor = np.asarray(light.horizon, dtype=np.float32)
+        sky = hor + (np.asarray(light.zenith, dtype=np.float32) - hor) * k[:, None]
+        if light.show_sun:
+            s = light.sun_direction
+            a1 = np.cross(s, [0.0, 0.0, 1.0])
+            a1 /= np.linalg.norm(a1)
+            a2 = np.cross(a1, s)
+            sun = (dirs @ s > 0) & (np.abs(dirs @ a1) < 0.055) & (np.abs(dirs @ a2) < 0.055)
+            sky[sun] = SUN_COLOR
+        up = np.nonzero(open_sky & (dirs[:, 2] > 0.02))[0]
+        if up.size:
+            d = dirs[up]
+            tz = (world.config.cloud_height - pose.z) / d[:, 2]
+            hd = tz * np.sqrt(np.maximum(0.0, 1.0 - d[:, 2] ** 2))
+            cloudy = world.clouds_at(pose.x + tz * d[:, 0], pose.y + tz * d[:, 1])
+            a = np.where(cloudy, 0.85 * (1.0 - np.clip(hd * (1.0 / CLOUD_VIEW), 0.0, 1.0) ** 2), 0.0)[:, None]
+            sky[up] = sky[up] * (1 - a) + np.asarray(light.cloud_color) * a
+        return sky
 
     def _composite(self, world: World, pose: Pose, color: np.ndarray, zbuf: np.ndarray) -> np.ndarray:
+        """Blend fog and sky into the rendered colour, on the pixels that need it only."""
         c = self.config
-        light = world.lighting
-        rot = camera_rotation(pose.yaw, pose.pitch)
-        dirs = self._rays @ rot.T
-        dirs /= self._ray_len[..., None]
         geom = zbuf > 0
         dist = zbuf * self._ray_len
-        rgb = color.astype(np.float32) * (1.0 / 255.0)
-
-        if world.is_water(pose.x, pose.y, pose.z):
-            f = np.where(geom, np.clip(dist / c.underwater_view, 0.0, 1.0), 1.0)[..., None]
-            rgb = rgb * UNDERWATER_TINT
-            rgb = rgb * (1 - f) + UNDERWATER_FOG * light.brightness * f
+        underwater = world.is_water(pose.x, pose.y, pose.z)
+        if underwater:
+            f = np.where(geom, np.clip(dist * (1.0 / c.underwater_view), 0.0, 1.0), 1.0)
         else:
-            sky = self._sky(light, dirs)
-            if light.show_sun:
-                s = light.sun_direction
-                a1 = np.cross(s, [0.0, 0.0, 1.0])
-                a1 /= np.linalg.norm(a1)
-                a2 = np.cross(a1, s)
-                sun = (dirs @ s > 0) & (np.abs(dirs @ a1) < 0.055) & (np.abs(dirs @ a2) < 0.055)
-                sky[sun] = SUN_COLOR
-            up = dirs[..., 2] > 0.02
-            if up.any():
-                tz = (world.config.cloud_height - pose.z) / dirs[..., 2][up]
-                hx = pose.x + tz * dirs[..., 0][up]
-                hy = pose.y + tz * dirs[..., 1][up]
-                hd = tz * np.sqrt(np.maximum(0.0, 1.0 - dirs[..., 2][up] ** 2))
-                a = np.where(world.clouds_at(hx, hy), 0.85 * (1.0 - np.clip(hd / CLOUD_VIEW, 0.0, 1.0) ** 2), 0.0)
-                cl = sky[up]
-                sky[up] = cl * (1 - a[:, None]) + np.asarray(light.cloud_color) * a[:, None]
             fs, fe = c.fog_start * c.view_distance, c.view_distance
-            f = np.where(geom, np.clip((dist - fs) / (fe - fs), 0.0, 1.0), 1.0)[..., None]
-            rgb = rgb * (1 - f) + sky * f
+            f = np.where(geom, np.clip((dist - fs) * (1.0 / (fe - fs)), 0.0, 1.0), 1.0)
+        rgb = color.astype(np.float32) * np.float32(1.0 / 255.0)
+        if underwater:
+            rgb *= UNDERWATER_TINT.astype(np.float32)
+        idx = np.nonzero(f.reshape(-1) > 0)[0]
+        if idx.size:
+            flat = rgb.reshape(-1, 3)
+            if underwater:
+                target = (UNDERWATER_FOG * world.lighting.brightness)[None, :]
+            else:
+                dirs = self._rays.reshape(-1, 3)[idx] @ camera_rotation(pose.yaw, pose.pitch).T
+                dirs /= self._ray_len.reshape(-1)[idx, None]
+                target = self._sky(world, pose, dirs, ~geom.reshape(-1)[idx])
+            ff = f.reshape(-1)[idx, None]
+            flat[idx] = flat[idx] * (1 - ff) + target * ff
         return np.clip(rgb * 255.0 + 0.5, 0, 255).astype(np.uint8)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from worldgen import ID, World, WorldConfig
+from worldgen import ID, World
 from worldgen import blocks as B
 from worldgen.config import ConfigError
 from worldgen.terrain import BIOME_NAMES
@@ -100,11 +100,12 @@ def test_trees_have_trunks_under_canopies_across_chunk_borders() -> None:
 def test_bad_world_config_fails_at_construction(bad: dict) -> None:
     with pytest.raises(ConfigError) as e:
         World(0, bad)
-    assert list(bad)[0].rstrip("t")[:4] in str(e.value) or "did you mean" in str(e.value)
+    key = list(bad)[0]
+    assert key in str(e.value) or "did you mean" in str(e.value)
 
 
 def test_unknown_key_suggests_the_right_one() -> None:
     with pytest.raises(ConfigError, match="did you mean 'height'"):
-        WorldConfig.__call__ if False else World(0, {"heigth": 64})
+        World(0, {"heigth": 64})
     with pytest.raises(ValueError, match="seed"):
         World(-1)

@@ -1,0 +1,119 @@
+"""One dataset scene: a new world, a pruned blind walk, its rendered frames and labels.
+
+Scene ``i`` of a dataset depends only on (master seed, i) and the config: attempt ``j`` of scene ``i``
+draws its world seed and policy seed from ``SeedSequence(master, spawn_key=(i, j))``; rejected attempts
+are followed by attempt j + 1. So any worker can make any scene, in any order.
+"""
+
+from __future__ import annotations
+
+import resource
+import time
+import zlib
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from PIL import Image
+
+from worldgen import Renderer, World
+from worldgen.pose import Pose
+
+from .config import GenConfig, PruneConfig
+from .labels import normalize
+from .policy import Trajectory, walk
+
+REJECT_REASONS = ("displacement", "static_view")
+
+
+def attempt_seeds(master: int, index: int, attempt: int) -> tuple[int, int]:
+    """(world seed, policy seed) of attempt ``attempt`` of scene ``index``."""
+    s = np.random.SeedSequence(master, spawn_key=(index, attempt)).generate_state(2, dtype=np.uint64)
+    return int(s[0] >> np.uint64(33)), int(s[1] >> np.uint64(1))
+
+
+@dataclass
+class SceneRecord:
+    """A finished scene, ready to be written into a shard."""
+
+    index: int
+    attempt: int
+    world_seed: int
+    policy_seed: int
+    biome: str
+    lighting: str
+    poses_raw: np.ndarray            # (frames, 5) float64
+    poses: np.ndarray                # (frames, 5) float32, normalized
+    centre: np.ndarray               # (3,) float64
+    underwater: np.ndarray           # (frames,) bool
+    frames: list[bytes]              # encoded frames (deflate streams, or raw bytes for "none")
+    rejected: dict[str, int] = field(default_factory=dict)
+    stats: dict[str, Any] = field(default_factory=dict)
+
+
+def displacement(traj: Trajectory) -> float:
+    """Largest horizontal distance (blocks) of any frame from the first one."""
+    d = traj.poses[:, :2] - traj.poses[0, :2]
+    return float(np.sqrt((d * d).sum(1)).max())
+
+
+def image_variation(images: np.ndarray) -> float:
+    """Mean over pixels of the std across frames of 16x16 grey thumbnails (0-255): ~0 if all look alike."""
+    thumbs = []
+    for im in images:
+        g = np.asarray(Image.fromarray(im).convert("L").resize((16, 16), Image.Resampling.BOX), dtype=np.float64)
+        thumbs.append(g)
+    return float(np.stack(thumbs).std(axis=0).mean())
+
+
+def encode_frame(img: np.ndarray, compression: str, level: int) -> bytes:
+    """A frame as its HDF5 chunk bytes: the deflate filter's zlib stream, or raw bytes."""
+    raw = np.ascontiguousarray(img, dtype=np.uint8).tobytes()
+    return zlib.compress(raw, level) if compression == "gzip" else raw
+
+
+def decode_frame(data: bytes, compression: str, size: int) -> np.ndarray:
+    raw = zlib.decompress(data) if compression == "gzip" else data
+    return np.frombuffer(raw, dtype=np.uint8).reshape(size, size, 3)
+
+
+def _prune(traj: Trajectory, prune: PruneConfig) -> str | None:
+    if displacement(traj) < prune.min_displacement:
+        return "displacement"
+    return None
+
+
+def make_scene(cfg: GenConfig, index: int, renderer: Renderer) -> SceneRecord:
+    """Generate scene ``index`` of the dataset described by ``cfg`` (deterministic)."""
+    t0 = time.perf_counter()
+    rejected = dict.fromkeys(REJECT_REASONS, 0)
+    n = cfg.policy.frames
+    for attempt in range(cfg.prune.max_attempts):
+        world_seed, policy_seed = attempt_seeds(cfg.seed, index, attempt)
+        world = World(world_seed, cfg.world)
+        traj = walk(world, np.random.default_rng(policy_seed), cfg.physics, cfg.policy)
+        reason = _prune(traj, cfg.prune)
+        if reason:
+            rejected[reason] += 1
+            continue
+        probe = np.unique(np.linspace(0, n - 1, cfg.prune.probe_frames).round().astype(int))
+        images: dict[int, np.ndarray] = {int(i): renderer.render(world, Pose.from_array(traj.poses[i])) for i in probe}
+        if image_variation(np.stack(list(images.values()))) < cfg.prune.min_image_std:
+            rejected["static_view"] += 1
+            continue
+        for i in range(n):
+            if i not in images:
+                images[i] = renderer.render(world, Pose.from_array(traj.poses[i]))
+        frames = [encode_frame(images[i], cfg.compression, cfg.compression_level) for i in range(n)]
+        poses, centre = normalize(traj.poses, cfg.position_scale)
+        start = traj.poses[0]
+        return SceneRecord(
+            index=index, attempt=attempt, world_seed=world_seed, policy_seed=policy_seed,
+            biome=world.biome_at(start[0], start[1]), lighting=world.lighting.name,
+            poses_raw=traj.poses, poses=poses, centre=centre, underwater=traj.underwater, frames=frames,
+            rejected=rejected,
+            stats={"seconds": time.perf_counter() - t0, "stuck_events": traj.stuck_events, "jumps": traj.jumps,
+                   "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0},
+        )
+    raise RuntimeError(f"scene {index}: all {cfg.prune.max_attempts} attempts were pruned ({rejected}); "
+                       "loosen the prune thresholds")

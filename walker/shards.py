@@ -1,0 +1,120 @@
+"""The dataset on disk: HDF5 shards of scenes, their checksums, and the manifest (docs/dataset.md).
+
+A shard holds consecutive scenes of one split. Frames are stored one HDF5 chunk per frame; the worker
+that rendered a frame already compressed it with the deflate filter's exact byte format, so the writer
+only copies chunks (``write_direct_chunk``) and the files stay readable by any HDF5 reader.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+
+from .scene import SceneRecord
+
+FORMAT = "mcloc-walk"
+FORMAT_VERSION = 1
+MANIFEST = "manifest.json"
+
+
+def generator_version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("mcloc")
+    except PackageNotFoundError:  # running from a source tree
+        return "0+unknown"
+
+
+def shard_name(split: str, k: int) -> str:
+    return f"{split}-{k:05d}.h5"
+
+
+def sha256(path: Path, block: int = 1 << 22) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        while chunk := f.read(block):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def write_json_atomic(path: Path, data: Any) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w") as f:
+        json.dump(data, f, indent=1, sort_keys=True)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def write_shard(path: Path, records: list[SceneRecord], cfg_dict: dict[str, Any], split: str, shard: int) -> None:
+    """Write ``records`` (in scene order) to ``path``; the caller renames it into place when complete."""
+    size = int(cfg_dict["size"])
+    n, f = len(records), len(records[0].frames)
+    gz = cfg_dict["compression"] == "gzip"
+    str_t = h5py.string_dtype("utf-8")
+    with h5py.File(path, "w", libver=("v110", "v110")) as h:
+        h.attrs["format"] = FORMAT
+        h.attrs["format_version"] = FORMAT_VERSION
+        h.attrs["generator_version"] = generator_version()
+        h.attrs["config"] = json.dumps(cfg_dict, sort_keys=True)
+        h.attrs["split"] = split
+        h.attrs["shard"] = shard
+        h.attrs["position_scale"] = float(cfg_dict["position_scale"])
+        h.attrs["scene_start"] = records[0].index
+        h.attrs["scene_stop"] = records[-1].index + 1
+        kw: dict[str, Any] = {"compression": "gzip", "compression_opts": int(cfg_dict["compression_level"])} if gz else {}
+        img = h.create_dataset("images", shape=(n, f, size, size, 3), dtype=np.uint8, chunks=(1, 1, size, size, 3), **kw)
+        for i, r in enumerate(records):
+            for j, data in enumerate(r.frames):
+                img.id.write_direct_chunk((i, j, 0, 0, 0), data)
+        h.create_dataset("poses", data=np.stack([r.poses for r in records]).astype(np.float32))
+        h.create_dataset("poses_raw", data=np.stack([r.poses_raw for r in records]).astype(np.float64))
+        h.create_dataset("underwater", data=np.stack([r.underwater for r in records]).astype(bool))
+        h.create_dataset("centre", data=np.stack([r.centre for r in records]).astype(np.float64))
+        for key in ("index", "attempt", "world_seed", "policy_seed"):
+            h.create_dataset("scene_index" if key == "index" else key,
+                             data=np.array([getattr(r, key) for r in records], dtype=np.int64))
+        h.create_dataset("biome", data=[r.biome for r in records], dtype=str_t)
+        h.create_dataset("lighting", data=[r.lighting for r in records], dtype=str_t)
+        for reason in records[0].rejected:
+            h.create_dataset(f"rejected_{reason}", data=np.array([r.rejected[reason] for r in records], dtype=np.int32))
+        for name, desc in (("images", "uint8 RGB frames (scene, frame, row, col, channel); row 0 is the top"),
+                           ("poses", "normalized poses x, y, z (centred per scene, / position_scale), yaw, pitch (deg)"),
+                           ("poses_raw", "eye poses x, y, z in blocks, yaw, pitch in degrees"),
+                           ("centre", "per-scene centre subtracted from raw xyz before scaling")):
+            h[name].attrs["description"] = desc
+
+
+class ShardError(Exception):
+    """A shard is missing, unreadable or does not match its recorded checksum."""
+
+
+def open_shard(path: Path) -> h5py.File:
+    """Open a shard read-only, checking its format marker and version."""
+    try:
+        h = h5py.File(path, "r")
+    except OSError as e:
+        raise ShardError(f"{path}: not a readable HDF5 file ({e})") from e
+    if h.attrs.get("format") != FORMAT:
+        h.close()
+        raise ShardError(f"{path}: not an mcloc walk shard")
+    if int(h.attrs.get("format_version", -1)) != FORMAT_VERSION:
+        v = h.attrs.get("format_version")
+        h.close()
+        raise ShardError(f"{path}: format version {v}, this mcloc reads {FORMAT_VERSION}")
+    return h
+
+
+def load_manifest(root: Path) -> dict[str, Any]:
+    p = Path(root) / MANIFEST
+    if not p.exists():
+        raise ShardError(f"{root}: no {MANIFEST}; is this a complete mcloc-gen dataset?")
+    with open(p) as f:
+        return json.load(f)

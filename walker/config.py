@@ -59,7 +59,9 @@ class PolicyConfig:
     forward ``walk_ticks`` ticks; if the player moved less than ``stuck_distance`` blocks, either jump and
     walk forward again (probability ``stuck_jump_prob``) or make a big turn and walk; then record a frame.
     Pitch is a random walk (normal steps, ``pitch_step_deg`` std) reflected into ``pitch_range``.
-    In water the player holds jump (swims up) during a step with probability ``swim_prob``; otherwise it
+    The start is uniform within ``spawn_radius`` of the origin; up to ``spawn_tries`` positions are drawn and
+    the first on dry land is kept (Minecraft also spawns its players on land). In water the player holds
+    jump (swims up) during a step with probability ``swim_prob``; otherwise it
     sinks, which is how underwater frames arise, as in the paper.
     """
 
@@ -75,6 +77,7 @@ class PolicyConfig:
     pitch_range: tuple[float, float] = (-20.0, 30.0)
     pitch_start: tuple[float, float] = (-10.0, 15.0)
     spawn_radius: float = 256.0
+    spawn_tries: int = 10
     spawn_drop: float = 3.0
     settle_ticks: int = 200
 
@@ -84,7 +87,9 @@ class PolicyConfig:
         object.__setattr__(self, "pitch_start", tuple(float(v) for v in self.pitch_start))
         _check(isinstance(self.frames, int) and self.frames >= 2, f"frames must be an integer >= 2, got {self.frames!r}")
         _check(isinstance(self.walk_ticks, int) and self.walk_ticks >= 1, "walk_ticks must be an integer >= 1")
-        _check(0 <= self.big_turn_prob <= 1 and 0 <= self.stuck_jump_prob <= 1 and 0 <= self.swim_prob <= 1, "probabilities must be in [0, 1]")
+        _check(isinstance(self.spawn_tries, int) and self.spawn_tries >= 1, "spawn_tries must be an integer >= 1")
+        for name in ("big_turn_prob", "stuck_jump_prob", "swim_prob"):
+            _check(0 <= getattr(self, name) <= 1, f"{name} must be in [0, 1]")
         lo, hi = self.pitch_range
         _check(-90 <= lo < hi <= 90, f"pitch_range must satisfy -90 <= lo < hi <= 90, got {self.pitch_range}")
         _check(lo <= self.pitch_start[0] <= self.pitch_start[1] <= hi, "pitch_start must lie inside pitch_range")
@@ -99,12 +104,16 @@ class PruneConfig:
     """When a recorded walk is rejected (the paper prunes walks that barely move or all look the same).
 
     ``min_displacement``: the largest horizontal distance from the first position must reach this many
-    blocks. ``min_image_std``: the mean over pixels of the standard deviation across frames of 16x16 grey
+    blocks. ``min_land_fraction``: on average over the probe frames, at least this fraction of the pixels
+    must show land (anything but water and sky, closer than the fog's end), which rejects open-ocean walks
+    whose frames all show the same water and sky. ``min_image_std``: the mean over pixels of the standard
+    deviation across frames of 16x16 grey
     thumbnails (0-255 scale) must reach this, which rejects an open-ocean walk or one stuck in a hole.
     ``max_attempts`` walks are tried per scene before the generator gives up with an error.
     """
 
     min_displacement: float = 8.0
+    min_land_fraction: float = 0.1
     min_image_std: float = 12.0
     probe_frames: int = 10
     max_attempts: int = 50
@@ -112,6 +121,8 @@ class PruneConfig:
     def __post_init__(self) -> None:
         _finite("min_displacement", self.min_displacement)
         _finite("min_image_std", self.min_image_std)
+        _finite("min_land_fraction", self.min_land_fraction)
+        _check(0 <= self.min_land_fraction <= 1, "min_land_fraction must be in [0, 1]")
         _check(self.min_displacement >= 0 and self.min_image_std >= 0, "prune thresholds must be >= 0")
         _check(isinstance(self.probe_frames, int) and self.probe_frames >= 2, "probe_frames must be an integer >= 2")
         _check(isinstance(self.max_attempts, int) and self.max_attempts >= 1, "max_attempts must be an integer >= 1")
@@ -126,7 +137,7 @@ class GenConfig:
     size: int = 128
     test_fraction: float = 1 / 6
     shard_size: int = 100
-    position_scale: float = 32.0
+    position_scale: float = 20.0
     compression: str = "gzip"
     compression_level: int = 4
     world: WorldConfig = dataclasses.field(default_factory=WorldConfig)
@@ -138,11 +149,14 @@ class GenConfig:
     def __post_init__(self) -> None:
         _check(isinstance(self.scenes, int) and not isinstance(self.scenes, bool) and self.scenes > 0,
                f"--scenes must be a positive integer, got {self.scenes!r}")
-        _check(isinstance(self.seed, int) and 0 <= self.seed < 2**63, f"--seed must be an integer in [0, 2^63), got {self.seed!r}")
-        _check(isinstance(self.size, int) and 8 <= self.size <= 1024, f"--size must be an integer in [8, 1024], got {self.size!r}")
+        _check(isinstance(self.seed, int) and 0 <= self.seed < 2**63,
+               f"--seed must be an integer in [0, 2^63), got {self.seed!r}")
+        _check(isinstance(self.size, int) and 8 <= self.size <= 1024,
+               f"--size must be an integer in [8, 1024], got {self.size!r}")
         _finite("test_fraction", self.test_fraction)
         _check(0 <= self.test_fraction < 1, f"--test-fraction must be in [0, 1), got {self.test_fraction!r}")
-        _check(isinstance(self.shard_size, int) and self.shard_size > 0, f"--shard-size must be a positive integer, got {self.shard_size!r}")
+        _check(isinstance(self.shard_size, int) and self.shard_size > 0,
+               f"--shard-size must be a positive integer, got {self.shard_size!r}")
         _finite("position_scale", self.position_scale)
         _check(self.position_scale > 0, "position_scale must be > 0")
         _check(self.compression in ("gzip", "none"), f"compression must be 'gzip' or 'none', got {self.compression!r}")

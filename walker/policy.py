@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from worldgen import blocks as B
 from worldgen.pose import wrap_yaw
 from worldgen.world import World
 
@@ -37,8 +38,13 @@ def _reflect(v: float, lo: float, hi: float) -> float:
 
 def spawn(world: World, physics: Physics, policy: PolicyConfig, rng: np.random.Generator) -> Player:
     """A random start above the ground, dropped until it lands (or floats in water), as the paper does."""
-    x, y = rng.uniform(-policy.spawn_radius, policy.spawn_radius, size=2)
-    x, y = math.floor(x) + 0.5, math.floor(y) + 0.5
+    for _ in range(policy.spawn_tries):
+        x, y = rng.uniform(-policy.spawn_radius, policy.spawn_radius, size=2)
+        x, y = math.floor(x) + 0.5, math.floor(y) + 0.5
+        col = world.column(x, y)
+        top = np.nonzero(col != B.AIR)[0]
+        if top.size and not B.LIQUID[col[top[-1]]]:
+            break
     z = world.ground_height(x, y) + policy.spawn_drop
     p = Player(pos=np.array([x, y, z], dtype=np.float64))
     for _ in range(policy.settle_ticks):

@@ -77,7 +77,7 @@ def preview(data: Path | str, out: Path | str, split: str = "train", scene: int 
     yaw = np.radians(p[:, 3])
     ax.quiver(p[idx, 0], p[idx, 1], d * np.cos(yaw[idx]), d * np.sin(yaw[idx]), color="magenta", scale=1,
               scale_units="xy", angles="xy", width=0.004)
-    for k, fi in enumerate(idx):
+    for fi in idx:
         ax.annotate(str(fi), (p[fi, 0], p[fi, 1]), fontsize=6, color="yellow")
     ax.plot(p[0, 0], p[0, 1], "o", color="lime", ms=6, label="start")
     ax.plot(p[-1, 0], p[-1, 1], "s", color="red", ms=6, label="end")

@@ -17,13 +17,14 @@ import numpy as np
 from PIL import Image
 
 from worldgen import Renderer, World
-from worldgen.pose import Pose
+from worldgen import blocks as B
+from worldgen.pose import Pose, camera_rotation, pixel_rays
 
 from .config import GenConfig, PruneConfig
 from .labels import normalize
 from .policy import Trajectory, walk
 
-REJECT_REASONS = ("displacement", "static_view")
+REJECT_REASONS = ("displacement", "open_water", "static_view")
 
 
 def attempt_seeds(master: int, index: int, attempt: int) -> tuple[int, int]:
@@ -66,6 +67,23 @@ def image_variation(images: np.ndarray) -> float:
     return float(np.stack(thumbs).std(axis=0).mean())
 
 
+def land_fraction(world: World, pose: Pose, depth: np.ndarray, fov: float, fog_end: float, step: int = 4) -> float:
+    """Fraction of (every ``step``-th) pixels showing land: a surface hit that is not water, before the fog's end."""
+    size = depth.shape[0]
+    d = depth[::step, ::step].reshape(-1)
+    rays = pixel_rays(size, fov)[::step, ::step].reshape(-1, 3)
+    dist = d * np.linalg.norm(rays, axis=1)
+    hit = (d > 0) & (dist < fog_end)
+    if not hit.any():
+        return 0.0
+    rot = camera_rotation(pose.yaw, pose.pitch)
+    dirs = rays[hit] @ rot.T
+    pts = pose.position + dirs * d[hit, None] + 0.02 * dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
+    ids = world.blocks_at(pts[:, 0], pts[:, 1], pts[:, 2])
+    land = (ids != B.AIR) & ~B.LIQUID[ids]
+    return float(land.sum()) / d.size
+
+
 def encode_frame(img: np.ndarray, compression: str, level: int) -> bytes:
     """A frame as its HDF5 chunk bytes: the deflate filter's zlib stream, or raw bytes."""
     raw = np.ascontiguousarray(img, dtype=np.uint8).tobytes()
@@ -97,7 +115,16 @@ def make_scene(cfg: GenConfig, index: int, renderer: Renderer) -> SceneRecord:
             rejected[reason] += 1
             continue
         probe = np.unique(np.linspace(0, n - 1, cfg.prune.probe_frames).round().astype(int))
-        images: dict[int, np.ndarray] = {int(i): renderer.render(world, Pose.from_array(traj.poses[i])) for i in probe}
+        images: dict[int, np.ndarray] = {}
+        land = []
+        for i in probe:
+            pose = Pose.from_array(traj.poses[i])
+            images[int(i)], depth = renderer.render(world, pose, depth=True)
+            fog_end = cfg.render.underwater_view if traj.underwater[i] else cfg.render.view_distance
+            land.append(land_fraction(world, pose, depth, cfg.render.fov, fog_end))
+        if float(np.mean(land)) < cfg.prune.min_land_fraction:
+            rejected["open_water"] += 1
+            continue
         if image_variation(np.stack(list(images.values()))) < cfg.prune.min_image_std:
             rejected["static_view"] += 1
             continue

@@ -1,0 +1,60 @@
+"""The PyTorch dataset and the preview figure, on the session's tiny real dataset."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+from PIL import Image
+
+from walker.labels import to_model_vector
+from walker.preview import preview, top_down_map
+from walker.reader import WalkDataset
+from walker.torch_data import ContextTargetDataset, downscale
+
+
+def test_examples_have_the_papers_shapes_and_distinct_frames(tiny_dataset: Path) -> None:
+    ds = ContextTargetDataset(tiny_dataset, split="train", k=5, image_size=16, seed=3)
+    assert len(ds) == 3
+    ex = ds[1]
+    assert ex["context_images"].shape == (5, 3, 16, 16) and ex["context_images"].dtype == torch.float32
+    assert ex["target_image"].shape == (3, 16, 16)
+    assert ex["context_poses"].shape == (5, 7) and ex["target_pose"].shape == (7,)
+    assert 0.0 <= float(ex["context_images"].min()) and float(ex["context_images"].max()) <= 1.0
+    idx = ds.frames_for(1)
+    assert len(set(idx.tolist())) == 6  # k context frames and a target, all different
+    sc = WalkDataset(tiny_dataset).scene("train", 1)
+    assert torch.allclose(ex["target_pose"], torch.from_numpy(to_model_vector(sc.poses[idx[-1]])))
+    assert torch.allclose(ex["target_image"], downscale(sc.images[idx[-1]][None], 16)[0])
+
+
+def test_downscale_is_a_box_average() -> None:
+    img = np.zeros((1, 4, 4, 3), np.uint8)
+    img[0, :2, :2] = 255
+    out = downscale(img, 2)
+    assert out.shape == (1, 3, 2, 2)
+    assert torch.allclose(out[0, :, 0, 0], torch.ones(3)) and float(out[0, :, 1, 1].sum()) == 0.0
+
+
+def test_deterministic_and_independent_of_loader_workers(tiny_dataset: Path) -> None:
+    ds = ContextTargetDataset(tiny_dataset, k=4, seed=0)
+    a = [b["target_image"] for b in torch.utils.data.DataLoader(ds, batch_size=2, num_workers=0)]
+    b = [b["target_image"] for b in torch.utils.data.DataLoader(ds, batch_size=2, num_workers=2)]
+    assert all(torch.equal(x, y) for x, y in zip(a, b, strict=True))
+    before = ds.frames_for(0)
+    ds.set_epoch(1)
+    assert not np.array_equal(before, ds.frames_for(0))
+
+
+def test_preview_png_and_map_orientation(tiny_dataset: Path, tmp_path: Path) -> None:
+    out = preview(tiny_dataset, tmp_path / "p.png", split="test", scene=0, frames=6)
+    im = Image.open(out)
+    assert im.size[0] > 600 and im.size[1] > 300
+    world = WalkDataset(tiny_dataset).world("test", 0)
+    m = top_down_map(world, -8, -8, 8, 8)
+    assert m.shape == (16, 16, 3)
+    vox, _ = world.voxels(-8, -8, 8, 8)
+    top_is_water = np.array([[vox[i, j][vox[i, j] != 0][-1] == 5 for j in range(16)] for i in range(16)])
+    if top_is_water.any():  # water columns are drawn blue
+        assert np.all(m[top_is_water][:, 2] > m[top_is_water][:, 0])

@@ -7,7 +7,7 @@ into vertex colours, so the renderer needs no lights.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -54,6 +54,10 @@ class MeshData:
     uvs: np.ndarray
     colors: np.ndarray
     indices: np.ndarray
+    # For opaque meshes: consecutive triangle groups by face direction, as (direction index into _DIRS,
+    # triangles, lowest and highest face-plane coordinate along the direction's axis). A renderer may skip
+    # a group whose faces all point away from the camera.
+    groups: list[tuple[int, int, float, float]] = field(default_factory=list)
 
     @property
     def n_triangles(self) -> int:
@@ -122,6 +126,7 @@ def mesh_chunk(vox: np.ndarray, grass_tint: np.ndarray, foliage_tint: np.ndarray
 
     parts = []
     water_parts = []
+    groups: list[tuple[int, int, float, float]] = []
     for d, (dx, dy, dz) in enumerate(_DIRS):
         nb_sl = (slice(1 + dx, sub.shape[0] - 1 + dx), slice(1 + dy, sub.shape[1] - 1 + dy),
                  slice(zs.start + dz, zs.stop + dz))
@@ -136,6 +141,9 @@ def mesh_chunk(vox: np.ndarray, grass_tint: np.ndarray, foliage_tint: np.ndarray
             col = np.where(tinted[:, None], tint, 1.0) * shades[d][None, :]
             corners = _CORNERS[d][None] + np.stack([i, j, k + z0], axis=1)[:, None, :].astype(np.float32)
             parts.append((corners, uv, np.concatenate([col, np.ones((i.size, 1))], axis=1)))
+            axis = 2 if d < 2 else (0 if d < 4 else 1)
+            plane = corners[:, 0, axis]
+            groups.append((d, 2 * int(i.size), float(plane.min()), float(plane.max())))
         if d == 0:
             nb = sub[nb_sl]
             wface = water & ~B.LIQUID[nb] & ~nb_opaque
@@ -150,6 +158,8 @@ def mesh_chunk(vox: np.ndarray, grass_tint: np.ndarray, foliage_tint: np.ndarray
         if ps:
             out[key] = _quads(np.concatenate([p[0] for p in ps]), np.concatenate([p[1] for p in ps]),
                               np.concatenate([p[2] for p in ps]))
+    if "opaque" in out:
+        out["opaque"].groups = groups
     if "water" in out:  # seen from below by a swimming camera too
         out["water"] = _both_sides(out["water"])
 

@@ -1,16 +1,18 @@
-"""Off-screen rendering of worlds with pyrender (EGL or OSMesa), one renderer reused across worlds.
+"""Off-screen rendering of worlds (pyrender's EGL or OSMesa context), one renderer reused across worlds.
 
 Chunks are meshed when they first come within the view distance and dropped (with their GL buffers) when
 they fall far behind, so memory stays bounded over long walks and many worlds. Shading is baked into vertex
-colours (pyrender's FLAT mode, no lights); the sky gradient, the square sun, Minecraft-style flat clouds,
+colours (no lights); drawing is done by :mod:`worldgen.gldraw`. The sky gradient, the square sun, Minecraft-style flat clouds,
 distance fog and the underwater look are composited from the depth buffer in numpy.
 """
 
 from __future__ import annotations
 
+import importlib
 import logging
 import math
-from pathlib import Path
+import os
+import sys
 from typing import Any
 
 import numpy as np
@@ -24,7 +26,6 @@ from .world import World
 
 log = logging.getLogger(__name__)
 
-SHADER_DIR = Path(__file__).with_name("shaders")
 
 UNDERWATER_FOG = np.array([0.09, 0.20, 0.45])
 UNDERWATER_TINT = np.array([0.55, 0.70, 1.0])
@@ -32,32 +33,20 @@ SUN_COLOR = np.array([1.0, 0.98, 0.82])
 CLOUD_VIEW = 420.0  # horizontal distance (blocks) over which clouds fade into the horizon
 
 
-_MSAA = {"samples": 0}
 _LIVE: set[int] = set()  # ids of open renderers in this process
-
-
-def _set_msaa_samples(samples: int) -> None:
-    """Make pyrender's off-screen framebuffer use ``samples`` MSAA samples instead of its fixed 4.
-
-    On llvmpipe 4x MSAA costs about 40% of a 128x128 frame; pyrender offers no option, so the one GL
-    call it uses to allocate the multisample buffers is wrapped. Applies to framebuffers made afterwards.
-    """
-    import pyrender.renderer as prr
-    from OpenGL import GL
-
-    _MSAA["samples"] = int(samples)
-    if not getattr(prr, "_mcloc_msaa_patched", False):
-        def storage(target: int, _samples: int, fmt: int, w: int, h: int) -> None:
-            GL.glRenderbufferStorageMultisample(target, _MSAA["samples"], fmt, w, h)
-
-        prr.glRenderbufferStorageMultisample = storage
-        prr._mcloc_msaa_patched = True
 
 
 def _as_pose(pose: Any) -> Pose:
     if isinstance(pose, Pose):
         return pose
     return Pose.from_array(pose)
+
+
+def perspective(fov_deg: float, near: float, far: float) -> np.ndarray:
+    """OpenGL projection matrix of a square image with vertical field of view ``fov_deg``."""
+    f = 1.0 / math.tan(math.radians(fov_deg) / 2.0)
+    return np.array([[f, 0, 0, 0], [0, f, 0, 0], [0, 0, (far + near) / (near - far), 2 * far * near / (near - far)],
+                     [0, 0, -1, 0]], dtype=np.float64)
 
 
 class Renderer:
@@ -70,28 +59,27 @@ class Renderer:
     def __init__(self, config: RenderConfig | dict[str, Any] | None = None):
         self.config = config if isinstance(config, RenderConfig) else from_dict(RenderConfig, config)
         self.platform = select_platform()
-        import pyrender  # imported after the platform is chosen
+        import OpenGL
 
-        self._pr = pyrender
+        if "OpenGL.GL" not in sys.modules:
+            # PyOpenGL checks glGetError after every GL call, which costs more than a draw here; the
+            # platform module (EGL/OSMesa) needs its checker, so it is imported first. MCLOC_GL_DEBUG=1
+            # keeps the checks.
+            importlib.import_module("OpenGL.EGL" if self.platform == "egl" else "OpenGL.osmesa")
+            OpenGL.ERROR_CHECKING = os.environ.get("MCLOC_GL_DEBUG", "") == "1"
+        import pyrender  # imported after the platform is chosen; provides the off-screen context
+
+        from . import gldraw
+
+        self._gl = gldraw
         c = self.config
         self._r = pyrender.OffscreenRenderer(c.size, c.size)
-        # Our own FLAT shaders (alpha-tested cut-outs); pyrender's interface, in worldgen/shaders.
-        from pyrender.shader_program import ShaderProgramCache
-
-        self._r._renderer._program_cache = ShaderProgramCache(shader_dir=str(SHADER_DIR))
-        self._scene = pyrender.Scene(bg_color=[0.0, 0.0, 0.0, 1.0], ambient_light=[1.0, 1.0, 1.0])
-        self._cam = pyrender.PerspectiveCamera(yfov=math.radians(c.fov), znear=c.near, zfar=c.view_distance * 2.0,
-                                               aspectRatio=1.0)
-        self._cam_node = self._scene.add(self._cam, pose=np.eye(4))
-        tex = pyrender.Texture(source=np.asarray(atlas()), source_channels="RGBA",
-                               sampler=pyrender.Sampler(magFilter=9728, minFilter=9986))  # NEAREST, NEAREST_MIPMAP_LINEAR
-        # One blended, single-sided material for all chunk geometry: opaque texels (alpha 1) blend to
-        # themselves, and each chunk is a single draw call (pyrender's per-draw Python cost dominates).
-        # Water and plants are emitted with both windings by the mesher instead of being double-sided.
-        self._material = pyrender.MetallicRoughnessMaterial(baseColorTexture=tex,
-                                                            baseColorFactor=[1.0, 1.0, 1.0, 1.0], alphaMode="BLEND")
-        _set_msaa_samples(c.msaa)
-        self._limit_mip_levels(tex)
+        self._r._platform.make_current()
+        self._program = gldraw.BlockProgram()
+        self._fb = gldraw.Framebuffer(c.size, c.msaa)
+        self._tex = gldraw.upload_atlas(np.asarray(atlas()))
+        self._near, self._far = c.near, c.view_distance * 2.0
+        self._proj = perspective(c.fov, self._near, self._far)
         _LIVE.add(id(self))
         self._rays = pixel_rays(c.size, c.fov)
         self._ray_len = np.linalg.norm(self._rays, axis=-1)
@@ -100,34 +88,20 @@ class Renderer:
         self.stats = {"chunks_meshed": 0, "triangles_drawn": 0}
         log.info("renderer %dx%d on %s", c.size, c.size, self.platform)
 
-    def _limit_mip_levels(self, tex: Any, max_level: int = 4) -> None:
-        """Stop mipmapping at 1 texel per tile so atlas tiles (and cut-out alpha) never mix.
-
-        pyrender builds the full mip chain when it uploads the texture; the texture exists on the GPU
-        only after a render that uses it, so one tiny mesh is rendered once here.
-        """
-        from OpenGL import GL
-
-        pr = self._pr
-        tri = pr.Primitive(positions=np.zeros((3, 3), np.float32), texcoord_0=np.zeros((3, 2), np.float32),
-                           indices=np.array([[0, 1, 2]], np.uint32), material=self._material)
-        node = self._scene.add(pr.Mesh([tri]))
-        self._r.render(self._scene, flags=pr.RenderFlags.FLAT)
-        GL.glBindTexture(GL.GL_TEXTURE_2D, tex._texid)
-        GL.glTexParameteri(GL.GL_TEXTURE_2D, GL.GL_TEXTURE_MAX_LEVEL, max_level)
-        GL.glBindTexture(GL.GL_TEXTURE_2D, 0)
-        self._scene.remove_node(node)
-        self._tex = tex
-
     # -- lifecycle -----------------------------------------------------------------------------
     def close(self) -> None:
         """Release the GL context and all GL objects."""
         if getattr(self, "_r", None) is not None:
-            self._drop_all()
+            from OpenGL import GL
+
             _LIVE.discard(id(self))
             r, self._r = self._r, None
             plat = r._platform
             plat.make_current()
+            self._drop_all()
+            self._program.delete()
+            self._fb.delete()
+            GL.glDeleteTextures(1, [self._tex])
             r._renderer.delete()
             if self.platform == "egl" and _LIVE:
                 # pyrender would eglTerminate the display, which all renderers of the process share,
@@ -156,8 +130,9 @@ class Renderer:
             pass
 
     def _drop_all(self) -> None:
-        for node, _, _ in self._nodes.values():
-            self._scene.remove_node(node)
+        for buf, _, _ in self._nodes.values():
+            if buf is not None:
+                buf.delete()
         self._nodes.clear()
 
     def set_world(self, world: World) -> None:
@@ -173,20 +148,25 @@ class Renderer:
         # Mesh needs each neighbour column's blocks only through the padding, which the chunk carries.
         meshes = mesh_chunk(ch.padded, ch.grass_tint, ch.foliage_tint, world.lighting)
         self.stats["chunks_meshed"] += 1
-        # Draw order inside the chunk matters for blending: opaque first, then water, then plants.
-        m = merge_meshes([meshes[k] for k in ("opaque", "water", "plants") if k in meshes])
+        parts = [meshes[k] for k in ("opaque", "plants", "water") if k in meshes]
+        m = merge_meshes(parts)
         if m is None:
             self._nodes[(cx, cy)] = (None, 0.0, 0.0)
             return
-        prims = [self._pr.Primitive(positions=m.positions, texcoord_0=m.uvs, color_0=m.colors, indices=m.indices,
-                                    material=self._material)]
-        zlo, zhi = float(m.positions[:, 2].min()), float(m.positions[:, 2].max())
-        pose = np.eye(4)
-        pose[:2, 3] = (cx * n, cy * n)
-        node = self._scene.add(self._pr.Mesh(prims), pose=pose)
-        self._nodes[(cx, cy)] = (node, zlo, zhi)
+        ox, oy = cx * n, cy * n
+        pos = m.positions + np.array([ox, oy, 0.0], np.float32)
+        groups = []
+        if "opaque" in meshes:  # face-plane extents in world coordinates
+            off = (0.0, 0.0, ox, ox, oy, oy)
+            groups = [(d, t, lo + off[d], hi + off[d]) for d, t, lo, hi in meshes["opaque"].groups]
+        first = meshes["opaque"].n_triangles if "opaque" in meshes else 0
+        np_ = meshes["plants"].n_triangles if "plants" in meshes else 0
+        nw = meshes["water"].n_triangles if "water" in meshes else 0
+        buf = self._gl.ChunkBuffer(pos, m.uvs, m.colors, m.indices, groups, (first, np_), (first + np_, nw))
+        zlo, zhi = float(pos[:, 2].min()), float(pos[:, 2].max())
+        self._nodes[(cx, cy)] = (buf, zlo, zhi)
 
-    def _update_chunks(self, world: World, pose: Pose) -> None:
+    def _update_chunks(self, world: World, pose: Pose) -> list[tuple[int, int]]:
         n = world.chunk_size
         vd = self.config.view_distance
         r = int(math.ceil(vd / n)) + 1
@@ -204,32 +184,30 @@ class Renderer:
         # Drop chunks well outside the view distance so GL memory stays bounded on long walks.
         keep = r + 2
         for k in [k for k in self._nodes if max(abs(k[0] - ccx), abs(k[1] - ccy)) > keep]:
-            node = self._nodes.pop(k)[0]
-            if node is not None:
-                self._scene.remove_node(node)
-        self._cull(set(keys), pose, n)
+            buf = self._nodes.pop(k)[0]
+            if buf is not None:
+                buf.delete()
+        return self._cull(keys, pose, n)
 
-    def _cull(self, in_range: set[tuple[int, int]], pose: Pose, n: int) -> None:
-        items = [(k, v) for k, v in self._nodes.items() if v[0] is not None]
+    def _cull(self, in_range: list[tuple[int, int]], pose: Pose, n: int) -> list[tuple[int, int]]:
+        """The chunks in range whose bounding box meets the view frustum, nearest first."""
+        items = [k for k in in_range if self._nodes[k][0] is not None]
         if not items:
-            return
+            return []
         rot = camera_rotation(pose.yaw, pose.pitch)
         t = math.tan(math.radians(self.config.fov) / 2.0) * 1.05
         corners = []
-        for (cx, cy), (_, zlo, zhi) in items:
+        for cx, cy in items:
+            _, zlo, zhi = self._nodes[(cx, cy)]
             xs, ys, zs = (cx * n, (cx + 1) * n), (cy * n, (cy + 1) * n), (zlo, zhi)
             corners.append([(x, y, z) for x in xs for y in ys for z in zs])
         cam = (np.asarray(corners) - pose.position) @ rot  # (k, 8, 3): right, up, backward
         d = -cam[..., 2]
         outside = ((cam[..., 0] > t * d).all(1) | (-cam[..., 0] > t * d).all(1) | (cam[..., 1] > t * d).all(1)
                    | (-cam[..., 1] > t * d).all(1) | (d < 0).all(1))
-        tris = 0
-        for ((k, (node, _, _)), out) in zip(items, outside, strict=True):
-            vis = (k in in_range) and not out
-            node.mesh.is_visible = vis
-            if vis:
-                tris += sum(int(p.indices.shape[0]) for p in node.mesh.primitives)
-        self.stats["triangles_drawn"] = tris
+        vis = [(float(np.min(np.abs(d[i]))), k) for i, k in enumerate(items) if not outside[i]]
+        vis.sort()
+        return [k for _, k in vis]
 
     # -- rendering -----------------------------------------------------------------------------
     def render(self, world: World, pose: Any, depth: bool = False) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
@@ -239,12 +217,62 @@ class Renderer:
             raise RuntimeError("renderer is closed")
         p = _as_pose(pose)
         self.set_world(world)
-        self._update_chunks(world, p)
-        self._scene.set_pose(self._cam_node, p.camera_to_world())
-        self._scene.bg_color = [*world.lighting.horizon, 1.0]
-        color, zbuf = self._r.render(self._scene, flags=self._pr.RenderFlags.FLAT)
+        self._r._platform.make_current()
+        visible = self._update_chunks(world, p)
+        color, zbuf = self._draw(world, p, visible)
         img = self._composite(world, p, color, zbuf)
-        return (img, zbuf.astype(np.float32)) if depth else img
+        return (img, zbuf) if depth else img
+
+    def _draw(self, world: World, p: Pose, visible: list[tuple[int, int]]) -> tuple[np.ndarray, np.ndarray]:
+        from OpenGL import GL
+
+        s = self.config.size
+        GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, self._fb.draw)
+        GL.glViewport(0, 0, s, s)
+        GL.glClearColor(*world.lighting.horizon, 1.0)
+        GL.glDepthMask(GL.GL_TRUE)
+        GL.glClear(GL.GL_COLOR_BUFFER_BIT | GL.GL_DEPTH_BUFFER_BIT)
+        GL.glEnable(GL.GL_DEPTH_TEST)
+        GL.glDepthFunc(GL.GL_LESS)
+        GL.glEnable(GL.GL_CULL_FACE)
+        GL.glCullFace(GL.GL_BACK)
+        GL.glFrontFace(GL.GL_CCW)
+        GL.glUseProgram(self._program.id)
+        vp = self._proj @ np.linalg.inv(p.camera_to_world())
+        GL.glUniformMatrix4fv(self._program.view_proj, 1, GL.GL_TRUE, vp.astype(np.float32))
+        GL.glActiveTexture(GL.GL_TEXTURE0)
+        GL.glBindTexture(GL.GL_TEXTURE_2D, self._tex)
+        GL.glUniform1i(self._program.atlas, 0)
+        GL.glDisable(GL.GL_BLEND)
+        cam = (p.z, p.z, p.x, p.x, p.y, p.y)
+        tris = 0
+        bufs = [self._nodes[k][0] for k in visible]
+        # Opaque faces front to back (early depth rejection), skipping direction groups that face away.
+        for buf in bufs:
+            ranges, first = [], 0
+            for d, t, lo, hi in buf.groups:
+                if (cam[d] > lo) if d % 2 == 0 else (cam[d] < hi):
+                    ranges.append((first, t))
+                first += t
+            if buf.plants[1]:  # cut-outs: alpha-tested, no blending needed
+                ranges.append(buf.plants)
+            tris += buf.draw_ranges(ranges)
+        # Water last, back to front, blended over everything else.
+        GL.glEnable(GL.GL_BLEND)
+        GL.glBlendFunc(GL.GL_SRC_ALPHA, GL.GL_ONE_MINUS_SRC_ALPHA)
+        for buf in reversed(bufs):
+            if buf.water[1]:
+                tris += buf.draw_ranges([buf.water])
+        GL.glBindVertexArray(0)
+        self.stats["triangles_drawn"] = tris
+        color, win = self._fb.read_pixels()
+        # Window depth to distance along the view axis (0 where nothing was drawn), as pyrender reports it.
+        n, f = self._near, self._far
+        zbuf = np.zeros(win.shape, np.float32)
+        hit = win < 1.0
+        zn = 2.0 * win[hit] - 1.0
+        zbuf[hit] = (2.0 * n * f) / (f + n - zn * (f - n))
+        return color, zbuf
 
     def _sky(self, world: World, pose: Pose, dirs: np.ndarray, open_sky: np.ndarray) -> np.ndarray:
         """Sky colour (n, 3) along unit rays ``dirs`` (n, 3): gradient, square sun, and clouds on the rays

@@ -178,9 +178,12 @@ class Renderer:
                 dy = max(cy * n - pose.y, 0.0, pose.y - (cy + 1) * n)
                 if dx * dx + dy * dy <= vd * vd:
                     keys.append((cx, cy))
-        for k in keys:
-            if k not in self._nodes:
-                self._add_chunk(world, *k)
+        new = [k for k in keys if k not in self._nodes]
+        if new:  # mesh (and generate) a chunk only once it can be seen: many in range never are
+            box = [(cx * n, (cx + 1) * n, cy * n, (cy + 1) * n, 0.0, float(world.config.height)) for cx, cy in new]
+            for k, seen in zip(new, self._in_frustum(box, pose)[0], strict=True):
+                if seen:
+                    self._add_chunk(world, *k)
         # Drop chunks well outside the view distance so GL memory stays bounded on long walks.
         keep = r + 2
         for k in [k for k in self._nodes if max(abs(k[0] - ccx), abs(k[1] - ccy)) > keep]:
@@ -189,25 +192,27 @@ class Renderer:
                 buf.delete()
         return self._cull(keys, pose, n)
 
-    def _cull(self, in_range: list[tuple[int, int]], pose: Pose, n: int) -> list[tuple[int, int]]:
-        """The chunks in range whose bounding box meets the view frustum, nearest first."""
-        items = [k for k in in_range if self._nodes[k][0] is not None]
-        if not items:
-            return []
-        rot = camera_rotation(pose.yaw, pose.pitch)
+    def _in_frustum(self, boxes: list[tuple[float, ...]], pose: Pose) -> tuple[np.ndarray, np.ndarray]:
+        """For boxes (x0, x1, y0, y1, z0, z1): whether each may meet the view frustum, and its nearest
+        corner depth (conservative: a box is outside only if all corners lie beyond one side plane)."""
+        b = np.asarray(boxes, dtype=np.float64)
+        corners = np.stack([b[:, [i, j, k]] for i in (0, 1) for j in (2, 3) for k in (4, 5)], axis=1)
+        cam = (corners - pose.position) @ camera_rotation(pose.yaw, pose.pitch)  # right, up, backward
         t = math.tan(math.radians(self.config.fov) / 2.0) * 1.05
-        corners = []
-        for cx, cy in items:
-            _, zlo, zhi = self._nodes[(cx, cy)]
-            xs, ys, zs = (cx * n, (cx + 1) * n), (cy * n, (cy + 1) * n), (zlo, zhi)
-            corners.append([(x, y, z) for x in xs for y in ys for z in zs])
-        cam = (np.asarray(corners) - pose.position) @ rot  # (k, 8, 3): right, up, backward
         d = -cam[..., 2]
         outside = ((cam[..., 0] > t * d).all(1) | (-cam[..., 0] > t * d).all(1) | (cam[..., 1] > t * d).all(1)
                    | (-cam[..., 1] > t * d).all(1) | (d < 0).all(1))
-        vis = [(float(np.min(np.abs(d[i]))), k) for i, k in enumerate(items) if not outside[i]]
-        vis.sort()
-        return [k for _, k in vis]
+        return ~outside, np.abs(d).min(1)
+
+    def _cull(self, in_range: list[tuple[int, int]], pose: Pose, n: int) -> list[tuple[int, int]]:
+        """The meshed chunks in range whose bounding box meets the view frustum, nearest first."""
+        items = [k for k in in_range if k in self._nodes and self._nodes[k][0] is not None]
+        if not items:
+            return []
+        boxes = [(cx * n, (cx + 1) * n, cy * n, (cy + 1) * n, self._nodes[(cx, cy)][1], self._nodes[(cx, cy)][2])
+                 for cx, cy in items]
+        seen, near = self._in_frustum(boxes, pose)
+        return [items[i] for i in sorted(np.nonzero(seen)[0], key=lambda i: near[i])]
 
     # -- rendering -----------------------------------------------------------------------------
     def render(self, world: World, pose: Any, depth: bool = False) -> np.ndarray | tuple[np.ndarray, np.ndarray]:

@@ -45,9 +45,23 @@ def perlin(x: np.ndarray, y: np.ndarray, seed: int) -> np.ndarray:
     ix = x0.astype(np.int64)
     iy = y0.astype(np.int64)
 
-    def grad(dx: int, dy: int) -> np.ndarray:
-        a = uniform2(ix + dx, iy + dy, seed) * (2.0 * np.pi)
-        return np.cos(a) * (fx - dx) + np.sin(a) * (fy - dy)
+    lx, ly = (int(ix.min()), int(iy.min())) if ix.size else (0, 0)
+    nx, ny = (int(ix.max()) - lx + 2, int(iy.max()) - ly + 2) if ix.size else (0, 0)
+    if 0 < nx * ny <= ix.size:
+        # Few lattice points under many samples (a chunk's columns): hash each lattice point once and
+        # gather; the values are the same as hashing per sample, so worlds do not change.
+        gx, gy = np.meshgrid(np.arange(lx, lx + nx), np.arange(ly, ly + ny), indexing="ij")
+        ang = uniform2(gx, gy, seed) * (2.0 * np.pi)
+        cs, sn = np.cos(ang).ravel(), np.sin(ang).ravel()
+        flat = (ix - lx) * ny + (iy - ly)
+
+        def grad(dx: int, dy: int) -> np.ndarray:
+            k = flat + (dx * ny + dy)
+            return cs.take(k) * (fx - dx) + sn.take(k) * (fy - dy)
+    else:
+        def grad(dx: int, dy: int) -> np.ndarray:
+            a = uniform2(ix + dx, iy + dy, seed) * (2.0 * np.pi)
+            return np.cos(a) * (fx - dx) + np.sin(a) * (fy - dy)
 
     u = _fade(fx)
     v = _fade(fy)

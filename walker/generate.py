@@ -96,26 +96,33 @@ def _renderer(cfg: GenConfig) -> Any:
     return r
 
 
-def scene_task(cfg_dict: dict[str, Any], index: int) -> SceneRecord:
-    """Make one scene in this process, reusing its renderer (picklable: local pool and Dask workers)."""
+def scene_task(cfg_dict: dict[str, Any], index: int, single_thread_gl: bool = True) -> SceneRecord:
+    """Make one scene in this process, reusing its renderer (picklable: local pool and Dask workers).
+
+    With ``single_thread_gl``, Mesa's CPU rasterizer runs in the calling thread (``LP_NUM_THREADS=0``)
+    unless the user set it: the workers already fill the cores, and handing work to rasterizer threads
+    cost 20% here (docs/performance.md). It has no effect on a GPU.
+    """
+    if single_thread_gl:
+        os.environ.setdefault("LP_NUM_THREADS", "0")
     cfg = GenConfig.from_dict(cfg_dict)
     return make_scene(cfg, index, _renderer(cfg))
-
-
-def _init_worker() -> None:
-    os.environ.setdefault("LP_NUM_THREADS", "1")  # one rasterizer thread per worker; the pool fills the cores
 
 
 def _run_local(cfg_dict: dict[str, Any], todo: list[int], workers: int) -> Iterator[SceneRecord]:
     if workers <= 1:
         for i in todo:
-            yield scene_task(cfg_dict, i)
+            yield scene_task(cfg_dict, i, single_thread_gl=False)
         return
     import multiprocessing as mp
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
+    from worldgen.glplatform import select_platform
+
+    select_platform()  # probe once here; the workers inherit the choice through the environment
+
     # spawn, not fork: GL contexts and forked processes do not mix.
-    with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_init_worker) as ex:
+    with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as ex:
         pending, it = set(), iter(todo)
         for i in it:  # keep a bounded queue so finished scenes are written while others render
             pending.add(ex.submit(scene_task, cfg_dict, i))

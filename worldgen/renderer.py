@@ -82,7 +82,8 @@ class Renderer:
         self._proj = perspective(c.fov, self._near, self._far)
         _LIVE.add(id(self))
         self._rays = pixel_rays(c.size, c.fov)
-        self._ray_len = np.linalg.norm(self._rays, axis=-1)
+        self._ray_len = np.linalg.norm(self._rays, axis=-1).astype(np.float32)
+        self._unit_rays = (self._rays / self._ray_len[..., None]).reshape(-1, 3).astype(np.float32)
         self._world: World | None = None
         self._nodes: dict[tuple[int, int], tuple[Any, float, float]] = {}
         self.stats = {"chunks_meshed": 0, "triangles_drawn": 0}
@@ -287,11 +288,12 @@ class Renderer:
         hor = np.asarray(light.horizon, dtype=np.float32)
         sky = hor + (np.asarray(light.zenith, dtype=np.float32) - hor) * k[:, None]
         if light.show_sun:
-            s = light.sun_direction
+            s = np.asarray(light.sun_direction, dtype=np.float64)
             a1 = np.cross(s, [0.0, 0.0, 1.0])
             a1 /= np.linalg.norm(a1)
             a2 = np.cross(a1, s)
-            sun = (dirs @ s > 0) & (np.abs(dirs @ a1) < 0.055) & (np.abs(dirs @ a2) < 0.055)
+            proj = dirs @ np.stack([s, a1, a2], axis=1).astype(np.float32)
+            sun = (proj[:, 0] > 0) & (np.abs(proj[:, 1]) < 0.055) & (np.abs(proj[:, 2]) < 0.055)
             sky[sun] = SUN_COLOR
         up = np.nonzero(open_sky & (dirs[:, 2] > 0.02))[0]
         if up.size:
@@ -323,8 +325,7 @@ class Renderer:
             if underwater:
                 target = (UNDERWATER_FOG * world.lighting.brightness)[None, :]
             else:
-                dirs = self._rays.reshape(-1, 3)[idx] @ camera_rotation(pose.yaw, pose.pitch).T
-                dirs /= self._ray_len.reshape(-1)[idx, None]
+                dirs = self._unit_rays[idx] @ camera_rotation(pose.yaw, pose.pitch).T.astype(np.float32)
                 target = self._sky(world, pose, dirs, ~geom.reshape(-1)[idx])
             ff = f.reshape(-1)[idx, None]
             flat[idx] = flat[idx] * (1 - ff) + target * ff

@@ -62,14 +62,14 @@ def preview(data: Path | str, out: Path | str, split: str = "train", scene: int 
     m = top_down_map(world, x0, y0, x1, y1)
     cols = int(np.ceil(np.sqrt(len(idx))))
     rows = int(np.ceil(len(idx) / cols))
-    fig = plt.figure(figsize=(cols * 1.3 + 6.5, max(rows * 1.3, 5.5)), dpi=110)
-    gs = fig.add_gridspec(rows, cols + 5)
+    fig = plt.figure(figsize=(cols * 1.3 + 7.5, max(rows * 1.3, 5.5)), dpi=110)
+    gs = fig.add_gridspec(rows, cols + 6)
     for k, fi in enumerate(idx):
         ax = fig.add_subplot(gs[k // cols, k % cols])
         ax.imshow(sc.images[fi], interpolation="nearest")
         ax.set_title(f"{fi}", fontsize=7)
         ax.axis("off")
-    ax = fig.add_subplot(gs[:, cols:])
+    ax = fig.add_subplot(gs[:, cols + 1:])
     # map[i, j] is column (x0 + i, y0 + j): show x to the right and y up.
     ax.imshow(m.transpose(1, 0, 2), origin="lower", extent=(x0, x1, y0, y1), interpolation="nearest")
     ax.plot(p[:, 0], p[:, 1], "-", color="white", lw=1.2)

@@ -154,3 +154,18 @@ def test_projection_convention() -> None:
     assert pts[2, 1] < 50  # up is toward row 0
     f = 50 / math.tan(math.radians(35))
     assert np.isclose(pts[1, 0] - 50, f / 10)
+
+
+def test_msaa_renders_the_same_scene_with_smoother_edges() -> None:
+    from worldgen.demo import spawn_pose
+
+    w = World(2)
+    pose = spawn_pose(w, yaw=30.0, pitch=-5.0)
+    with Renderer({"size": 48, "view_distance": 24}) as r0, Renderer({"size": 48, "view_distance": 24, "msaa": 4}) as r4:
+        a, da = r0.render(w, pose, depth=True)
+        b, db = r4.render(w, pose, depth=True)
+    diff = np.abs(a.astype(int) - b.astype(int))
+    assert a.shape == b.shape == (48, 48, 3)
+    assert diff.mean() < 6.0          # the same picture...
+    assert (diff.sum(-1) > 0).any()   # ...with resolved (blended) edge pixels
+    assert np.mean(np.abs(da - db) < 0.5) > 0.9

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -37,6 +38,7 @@ class WalkDataset:
         self.config = GenConfig.from_dict(self.manifest["config"])
         self._shards = {s["file"]: s for s in self.manifest["shards"]}
         self._files: dict[str, h5py.File] = {}
+        self._small: dict[str, dict[str, Any]] = {}
         self._pid = os.getpid()
         if verify:
             self.verify()
@@ -73,37 +75,50 @@ class WalkDataset:
 
     def _file(self, name: str) -> h5py.File:
         if os.getpid() != self._pid:  # a forked DataLoader worker must not share HDF5 handles
-            self._files, self._pid = {}, os.getpid()
+            self._files, self._small, self._pid = {}, {}, os.getpid()
         f = self._files.get(name)
         if f is None:
             f = self._files[name] = open_shard(self.root / name)
         return f
 
+    def _arrays(self, name: str) -> dict[str, Any]:
+        """The shard's small per-scene arrays, read once (a few kB per scene)."""
+        small = self._small.get(name)
+        if small is None:
+            h = self._file(name)
+            small = {k: h[k][()] for k in ("poses", "poses_raw", "centre", "scene_index", "attempt", "world_seed",
+                                           "policy_seed", "biome", "lighting")}
+            self._small[name] = small
+        return small
+
+    def _frame(self, h: h5py.File, j: int, f: int) -> np.ndarray:
+        ds = h["images"]
+        if ds.compression == "gzip":  # decompress the frame's chunk directly: much faster than a selection
+            _, data = ds.id.read_direct_chunk((j, f, 0, 0, 0))
+            return np.frombuffer(zlib.decompress(data), np.uint8).reshape(ds.shape[2:])
+        return ds[j, f]
+
     def scene(self, split: str, i: int, frames: list[int] | np.ndarray | None = None) -> Scene:
-        """Scene ``i`` of ``split`` (0-based within the split); optionally only some frames (sorted order kept)."""
+        """Scene ``i`` of ``split`` (0-based within the split); optionally only some frames, in the order given."""
         name, j = self._locate(split, i)
         h = self._file(name)
-        if frames is None:
-            images = h["images"][j]
-            sel = slice(None)
-        else:
-            sel = np.asarray(frames, dtype=np.int64)
-            order = np.argsort(sel)
-            uniq, inv = np.unique(sel[order], return_inverse=True)
-            got = h["images"][j, uniq]
-            images = np.empty((len(sel), *got.shape[1:]), dtype=np.uint8)
-            images[order] = got[inv]
-        meta = {k: (h[k][j].decode() if isinstance(h[k][j], bytes) else h[k][j].item())
+        a = self._arrays(name)
+        n = a["poses"].shape[1]
+        sel = np.arange(n) if frames is None else np.asarray(frames, dtype=np.int64)
+        if sel.size and (sel.min() < 0 or sel.max() >= n):
+            raise IndexError(f"frames must be in [0, {n}), got {frames}")
+        images = np.stack([self._frame(h, j, int(f)) for f in sel]) if sel.size else np.zeros((0,), np.uint8)
+        meta = {k: (a[k][j].decode() if isinstance(a[k][j], bytes) else a[k][j].item())
                 for k in ("scene_index", "attempt", "world_seed", "policy_seed", "biome", "lighting")}
-        return Scene(split=split, index=int(meta["scene_index"]), images=images, poses=h["poses"][j][sel],
-                     poses_raw=h["poses_raw"][j][sel], centre=h["centre"][j], meta=meta)
+        return Scene(split=split, index=int(meta["scene_index"]), images=images, poses=a["poses"][j][sel],
+                     poses_raw=a["poses_raw"][j][sel], centre=a["centre"][j], meta=meta)
 
     def world(self, split: str, i: int) -> Any:
         """The scene's world, regenerated from its metadata (to re-render or check a frame)."""
         from worldgen import World
 
         name, j = self._locate(split, i)
-        return World(int(self._file(name)["world_seed"][j]), self.config.world)
+        return World(int(self._arrays(name)["world_seed"][j]), self.config.world)
 
     def close(self) -> None:
         for f in self._files.values():
@@ -112,7 +127,7 @@ class WalkDataset:
 
     def __getstate__(self) -> dict[str, Any]:
         d = self.__dict__.copy()
-        d["_files"] = {}
+        d["_files"], d["_small"] = {}, {}
         return d
 
     def summary(self) -> dict[str, Any]:

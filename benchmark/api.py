@@ -1,0 +1,85 @@
+"""The localizer plugin contract. A plugin subclasses one of the two kinds below.
+
+Discriminative: ``localize(batch) -> PoseBelief`` (log-probability maps over the pose grids).
+Generative: ``encode(batch) -> state`` once per batch of episodes, then
+``log_likelihood(state, batch, poses) -> (B, M)``: log p(target image | candidate pose, context) for M
+candidate poses per episode; the harness turns these into maps by grid search (docs/benchmark.md).
+
+A plugin declares ``name``, ``kind``, ``default_config`` (the caller's config is merged over it; unknown keys
+are refused) and ``devices`` (which ``--device`` values it supports).
+"""
+
+from __future__ import annotations
+
+import difflib
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+
+from .belief import PoseBelief
+from .episodes import EpisodeBatch
+
+KINDS = ("discriminative", "generative")
+
+
+class LocalizerError(Exception):
+    """A localizer is misdeclared, misconfigured, or failed; the message names it (and the episode)."""
+
+
+def merge_config(defaults: dict[str, Any], config: dict[str, Any] | None, owner: str) -> dict[str, Any]:
+    """``config`` merged over ``defaults``; keys that ``defaults`` lacks are refused with a suggestion."""
+    config = dict(config or {})
+    unknown = [k for k in config if k not in defaults]
+    if unknown:
+        hints = []
+        for k in unknown:
+            close = difflib.get_close_matches(k, list(defaults), n=1)
+            hints.append(repr(k) + (f" (did you mean {close[0]!r}?)" if close else ""))
+        raise LocalizerError(f"{owner}: unknown config key(s) {', '.join(hints)}; "
+                             f"valid keys: {', '.join(sorted(defaults)) or '(none)'}")
+    return {**defaults, **config}
+
+
+class Localizer:
+    """Base of every localizer plugin."""
+
+    name: ClassVar[str] = ""
+    kind: ClassVar[str] = ""
+    default_config: ClassVar[dict[str, Any]] = {}
+    devices: ClassVar[tuple[str, ...]] = ("cpu",)
+
+    def __init__(self, config: dict[str, Any] | None = None, device: str = "cpu"):
+        owner = self.name or type(self).__name__
+        if device not in self.devices:
+            raise LocalizerError(f"{owner} does not run on {device!r}; it supports {', '.join(self.devices)}")
+        self.config = merge_config(dict(self.default_config), config, owner)
+        self.device = device
+
+    def load_checkpoint(self, path: Path) -> None:
+        """Load trained weights; localizers without any raise."""
+        raise LocalizerError(f"{self.name} takes no checkpoint")
+
+
+class DiscriminativeLocalizer(Localizer):
+    """Returns pose beliefs directly."""
+
+    kind: ClassVar[str] = "discriminative"
+
+    def localize(self, batch: EpisodeBatch) -> PoseBelief:
+        raise NotImplementedError
+
+
+class GenerativeLocalizer(Localizer):
+    """Scores candidate poses by the likelihood of the target image."""
+
+    kind: ClassVar[str] = "generative"
+
+    def encode(self, batch: EpisodeBatch) -> Any:
+        """Process the context once per batch of episodes (e.g. a GQN scene representation)."""
+        return None
+
+    def log_likelihood(self, state: Any, batch: EpisodeBatch, poses: np.ndarray) -> np.ndarray:
+        """log p(target image | pose, context), shape (B, M), for candidate poses (B, M, 5) (normalized
+        x, y, z, yaw deg, pitch deg)."""
+        raise NotImplementedError

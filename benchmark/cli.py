@@ -1,0 +1,154 @@
+"""``mcloc-bench``: run the localization benchmark, list and validate localizers, merge result tables.
+
+\b
+Examples:
+  mcloc-bench ls
+  mcloc-bench validate --model nearest_image
+  mcloc-bench run --model nearest_image --data data/ --contexts 5,10,20 --out results/
+  mcloc-bench run --model nearest_view --data data/ --search coarse --episodes 100
+  mcloc-bench run --model my_pkg.loc:MyLocalizer --data data/ --config '{"temperature": 0.1}'
+  mcloc-bench run --model ./my_localizer.py:MyLocalizer --data data/
+  mcloc-bench table results/*/results.json
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import click
+
+from .api import LocalizerError
+
+
+def _fail(msg: str) -> None:
+    click.echo(f"mcloc-bench: error: {msg}", err=True)
+    sys.exit(2)
+
+
+def _contexts(s: str) -> tuple[int, ...]:
+    try:
+        ks = tuple(int(v) for v in s.split(",") if v.strip())
+    except ValueError:
+        _fail(f"--contexts must be comma-separated integers, got {s!r}")
+    if not ks or any(k < 1 for k in ks):
+        _fail(f"--contexts must be positive integers, got {s!r}")
+    return ks
+
+
+def _config(s: str | None) -> dict:
+    if not s:
+        return {}
+    try:
+        v = json.loads(Path(s[1:]).read_text() if s.startswith("@") else s)
+    except (json.JSONDecodeError, OSError) as e:
+        _fail(f"--config: {e}")
+    if not isinstance(v, dict):
+        _fail("--config must be a JSON object (or @file.json)")
+    return v
+
+
+@click.group(help=__doc__)
+def main() -> None:
+    pass
+
+
+@main.command("run")
+@click.option("--model", required=True, help="registered name, package.module:Class or path/to/file.py:Class")
+@click.option("--data", required=True, type=click.Path(path_type=Path), help="dataset folder (mcloc-gen output)")
+@click.option("--contexts", default="5,10,20", show_default=True, help="context sizes k")
+@click.option("--episodes", type=int, default=None, help="first N test scenes per context size [default: all]")
+@click.option("--device", default="cpu", show_default=True, help="cpu or cuda[:N]")
+@click.option("--checkpoint", type=click.Path(path_type=Path), default=None)
+@click.option("--config", "config", default=None, help="JSON object (or @file.json) merged over the model's defaults")
+@click.option("--out", type=click.Path(path_type=Path), default=Path("results"), show_default=True)
+@click.option("--batch-size", type=int, default=16, show_default=True, help="episodes per localizer call")
+@click.option("--search", type=click.Choice(["full", "coarse"]), default="full", show_default=True,
+              help="grid search for generative models")
+@click.option("--seed", type=int, default=0, show_default=True, help="protocol seed (keep 0 to compare with others)")
+@click.option("--figures", type=int, default=4, show_default=True, help="Figure-4 plots for the first N episodes")
+@click.option("--quiet", is_flag=True)
+def run_cmd(model: str, data: Path, contexts: str, episodes: int | None, device: str, checkpoint: Path | None,
+            config: str | None, out: Path, batch_size: int, search: str, seed: int, figures: int, quiet: bool) -> None:
+    """Score a localizer on the test split at each context size."""
+    from walker.shards import ShardError
+
+    from .harness import BenchError, run
+
+    bar = None
+    if not quiet:
+        from tqdm import tqdm
+
+        bar = tqdm(total=0, unit="episode", dynamic_ncols=True)
+
+    def progress(done: int, total: int) -> None:
+        if bar is not None:
+            bar.total = total
+            bar.update(done - bar.n)
+
+    try:
+        path = run(model, data, out=out, contexts=_contexts(contexts), episodes=episodes, device=device,
+                   checkpoint=checkpoint, config=_config(config), batch_size=batch_size, search=search, seed=seed,
+                   figures=figures, progress=progress)
+    except (BenchError, LocalizerError, ShardError, ValueError) as e:
+        if bar is not None:
+            bar.close()
+        _fail(str(e))
+    if bar is not None:
+        bar.close()
+    click.echo((path.parent / "table.md").read_text())
+    click.echo(f"results: {path}")
+
+
+@main.command("ls")
+def ls_cmd() -> None:
+    """List registered localizers (entry-point group mcloc.localizers)."""
+    from .registry import available, resolve
+
+    try:
+        names = available()
+    except LocalizerError as e:
+        _fail(str(e))
+    for name, target in names.items():
+        try:
+            cls = resolve(name)
+            click.echo(f"{name:16s} {cls.kind:15s} {target}  defaults={json.dumps(cls.default_config)}")
+        except LocalizerError as e:
+            click.echo(f"{name:16s} {'(broken)':15s} {target}  {e}")
+
+
+@main.command("validate")
+@click.option("--model", required=True)
+@click.option("--config", "config", default=None)
+@click.option("--device", default="cpu", show_default=True)
+def validate_cmd(model: str, config: str | None, device: str) -> None:
+    """Run the conformance checks (benchmark.check_localizer) on a localizer."""
+    from .checker import check_localizer
+    from .registry import resolve
+
+    try:
+        rep = check_localizer(resolve(model), config=_config(config), device=device)
+    except LocalizerError as e:
+        _fail(str(e))
+    click.echo(f"ok: {rep['name']} ({rep['kind']}), maps {', '.join(rep['components'])}; checks: {', '.join(rep['checks'])}")
+
+
+@main.command("table")
+@click.argument("results", nargs=-1, required=True, type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.option("--out", type=click.Path(path_type=Path), default=None, help="also write the Markdown here")
+def table_cmd(results: tuple[Path, ...], out: Path | None) -> None:
+    """Merge results.json files into the paper's Table 1 layout (rows models, columns context sizes)."""
+    from .report import merge_tables
+
+    try:
+        text = merge_tables(list(results))
+    except (KeyError, json.JSONDecodeError) as e:
+        _fail(f"not an mcloc-bench results file: {e}")
+    click.echo(text)
+    if out:
+        out.write_text(text)
+
+
+if __name__ == "__main__":
+    main()

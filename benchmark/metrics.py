@@ -1,0 +1,144 @@
+"""Scoring beliefs against the truth, per episode, and aggregating with bootstrap confidence intervals.
+
+Conventions (docs/benchmark.md): the maximum-likelihood estimate of a component is the centre of its most
+probable cell; errors are measured from there to the centre of the cell holding the truth (the grid's
+resolution is the metric's resolution, so a perfect belief scores exactly 0). Truth outside a linear grid
+counts in its edge cell. Yaw errors wrap. MSE x,y is the squared Euclidean distance in normalized units; MSE
+yaw is in radians squared; RMSE yaw is reported in degrees.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from .belief import PoseBelief
+from .grids import PITCH, YAW, X, Y, Z, wrap_degrees
+
+POS_RECALL_BLOCKS = (1.0, 2.0, 5.0)
+YAW_RECALL_DEG = (5.0, 10.0, 20.0)
+
+
+def _context_mass_xy(logp: np.ndarray, ctx: np.ndarray) -> float:
+    """log of the probability mass in the union of the 3x3 cells around each context x, y."""
+    mask = np.zeros(logp.shape, bool)
+    for i, j in zip(X.index(ctx[:, 0]), Y.index(ctx[:, 1]), strict=True):
+        mask[max(i - 1, 0):i + 2, max(j - 1, 0):j + 2] = True
+    return float(_logsum(logp[mask]))
+
+
+def _context_mass_yaw(logp: np.ndarray, ctx: np.ndarray) -> float:
+    """log of the probability mass in the 3 yaw cells around each context yaw (wrapping)."""
+    mask = np.zeros(logp.shape, bool)
+    for k in YAW.index(ctx):
+        mask[[(k - 1) % YAW.n, k, (k + 1) % YAW.n]] = True
+    return float(_logsum(logp[mask]))
+
+
+def _logsum(v: np.ndarray) -> float:
+    m = np.max(v)
+    if not np.isfinite(m):
+        return float(m)
+    return float(m + np.log(np.sum(np.exp(v - m))))
+
+
+def score_episode(belief: PoseBelief, truth: np.ndarray, context: np.ndarray, position_scale: float) -> dict[str, Any]:
+    """Metrics of one episode: ``belief`` of batch 1, ``truth`` (5,), ``context`` poses (k, 5)."""
+    r: dict[str, Any] = {}
+    if belief.xy is not None:
+        lp = np.asarray(belief.xy[0], dtype=np.float64)
+        i, j = np.unravel_index(int(np.argmax(lp)), lp.shape)
+        ti, tj = int(X.index(truth[0])), int(Y.index(truth[1]))
+        dx, dy = X.centres[i] - X.centres[ti], Y.centres[j] - Y.centres[tj]
+        r["xy_est"] = [float(X.centres[i]), float(Y.centres[j])]
+        r["xy_sqerr"] = float(dx * dx + dy * dy)
+        r["pos_err_blocks"] = float(np.sqrt(dx * dx + dy * dy) * position_scale)
+        r["xy_logp_true"] = float(lp[ti, tj])
+        r["xy_ctx_logmass"] = _context_mass_xy(lp, context)
+        r["xy_truth_outside"] = bool(not (X.inside(truth[0]) and Y.inside(truth[1])))
+    if belief.yaw is not None:
+        lp = np.asarray(belief.yaw[0], dtype=np.float64)
+        k = int(np.argmax(lp))
+        tk = int(YAW.index(truth[3]))
+        err = float(wrap_degrees(YAW.centres[k] - YAW.centres[tk]))
+        r["yaw_est"] = float(YAW.centres[k])
+        r["yaw_err_deg"] = abs(err)
+        r["yaw_sqerr_rad2"] = float(np.radians(err) ** 2)
+        r["yaw_logp_true"] = float(lp[tk])
+        r["yaw_ctx_logmass"] = _context_mass_yaw(lp, context[:, 3])
+    for comp, grid, col, scale in (("z", Z, 2, position_scale), ("pitch", PITCH, 4, 1.0)):
+        m = getattr(belief, comp)
+        if m is None:
+            continue
+        lp = np.asarray(m[0], dtype=np.float64)
+        k = int(np.argmax(lp))
+        tk = int(grid.index(truth[col]))
+        r[f"{comp}_est"] = float(grid.centres[k])
+        r[f"{comp}_abs_err"] = float(abs(grid.centres[k] - grid.centres[tk]) * (scale if comp == "z" else 1.0))
+        r[f"{comp}_logp_true"] = float(lp[tk])
+    return r
+
+
+def bootstrap_ci(values: np.ndarray, stat: Any = np.mean, n: int = 1000, seed: int = 0) -> tuple[float, float]:
+    """95% percentile bootstrap interval of ``stat`` over episodes (fixed seed: reproducible)."""
+    v = np.asarray(values, dtype=np.float64)
+    if v.size == 0:
+        return (float("nan"), float("nan"))
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, v.size, size=(n, v.size))
+    with np.errstate(invalid="ignore"):
+        stats = np.array([stat(v[row]) for row in idx]) if stat is not np.mean else v[idx].mean(axis=1)
+    lo, hi = np.percentile(stats, [2.5, 97.5])
+    return float(lo), float(hi)
+
+
+# name -> (per-episode field, statistic, description); a statistic of None means "mean".
+AGGREGATES: dict[str, tuple[str, str, str]] = {
+    "xy_mse": ("xy_sqerr", "mean", "MSE of the ML x,y estimate (normalized units squared)"),
+    "yaw_mse_rad2": ("yaw_sqerr_rad2", "mean", "MSE of the ML yaw estimate (radians squared)"),
+    "yaw_rmse_deg": ("yaw_sqerr_rad2", "rmse_deg", "RMSE of the ML yaw estimate (degrees)"),
+    "xy_logp": ("xy_logp_true", "mean", "log-probability of the true x,y cell"),
+    "yaw_logp": ("yaw_logp_true", "mean", "log-probability of the true yaw cell"),
+    "xy_ctx_logmass": ("xy_ctx_logmass", "mean", "log-probability mass in the 3x3 x,y cells around the context poses"),
+    "yaw_ctx_logmass": ("yaw_ctx_logmass", "mean", "log-probability mass in the 3 yaw cells around the context yaws"),
+    "pos_err_median_blocks": ("pos_err_blocks", "median", "median x,y error (blocks)"),
+    "yaw_err_median_deg": ("yaw_err_deg", "median", "median yaw error (degrees)"),
+    **{f"recall_pos_{t:g}b": ("pos_err_blocks", f"le:{t}", f"fraction with x,y error <= {t:g} blocks")
+       for t in POS_RECALL_BLOCKS},
+    **{f"recall_yaw_{t:g}deg": ("yaw_err_deg", f"le:{t}", f"fraction with yaw error <= {t:g} degrees")
+       for t in YAW_RECALL_DEG},
+    "z_mae_blocks": ("z_abs_err", "mean", "mean absolute z error (blocks)"),
+    "z_logp": ("z_logp_true", "mean", "log-probability of the true z cell"),
+    "pitch_mae_deg": ("pitch_abs_err", "mean", "mean absolute pitch error (degrees)"),
+    "pitch_logp": ("pitch_logp_true", "mean", "log-probability of the true pitch cell"),
+}
+PAPER_METRICS = ("xy_mse", "yaw_mse_rad2", "xy_logp", "yaw_logp", "xy_ctx_logmass")
+
+
+def _stat(kind: str) -> Any:
+    if kind == "mean":
+        return np.mean
+    if kind == "median":
+        return np.median
+    if kind == "rmse_deg":
+        return lambda v: float(np.degrees(np.sqrt(np.mean(v))))
+    if kind.startswith("le:"):
+        t = float(kind[3:])
+        return lambda v: float(np.mean(v <= t))
+    raise ValueError(kind)
+
+
+def aggregate(records: list[dict[str, Any]], n_boot: int = 1000, seed: int = 0) -> dict[str, Any]:
+    """Aggregate metrics over episodes with 95% bootstrap CIs; metrics of absent components are left out."""
+    out: dict[str, Any] = {"episodes": len(records)}
+    for name, (field, kind, _desc) in AGGREGATES.items():
+        vals = np.array([r[field] for r in records if field in r], dtype=np.float64)
+        if vals.size == 0 or vals.size < len(records):
+            continue
+        f = _stat(kind)
+        lo, hi = bootstrap_ci(vals, f if kind != "mean" else np.mean, n=n_boot, seed=seed)
+        out[name] = {"value": float(f(vals)), "ci95": [lo, hi]}
+    if records and "xy_truth_outside" in records[0]:
+        out["xy_truth_outside_grid"] = int(sum(r["xy_truth_outside"] for r in records))
+    return out

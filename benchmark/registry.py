@@ -1,0 +1,79 @@
+"""Finding localizers: one registry for built-ins and third parties.
+
+A model spec is one of: a registered name (entry-point group ``mcloc.localizers``; the project registers its
+own baselines there too), ``package.module:Class``, or ``path/to/file.py:Class``. Entry points load lazily,
+only when picked. Unknown names get "did you mean" suggestions; two packages registering one name is an error.
+"""
+
+from __future__ import annotations
+
+import difflib
+import importlib
+import importlib.util
+import sys
+from importlib.metadata import entry_points
+from pathlib import Path
+
+from .api import KINDS, Localizer, LocalizerError
+
+GROUP = "mcloc.localizers"
+
+
+def available() -> dict[str, str]:
+    """Registered names and their ``module:Class`` targets."""
+    found: dict[str, str] = {}
+    for ep in entry_points(group=GROUP):
+        if ep.name in found and found[ep.name] != ep.value:
+            raise LocalizerError(f"localizer name {ep.name!r} is registered twice: {found[ep.name]} and {ep.value}")
+        found[ep.name] = ep.value
+    return dict(sorted(found.items()))
+
+
+def _load_target(target: str) -> type:
+    mod_part, _, attr = target.rpartition(":")
+    if not mod_part or not attr:
+        raise LocalizerError(f"model {target!r}: expected NAME, package.module:Class or path/to/file.py:Class")
+    if mod_part.endswith(".py") or "/" in mod_part:
+        path = Path(mod_part)
+        if not path.is_file():
+            raise LocalizerError(f"model {target!r}: no file {path}")
+        mod_name = f"mcloc_plugin_{abs(hash(str(path.resolve())))}"
+        spec = importlib.util.spec_from_file_location(mod_name, path)
+        assert spec is not None and spec.loader is not None
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[mod_name] = module
+        try:
+            spec.loader.exec_module(module)
+        except Exception as e:
+            raise LocalizerError(f"model {target!r}: importing {path} failed: {e!r}") from e
+    else:
+        try:
+            module = importlib.import_module(mod_part)
+        except ImportError as e:
+            raise LocalizerError(f"model {target!r}: cannot import {mod_part} ({e})") from e
+    try:
+        cls = getattr(module, attr)
+    except AttributeError as e:
+        raise LocalizerError(f"model {target!r}: {mod_part} has no {attr!r}") from e
+    return cls
+
+
+def resolve(spec: str) -> type[Localizer]:
+    """The localizer class named by ``spec``."""
+    if ":" in spec:
+        cls = _load_target(spec)
+    else:
+        names = available()
+        if spec not in names:
+            close = difflib.get_close_matches(spec, list(names), n=3)
+            hint = f" (did you mean {', '.join(repr(c) for c in close)}?)" if close else ""
+            raise LocalizerError(f"unknown model {spec!r}{hint}; registered: {', '.join(names) or '(none)'}; "
+                                 "or give package.module:Class or path/to/file.py:Class")
+        cls = _load_target(names[spec])
+    if not (isinstance(cls, type) and issubclass(cls, Localizer)):
+        raise LocalizerError(f"model {spec!r} is not a benchmark.Localizer subclass")
+    if cls.kind not in KINDS:
+        raise LocalizerError(f"model {spec!r}: kind must be one of {KINDS}, got {cls.kind!r}")
+    if not cls.name:
+        raise LocalizerError(f"model {spec!r}: the class must set a name")
+    return cls

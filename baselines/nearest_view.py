@@ -5,7 +5,8 @@ plus ``yaw_weight`` times the wrapped yaw difference in radians, plus the pitch 
 scores the target with an isotropic Gaussian on pixels, log p = -||target - prediction||^2 / (2 sigma^2),
 less ``d / distance_scale`` for the pose distance d to that context pose (a prediction copied from far away
 is less trustworthy), up to a constant. ``sigma`` is deliberately broad (pixel values are in [0, 1] and a
-32 x 32 x 3 image has 3072 of them) so the maps are not degenerate. It exercises the harness's grid search the way a GQN would, at a tiny cost.
+32 x 32 x 3 image has 3072 of them) so the maps are not degenerate.
+It exercises the harness's grid search the way a GQN would, at a tiny cost.
 """
 
 from __future__ import annotations

@@ -1,0 +1,1 @@
+"""An example mcloc localizer plugin package (see docs/plugins.md)."""

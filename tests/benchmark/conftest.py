@@ -1,0 +1,20 @@
+"""A tiny real dataset with a test split long enough for k = 20 (real rendering, real HDF5)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from walker.config import GenConfig
+from walker.generate import generate
+
+BENCH = {"scenes": 5, "size": 32, "shard_size": 3, "test_fraction": 0.4, "policy": {"frames": 24},
+         "prune": {"min_displacement": 3.0}, "render": {"view_distance": 24}}
+
+
+@pytest.fixture(scope="session")
+def bench_data(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("bench") / "data"
+    generate(GenConfig.from_dict(BENCH), out, workers=1)
+    return out

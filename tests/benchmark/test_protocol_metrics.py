@@ -1,0 +1,93 @@
+"""Grids, episodes and metrics pinned down by an oracle and by the analytic scores of a flat map."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from benchmark.belief import BeliefError, PoseBelief
+from benchmark.episodes import EpisodeSource, episode_specs
+from benchmark.grids import PITCH, YAW, X, Y, wrap_degrees
+from benchmark.harness import run
+
+HERE = Path(__file__).parent
+PLUGINS = HERE / "plugins_for_tests.py"
+
+
+def test_grids_match_the_paper() -> None:
+    assert X.n == Y.n == 100 and X.width == pytest.approx(0.02)
+    assert YAW.n == 360 and PITCH.n == 50 and PITCH.lo == -20 and PITCH.hi == 30
+    assert X.index(-1.0) == 0 and X.index(0.999) == 99 and X.index(1.7) == 99 and X.index(-3) == 0
+    assert YAW.index(-180.0) == 0 and YAW.index(179.9) == 359 and YAW.index(180.0) == 0 and YAW.index(-181) == 359
+    assert wrap_degrees(350.0) == -10.0 and wrap_degrees(-190.0) == 170.0
+
+
+def test_episodes_are_derivable_and_identical_for_every_run() -> None:
+    a = episode_specs(7, 100, (5, 10, 20), seed=0)
+    b = episode_specs(7, 100, (5, 10, 20), seed=0)
+    assert a == b and len(a) == 21
+    for s in a:
+        assert len(set(s.context) | {s.target}) == s.k + 1
+    assert episode_specs(7, 100, (5,), seed=1) != episode_specs(7, 100, (5,), seed=0)
+    assert episode_specs(7, 100, (5,), episodes=3) == a[:3]
+
+
+def test_belief_validation_names_the_problem() -> None:
+    b = PoseBelief.uniform(2)
+    b.validate(2)
+    with pytest.raises(BeliefError, match="xy map has shape"):
+        PoseBelief(xy=np.zeros((2, 5, 5))).validate(2)
+    bad = PoseBelief.uniform(2)
+    bad.yaw = bad.yaw + 0.5
+    with pytest.raises(BeliefError, match="yaw map of episode 0 is not normalized"):
+        bad.validate(2)
+    with pytest.raises(BeliefError, match="no maps"):
+        PoseBelief().validate(2)
+
+
+def test_oracle_scores_zero_error_and_the_best_log_probabilities(bench_data: Path, tmp_path: Path) -> None:
+    res = json.loads(run(f"{PLUGINS}:Oracle", bench_data, out=tmp_path, config={"data": str(bench_data)},
+                         figures=0).read_text())
+    for k, agg in res["per_context"].items():
+        assert agg["xy_mse"]["value"] == 0.0 and agg["yaw_mse_rad2"]["value"] == 0.0, k
+        assert agg["xy_mse"]["ci95"] == [0.0, 0.0]
+        assert agg["xy_logp"]["value"] > -1e-5 and agg["yaw_logp"]["value"] > -1e-5
+        assert agg["z_mae_blocks"]["value"] == 0.0 and agg["pitch_mae_deg"]["value"] == 0.0
+        assert agg["recall_pos_1b"]["value"] == 1.0 and agg["recall_yaw_5deg"]["value"] == 1.0
+
+
+def test_uniform_scores_the_analytic_log_probabilities(bench_data: Path, tmp_path: Path) -> None:
+    res = json.loads(run("uniform", bench_data, out=tmp_path, figures=0).read_text())
+    src = EpisodeSource(bench_data)
+    for k, agg in res["per_context"].items():
+        assert agg["xy_logp"]["value"] == pytest.approx(-np.log(10000), abs=1e-9)
+        assert agg["yaw_logp"]["value"] == pytest.approx(-np.log(360), abs=1e-9)
+        assert agg["pitch_logp"]["value"] == pytest.approx(-np.log(50), abs=1e-9)
+        # The context-mass test: the union of 3x3 cells around the context poses, counted independently.
+        want = []
+        for spec in src.specs((int(k),)):
+            ctx = src.data.scene("test", spec.scene, frames=list(spec.context)).poses
+            cells = set()
+            for x, y in ctx[:, :2]:
+                i, j = int(np.clip(np.floor((x + 1) / 0.02), 0, 99)), int(np.clip(np.floor((y + 1) / 0.02), 0, 99))
+                cells |= {(a, b) for a in range(i - 1, i + 2) for b in range(j - 1, j + 2) if 0 <= a < 100 and 0 <= b < 100}
+            want.append(np.log(len(cells) / 10000))
+        assert agg["xy_ctx_logmass"]["value"] == pytest.approx(np.mean(want), abs=1e-9)
+    # An ML estimate of a flat map is the first cell: the error is measured from its centre.
+    ep = res["episodes"][0]
+    assert ep["xy_est"] == [X.centres[0], Y.centres[0]]
+
+
+def test_generative_grid_search_finds_the_truth_full_and_coarse(bench_data: Path, tmp_path: Path) -> None:
+    for mode in ("full", "coarse"):
+        res = json.loads(run(f"{PLUGINS}:OracleGenerative", bench_data, out=tmp_path / mode, search=mode,
+                             config={"data": str(bench_data)}, figures=0).read_text())
+        assert res["components"] == {"xy": True, "z": False, "yaw": True, "pitch": False}
+        for agg in res["per_context"].values():
+            assert agg["xy_mse"]["value"] == 0.0 and agg["yaw_mse_rad2"]["value"] == 0.0
+            assert "z_mae_blocks" not in agg and "pitch_mae_deg" not in agg  # absent, not scored
+        per_ep = 10000 + 360 if mode == "full" else 625 + 16 * 16 + 36 + 40
+        assert res["timing"]["candidates"] == per_ep * len(res["episodes"])

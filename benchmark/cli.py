@@ -68,9 +68,11 @@ def main() -> None:
               help="grid search for generative models")
 @click.option("--seed", type=int, default=0, show_default=True, help="protocol seed (keep 0 to compare with others)")
 @click.option("--figures", type=int, default=4, show_default=True, help="Figure-4 plots for the first N episodes")
+@click.option("--no-cache", is_flag=True, help="decode frames every time instead of using the downscaled cache")
 @click.option("--quiet", is_flag=True)
 def run_cmd(model: str, data: Path, contexts: str, episodes: int | None, device: str, checkpoint: Path | None,
-            config: str | None, out: Path, batch_size: int, search: str, seed: int, figures: int, quiet: bool) -> None:
+            config: str | None, out: Path, batch_size: int, search: str, seed: int, figures: int, no_cache: bool,
+            quiet: bool) -> None:
     """Score a localizer on the test split at each context size."""
     from walker.shards import ShardError
 
@@ -90,7 +92,7 @@ def run_cmd(model: str, data: Path, contexts: str, episodes: int | None, device:
     try:
         path = run(model, data, out=out, contexts=_contexts(contexts), episodes=episodes, device=device,
                    checkpoint=checkpoint, config=_config(config), batch_size=batch_size, search=search, seed=seed,
-                   figures=figures, progress=progress)
+                   figures=figures, use_cache=not no_cache, progress=progress)
     except (BenchError, LocalizerError, ShardError, ValueError) as e:
         if bar is not None:
             bar.close()

@@ -2,7 +2,8 @@
 
 Protocol ``mcloc-loc-v1``: for each context size k and each test scene i (in order), the frames are
 ``numpy.random.default_rng([seed, k, i]).choice(frames, k + 1, replace=False)``; the first k are the context,
-the last is the target. Images are downscaled to ``image_size`` (32, as in the paper) by box averaging.
+the last is the target. Images are downscaled to ``image_size`` (32, as in the paper) by box averaging
+(through a one-off cache of the split, :mod:`benchmark.cache`).
 Poses given to localizers are the dataset's normalized poses (x, y, z normalized; yaw, pitch in degrees).
 """
 
@@ -89,9 +90,10 @@ def dataset_fingerprint(root: Path | str) -> str:
 
 
 class EpisodeSource:
-    """Loads episodes from a dataset's test split."""
+    """Loads episodes from a dataset's split (the test split for the benchmark)."""
 
-    def __init__(self, root: Path | str, image_size: int = DEFAULT_IMAGE_SIZE, split: str = "test"):
+    def __init__(self, root: Path | str, image_size: int = DEFAULT_IMAGE_SIZE, split: str = "test",
+                 use_cache: bool = True):
         from walker.reader import WalkDataset
 
         self.root = Path(root)
@@ -102,26 +104,47 @@ class EpisodeSource:
         self.n_scenes = self.data.num_scenes(split)
         if self.n_scenes == 0:
             raise ValueError(f"{root} has no {split} scenes")
+        if self.image_size < 1 or self.image_size > self.data.config.size:
+            raise ValueError(f"image size must be in [1, {self.data.config.size}], got {image_size}")
+        self.fingerprint = dataset_fingerprint(root)
+        self.use_cache = use_cache
+        self._cache: np.ndarray | None = None
+        self._poses = [self.data.poses(split, i) for i in range(self.n_scenes)]
 
     def specs(self, contexts: tuple[int, ...] = DEFAULT_CONTEXTS, seed: int = DEFAULT_SEED,
               episodes: int | None = None) -> list[EpisodeSpec]:
         return episode_specs(self.n_scenes, self.frames, contexts, seed, episodes)
 
-    def load(self, specs: list[EpisodeSpec]) -> tuple[EpisodeBatch, np.ndarray]:
-        """The batch for ``specs`` (same k) and the targets' true normalized poses (B, 5)."""
+    def _images(self, scene: int, frames: list[int]) -> np.ndarray:
+        from .cache import block_sums, split_cache, to_float
+
+        size, full = self.image_size, self.data.config.size
+        if full % size == 0:
+            if self.use_cache and self._cache is None:
+                self._cache = split_cache(self.data, self.fingerprint, self.split, size)
+            if self._cache is not None:
+                sums = np.asarray(self._cache[scene, frames])
+            else:
+                sums = block_sums(self.data.scene(self.split, scene, frames=frames).images, size)
+            return to_float(sums, full // size)
         from walker.torch_data import downscale
 
+        return downscale(self.data.scene(self.split, scene, frames=frames).images, size).numpy()
+
+    def load(self, specs: list[EpisodeSpec]) -> tuple[EpisodeBatch, np.ndarray]:
+        """The batch for ``specs`` (same k) and the targets' true normalized poses (B, 5)."""
         ci, cp, ti, tp = [], [], [], []
         for s in specs:
-            sc = self.data.scene(self.split, s.scene, frames=[*s.context, s.target])
-            imgs = downscale(sc.images, self.image_size).numpy()
+            idx = [*s.context, s.target]
+            imgs = self._images(s.scene, idx)
+            poses = self._poses[s.scene][idx].astype(np.float64)
             ci.append(imgs[:-1])
             ti.append(imgs[-1])
-            cp.append(sc.poses[:-1].astype(np.float64))
-            tp.append(sc.poses[-1].astype(np.float64))
+            cp.append(poses[:-1])
+            tp.append(poses[-1])
         return EpisodeBatch(np.stack(ci), np.stack(cp), np.stack(ti), list(specs)), np.stack(tp)
 
     def describe(self) -> dict[str, Any]:
-        return {"root": str(self.root), "fingerprint": dataset_fingerprint(self.root), "split": self.split,
+        return {"root": str(self.root), "fingerprint": self.fingerprint, "split": self.split,
                 "scenes": self.n_scenes, "frames_per_scene": self.frames, "image_size": self.image_size,
                 "position_scale": self.data.position_scale}

@@ -138,7 +138,7 @@ def _read_partial(path: Path) -> tuple[dict[str, Any] | None, dict[str, dict[str
 def run(model: str, data: Path | str, out: Path | str = "results", contexts: tuple[int, ...] = DEFAULT_CONTEXTS,
         episodes: int | None = None, device: str = "cpu", checkpoint: Path | str | None = None,
         config: dict[str, Any] | None = None, batch_size: int = 16, search: str = "full", seed: int = DEFAULT_SEED,
-        image_size: int = DEFAULT_IMAGE_SIZE, figures: int = 4, chunk: int = 2048,
+        image_size: int = DEFAULT_IMAGE_SIZE, figures: int = 4, chunk: int = 2048, use_cache: bool = True,
         progress: Callable[[int, int], None] | None = None) -> Path:
     """Benchmark ``model`` on ``data``'s test split; returns the path of ``results.json``."""
     if batch_size < 1:
@@ -151,7 +151,10 @@ def run(model: str, data: Path | str, out: Path | str = "results", contexts: tup
         raise BenchError(f"--data {data}: not a dataset folder (no manifest.json)")
     t_start = time.perf_counter()
     loc = make_localizer(model, config, device, checkpoint)
-    src = EpisodeSource(data, image_size=image_size)
+    try:
+        src = EpisodeSource(data, image_size=image_size, use_cache=use_cache)
+    except ValueError as e:
+        raise BenchError(str(e)) from e
     try:
         specs = src.specs(tuple(contexts), seed, episodes)
     except ValueError as e:

@@ -80,16 +80,15 @@ def score_episode(belief: PoseBelief, truth: np.ndarray, context: np.ndarray, po
     return r
 
 
-def bootstrap_ci(values: np.ndarray, stat: Any = np.mean, n: int = 1000, seed: int = 0) -> tuple[float, float]:
-    """95% percentile bootstrap interval of ``stat`` over episodes (fixed seed: reproducible)."""
+def bootstrap_ci(values: np.ndarray, stat: Any = None, n: int = 1000, seed: int = 0) -> tuple[float, float]:
+    """95% percentile bootstrap interval of ``stat`` over episodes (fixed seed: reproducible). ``stat`` maps
+    an array (..., episodes) to (...) along the last axis; the mean by default."""
+    stat = stat or (lambda a: a.mean(axis=-1))
     v = np.asarray(values, dtype=np.float64)
     if v.size == 0:
         return (float("nan"), float("nan"))
-    rng = np.random.default_rng(seed)
-    idx = rng.integers(0, v.size, size=(n, v.size))
-    with np.errstate(invalid="ignore"):
-        stats = np.array([stat(v[row]) for row in idx]) if stat is not np.mean else v[idx].mean(axis=1)
-    lo, hi = np.percentile(stats, [2.5, 97.5])
+    idx = np.random.default_rng(seed).integers(0, v.size, size=(n, v.size))
+    lo, hi = np.percentile(stat(v[idx]), [2.5, 97.5])
     return float(lo), float(hi)
 
 
@@ -117,15 +116,16 @@ PAPER_METRICS = ("xy_mse", "yaw_mse_rad2", "xy_logp", "yaw_logp", "xy_ctx_logmas
 
 
 def _stat(kind: str) -> Any:
+    """The statistic, vectorized along the last axis (episodes)."""
     if kind == "mean":
-        return np.mean
+        return lambda a: np.mean(a, axis=-1)
     if kind == "median":
-        return np.median
+        return lambda a: np.median(a, axis=-1)
     if kind == "rmse_deg":
-        return lambda v: float(np.degrees(np.sqrt(np.mean(v))))
+        return lambda a: np.degrees(np.sqrt(np.mean(a, axis=-1)))
     if kind.startswith("le:"):
         t = float(kind[3:])
-        return lambda v: float(np.mean(v <= t))
+        return lambda a: np.mean(a <= t, axis=-1)
     raise ValueError(kind)
 
 
@@ -137,7 +137,7 @@ def aggregate(records: list[dict[str, Any]], n_boot: int = 1000, seed: int = 0) 
         if vals.size == 0 or vals.size < len(records):
             continue
         f = _stat(kind)
-        lo, hi = bootstrap_ci(vals, f if kind != "mean" else np.mean, n=n_boot, seed=seed)
+        lo, hi = bootstrap_ci(vals, f, n=n_boot, seed=seed)
         out[name] = {"value": float(f(vals)), "ci95": [lo, hi]}
     if records and "xy_truth_outside" in records[0]:
         out["xy_truth_outside_grid"] = int(sum(r["xy_truth_outside"] for r in records))

@@ -113,6 +113,11 @@ class WalkDataset:
         return Scene(split=split, index=int(meta["scene_index"]), images=images, poses=a["poses"][j][sel],
                      poses_raw=a["poses_raw"][j][sel], centre=a["centre"][j], meta=meta)
 
+    def poses(self, split: str, i: int, raw: bool = False) -> np.ndarray:
+        """All frames' poses (frames, 5) of scene ``i`` of ``split``, normalized (default) or raw; no images read."""
+        name, j = self._locate(split, i)
+        return self._arrays(name)["poses_raw" if raw else "poses"][j]
+
     def world(self, split: str, i: int) -> Any:
         """The scene's world, regenerated from its metadata (to re-render or check a frame)."""
         from worldgen import World

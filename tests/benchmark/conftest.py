@@ -13,6 +13,14 @@ BENCH = {"scenes": 5, "size": 32, "shard_size": 3, "test_fraction": 0.4, "policy
          "prune": {"min_displacement": 3.0}, "render": {"view_distance": 24}}
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _cache_in_tmp(tmp_path_factory: pytest.TempPathFactory) -> None:
+    """Keep the benchmark's frame cache out of the user's home during tests (subprocesses inherit it)."""
+    import os
+
+    os.environ["MCLOC_CACHE"] = str(tmp_path_factory.mktemp("cache"))
+
+
 @pytest.fixture(scope="session")
 def bench_data(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("bench") / "data"

@@ -91,3 +91,30 @@ def test_generative_grid_search_finds_the_truth_full_and_coarse(bench_data: Path
             assert "z_mae_blocks" not in agg and "pitch_mae_deg" not in agg  # absent, not scored
         per_ep = 10000 + 360 if mode == "full" else 625 + 16 * 16 + 36 + 40
         assert res["timing"]["candidates"] == per_ep * len(res["episodes"])
+
+
+def test_block_sums_are_the_box_average() -> None:
+    from benchmark.cache import block_sums, to_float
+    from walker.torch_data import downscale
+
+    img = np.random.default_rng(0).integers(0, 256, (2, 128, 128, 3), dtype=np.uint8)
+    ours = to_float(block_sums(img, 32), 4)
+    assert ours.shape == (2, 3, 32, 32)
+    assert np.allclose(ours, downscale(img, 32).numpy(), atol=1e-6)
+    assert ours[0, 1, 0, 0] == pytest.approx(img[0, :4, :4, 1].mean() / 255.0, abs=1e-7)
+
+
+def test_the_frame_cache_changes_nothing(bench_data: Path, tmp_path: Path) -> None:
+    a = EpisodeSource(bench_data, use_cache=True)
+    b = EpisodeSource(bench_data, use_cache=False)
+    specs = a.specs((5, 20))
+    for k in (5, 20):
+        ks = [s for s in specs if s.k == k]
+        (ba, ta), (bb, tb) = a.load(ks), b.load(ks)
+        assert np.array_equal(ba.context_images, bb.context_images) and np.array_equal(ba.target_images, bb.target_images)
+        assert np.array_equal(ta, tb) and ba.context_images.shape == (len(ks), k, 3, 32, 32)
+    sc = a.data.scene("test", 0, frames=[3])  # the tiny dataset is 32 px already: the cache is the identity
+    assert np.allclose(a._images(0, [3])[0], sc.images[0].transpose(2, 0, 1) / 255.0, atol=1e-7)
+    r1 = json.loads(run("nearest_image", bench_data, out=tmp_path / "c", figures=0).read_text())
+    r2 = json.loads(run("nearest_image", bench_data, out=tmp_path / "n", figures=0, use_cache=False).read_text())
+    assert r1["per_context"] == r2["per_context"]

@@ -7,6 +7,7 @@ Examples::
     mcloc-gen --scenes 6000 --out data/ --backend dask --scheduler tcp://host:8786
     mcloc-gen preview --data data/ --split test --scene 3 --out scene3.png
     mcloc-gen verify --data data/
+    mcloc-gen export-gqn --data data/ --out data-gqn/ --size 64
 """
 
 from __future__ import annotations
@@ -103,6 +104,26 @@ def preview_cmd(data: Path, split: str, scene: int, frames: int, out: Path) -> N
         click.echo(preview(data, out, split=split, scene=scene, frames=frames))
     except (ShardError, IndexError) as e:
         _fail(str(e))
+
+
+@main.command("export-gqn")
+@click.option("--data", required=True, type=click.Path(exists=True, file_okay=False, path_type=Path))
+@click.option("--out", required=True, type=click.Path(path_type=Path))
+@click.option("--size", type=int, default=64, show_default=True, help="frame size (must divide the dataset's)")
+@click.option("--batch", type=int, default=32, show_default=True, help="scenes per .pt.gz file")
+@click.option("--raw", is_flag=True, help="raw block coordinates instead of the normalized positions")
+def export_gqn_cmd(data: Path, out: Path, size: int, batch: int, raw: bool) -> None:
+    """Export frames and cameras (x, y, z, yaw, pitch in radians) in the PyTorch GQN .pt.gz layout."""
+    from .export_gqn import export_gqn
+    from .shards import ShardError
+
+    if batch < 1 or size < 1:
+        _fail("--batch and --size must be >= 1")
+    try:
+        files = export_gqn(data, out, size=size, batch=batch, raw=raw)
+    except (ShardError, ValueError) as e:
+        _fail(str(e))
+    click.echo(f"wrote {len(files)} files under {out}")
 
 
 @main.command("verify")

@@ -123,6 +123,7 @@ class ChunkBuffer:
     def __init__(self, positions: np.ndarray, uvs: np.ndarray, colors: np.ndarray, indices: np.ndarray,
                  groups: list[tuple[int, int, float, float]], plants: tuple[int, int], water: tuple[int, int]):
         self.groups, self.plants, self.water = groups, plants, water
+        self.water_z = (0.0, 0.0)  # height range of the water surface, set by the renderer
         self.n_triangles = int(indices.shape[0])
         data = np.ascontiguousarray(np.concatenate([positions, uvs, colors], axis=1), dtype=np.float32)
         self.vao = int(GL.glGenVertexArrays(1))

@@ -164,6 +164,9 @@ class Renderer:
         np_ = meshes["plants"].n_triangles if "plants" in meshes else 0
         nw = meshes["water"].n_triangles if "water" in meshes else 0
         buf = self._gl.ChunkBuffer(pos, m.uvs, m.colors, m.indices, groups, (first, np_), (first + np_, nw))
+        if nw:
+            wz = meshes["water"].positions[:, 2]
+            buf.water_z = (float(wz.min()), float(wz.max()))
         zlo, zhi = float(pos[:, 2].min()), float(pos[:, 2].max())
         self._nodes[(cx, cy)] = (buf, zlo, zhi)
 
@@ -267,8 +270,13 @@ class Renderer:
         GL.glEnable(GL.GL_BLEND)
         GL.glBlendFunc(GL.GL_SRC_ALPHA, GL.GL_ONE_MINUS_SRC_ALPHA)
         for buf in reversed(bufs):
-            if buf.water[1]:
-                tris += buf.draw_ranges([buf.water])
+            first, n = buf.water
+            if n:
+                # The mesher emits the surface facing up, then the same quads facing down (_both_sides):
+                # draw only the half that can face the camera.
+                half, (zlo, zhi) = n // 2, buf.water_z
+                ranges = ([(first, half)] if p.z > zlo else []) + ([(first + half, half)] if p.z < zhi else [])
+                tris += buf.draw_ranges(ranges)
         GL.glBindVertexArray(0)
         self.stats["triangles_drawn"] = tris
         color, win = self._fb.read_pixels()

@@ -58,3 +58,24 @@ def test_preview_png_and_map_orientation(tiny_dataset: Path, tmp_path: Path) -> 
     top_is_water = np.array([[vox[i, j][vox[i, j] != 0][-1] == 5 for j in range(16)] for i in range(16)])
     if top_is_water.any():  # water columns are drawn blue
         assert np.all(m[top_is_water][:, 2] > m[top_is_water][:, 0])
+
+
+def test_gqn_export_round_trip(tiny_dataset: Path, tmp_path: Path) -> None:
+    import gzip
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-m", "walker.cli", "export-gqn", "--data", str(tiny_dataset), "--out",
+                        str(tmp_path / "gqn"), "--size", "16", "--batch", "2"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert sorted(p.name for p in (tmp_path / "gqn" / "train").iterdir()) == ["0.pt.gz", "1.pt.gz"]
+    with gzip.open(tmp_path / "gqn" / "train" / "1.pt.gz") as f:
+        items = torch.load(f, weights_only=False)
+    frames, cams = items[0]
+    assert len(items) == 1 and frames.shape == (12, 16, 16, 3) and frames.dtype == np.uint8
+    sc = WalkDataset(tiny_dataset).scene("train", 2)
+    assert np.allclose(cams[:, :3], sc.poses[:, :3]) and np.allclose(cams[:, 3], np.radians(sc.poses[:, 3]), atol=1e-6)
+    assert np.abs(frames.astype(int) - downscale(sc.images, 16).numpy().transpose(0, 2, 3, 1) * 255).max() <= 1
+    r = subprocess.run([sys.executable, "-m", "walker.cli", "export-gqn", "--data", str(tiny_dataset), "--out",
+                        str(tmp_path / "x"), "--size", "5"], capture_output=True, text=True)
+    assert r.returncode == 2 and "must divide" in r.stderr

@@ -1,0 +1,54 @@
+"""Export to the layout that PyTorch GQN code bases read (after converting DeepMind's gqn-datasets).
+
+For each split, files ``OUT/<split>/<n>.pt.gz``: gzip-compressed ``torch.save`` of a list of up to ``batch``
+scenes, each a tuple ``(frames, cameras)``: frames uint8 (100, S, S, 3) and cameras float32 (100, 5) as
+(x, y, z, yaw, pitch) with the angles in radians, as gqn-datasets stores its cameras. Positions are the
+normalized ones by default (docs/dataset.md), or the raw block coordinates with ``raw=True``.
+"""
+
+from __future__ import annotations
+
+import gzip
+import os
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .reader import WalkDataset
+
+
+def _resize(images: np.ndarray, size: int) -> np.ndarray:
+    h = images.shape[1]
+    if h == size:
+        return images
+    if h % size:
+        raise ValueError(f"--size must divide the frame size {h}, got {size}")
+    f = h // size
+    x = images.reshape(images.shape[0], size, f, size, f, 3).mean(axis=(2, 4))
+    return np.clip(np.round(x), 0, 255).astype(np.uint8)
+
+
+def export_gqn(data: Path | str, out: Path | str, size: int = 64, batch: int = 32, raw: bool = False,
+               splits: tuple[str, ...] = ("train", "test")) -> list[Path]:
+    """Write the export; returns the files written."""
+    ds = WalkDataset(data)
+    written = []
+    for split in splits:
+        folder = Path(out) / split
+        folder.mkdir(parents=True, exist_ok=True)
+        n = ds.num_scenes(split)
+        for fi, start in enumerate(range(0, n, batch)):
+            items = []
+            for i in range(start, min(start + batch, n)):
+                sc = ds.scene(split, i)
+                p = (sc.poses_raw if raw else sc.poses).astype(np.float64)
+                cams = np.column_stack([p[:, :3], np.radians(p[:, 3]), np.radians(p[:, 4])]).astype(np.float32)
+                items.append((_resize(sc.images, size), cams))
+            path = folder / f"{fi}.pt.gz"
+            tmp = path.with_name(path.name + ".tmp")
+            with gzip.open(tmp, "wb") as f:
+                torch.save(items, f)
+            os.replace(tmp, path)
+            written.append(path)
+    return written

@@ -11,6 +11,7 @@ import dataclasses
 from typing import Any
 
 from worldgen.config import ConfigError, RenderConfig, WorldConfig, _check, _finite, from_dict, to_dict
+from worldgen.pose import EYE_HEIGHT
 
 
 @dataclasses.dataclass(frozen=True)
@@ -26,7 +27,7 @@ class PhysicsConfig:
     tick_s: float = 0.05
     width: float = 0.6
     height: float = 1.8
-    eye_height: float = 1.62
+    eye_height: float = EYE_HEIGHT  # worldgen.pose is the single source of the camera height
     gravity: float = 0.08
     air_drag: float = 0.98
     jump_velocity: float = 0.42

@@ -13,19 +13,20 @@ _M2 = np.uint64(0xBF58476D1CE4E5B9)
 _M3 = np.uint64(0x94D049BB133111EB)
 
 
-def hash2(ix: np.ndarray, iy: np.ndarray, seed: int) -> np.ndarray:
-    """64-bit hash (splitmix64 finalizer) of integer lattice coordinates and a seed, as uint64."""
+def hash2(ix: np.ndarray, iy: np.ndarray, seed: int | np.ndarray) -> np.ndarray:
+    """64-bit hash (splitmix64 finalizer) of integer lattice coordinates and a seed (or per-element seeds)."""
     with np.errstate(over="ignore"):
         h = (np.asarray(ix, dtype=np.int64).astype(np.uint64) * _M1) ^ (
             np.asarray(iy, dtype=np.int64).astype(np.uint64) * _M3
         )
-        h = h ^ (np.uint64(seed & 0xFFFFFFFFFFFFFFFF) * _M2)
+        su = np.uint64(seed & 0xFFFFFFFFFFFFFFFF) if np.ndim(seed) == 0 else np.asarray(seed, np.int64).astype(np.uint64)
+        h = h ^ (su * _M2)
         h = (h ^ (h >> np.uint64(30))) * _M2
         h = (h ^ (h >> np.uint64(27))) * _M3
         return h ^ (h >> np.uint64(31))
 
 
-def uniform2(ix: np.ndarray, iy: np.ndarray, seed: int) -> np.ndarray:
+def uniform2(ix: np.ndarray, iy: np.ndarray, seed: int | np.ndarray) -> np.ndarray:
     """Uniform floats in [0, 1) hashed from integer coordinates."""
     return (hash2(ix, iy, seed) >> np.uint64(11)).astype(np.float64) * (1.0 / (1 << 53))
 
@@ -34,8 +35,9 @@ def _fade(t: np.ndarray) -> np.ndarray:
     return t * t * t * (t * (t * 6.0 - 15.0) + 10.0)
 
 
-def perlin(x: np.ndarray, y: np.ndarray, seed: int) -> np.ndarray:
-    """Gradient (Perlin) noise at float coordinates, roughly in [-1, 1], zero on lattice points."""
+def perlin(x: np.ndarray, y: np.ndarray, seed: int | np.ndarray) -> np.ndarray:
+    """Gradient (Perlin) noise at float coordinates, roughly in [-1, 1], zero on lattice points. ``seed`` may
+    be an array of per-element seeds (see :func:`fields`)."""
     x = np.asarray(x, dtype=np.float64)
     y = np.asarray(y, dtype=np.float64)
     x0 = np.floor(x)
@@ -47,11 +49,10 @@ def perlin(x: np.ndarray, y: np.ndarray, seed: int) -> np.ndarray:
 
     lx, ly = (int(ix.min()), int(iy.min())) if ix.size else (0, 0)
     nx, ny = (int(ix.max()) - lx + 2, int(iy.max()) - ly + 2) if ix.size else (0, 0)
-    if 0 < nx * ny <= ix.size:
+    if np.ndim(seed) == 0 and 0 < nx * ny <= ix.size:
         # Few lattice points under many samples (a chunk's columns): hash each lattice point once and
         # gather; the values are the same as hashing per sample, so worlds do not change.
-        gx, gy = np.meshgrid(np.arange(lx, lx + nx), np.arange(ly, ly + ny), indexing="ij")
-        ang = uniform2(gx, gy, seed) * (2.0 * np.pi)
+        ang = uniform2(np.arange(lx, lx + nx)[:, None], np.arange(ly, ly + ny)[None, :], seed) * (2.0 * np.pi)
         cs, sn = np.cos(ang).ravel(), np.sin(ang).ravel()
         flat = (ix - lx) * ny + (iy - ly)
 
@@ -77,7 +78,7 @@ def fbm(x: np.ndarray, y: np.ndarray, seed: int, octaves: int = 4, lacunarity: f
     total = np.zeros(np.broadcast(np.asarray(x), np.asarray(y)).shape)
     amp, freq, norm = 1.0, 1.0, 0.0
     for o in range(octaves):
-        total += amp * perlin(np.asarray(x) * freq, np.asarray(y) * freq, seed + 7919 * o)
+        total += amp * perlin(np.asarray(x) * freq, np.asarray(y) * freq, seed + FBM_STEP * o)
         norm += amp
         amp *= gain
         freq *= lacunarity
@@ -89,9 +90,47 @@ def ridged(x: np.ndarray, y: np.ndarray, seed: int, octaves: int = 4) -> np.ndar
     total = np.zeros(np.broadcast(np.asarray(x), np.asarray(y)).shape)
     amp, freq, norm = 1.0, 1.0, 0.0
     for o in range(octaves):
-        r = 1.0 - np.abs(perlin(np.asarray(x) * freq, np.asarray(y) * freq, seed + 104729 * o))
+        r = 1.0 - np.abs(perlin(np.asarray(x) * freq, np.asarray(y) * freq, seed + RIDGED_STEP * o))
         total += amp * r * r
         norm += amp
         amp *= 0.5
         freq *= 2.0
     return total / norm
+
+
+FBM_STEP, RIDGED_STEP = 7919, 104729  # seed offsets between octaves
+
+
+def fields(requests: list[tuple[str, np.ndarray, np.ndarray, int, int]]) -> list[np.ndarray]:
+    """Several ``fbm`` / ``ridged`` fields, given as (kind, x, y, seed, octaves), from a single Perlin call
+    over all their octaves. The values are bit-identical to calling the functions one by one; for a few
+    scattered points this removes most of the per-call overhead."""
+    xs, ys, ss, shapes = [], [], [], []
+    for kind, x, y, seed, octaves in requests:
+        x, y = np.broadcast_arrays(np.asarray(x, np.float64), np.asarray(y, np.float64))
+        step = FBM_STEP if kind == "fbm" else RIDGED_STEP
+        freq = 1.0
+        for o in range(octaves):
+            xs.append((x * freq).ravel())
+            ys.append((y * freq).ravel())
+            ss.append(np.full(x.size, seed + step * o, dtype=np.int64))
+            freq *= 2.0
+        shapes.append(x.shape)
+    layers = perlin(np.concatenate(xs), np.concatenate(ys), np.concatenate(ss))
+    out, pos = [], 0
+    for (kind, _, _, _, octaves), shape in zip(requests, shapes, strict=True):
+        n = int(np.prod(shape))
+        total = np.zeros(shape)
+        amp, norm = 1.0, 0.0
+        for _ in range(octaves):
+            layer = layers[pos:pos + n].reshape(shape)
+            pos += n
+            if kind == "fbm":
+                total += amp * layer
+            else:
+                r = 1.0 - np.abs(layer)
+                total += amp * r * r
+            norm += amp
+            amp *= 0.5
+        out.append(total / norm)
+    return out

@@ -11,7 +11,7 @@ import numpy as np
 
 from . import blocks as B
 from .config import WorldConfig
-from .noise import fbm, ridged, uniform2
+from .noise import fbm, fields, ridged, uniform2
 
 OCEAN, PLAINS, FOREST, DESERT, SNOWY, BEACH = range(6)
 BIOME_NAMES = ("ocean", "plains", "forest", "desert", "snowy_mountains", "beach")
@@ -41,10 +41,18 @@ class Columns:
     def __init__(self, seed: int, cfg: WorldConfig, xs: np.ndarray, ys: np.ndarray):
         x = np.asarray(xs, dtype=np.float64) + 0.5
         y = np.asarray(ys, dtype=np.float64) + 0.5
-        bs = cfg.biome_scale
-        t = np.clip(3.2 * fbm(x / bs, y / bs, _salt(seed, 1), 3), -1, 1)
-        m = np.clip(3.2 * fbm(x / bs + 31.7, y / bs - 12.1, _salt(seed, 2), 3), -1, 1)
-        c = np.clip(3.0 * fbm(x / (1.3 * bs), y / (1.3 * bs), _salt(seed, 3), 4), -1, 1)
+        bs, ts = cfg.biome_scale, cfg.terrain_scale
+        req = [("fbm", x / bs, y / bs, _salt(seed, 1), 3), ("fbm", x / bs + 31.7, y / bs - 12.1, _salt(seed, 2), 3),
+               ("fbm", x / (1.3 * bs), y / (1.3 * bs), _salt(seed, 3), 4), ("fbm", x / ts, y / ts, _salt(seed, 4), 5),
+               ("ridged", x / (1.6 * ts), y / (1.6 * ts), _salt(seed, 5), 4),
+               ("fbm", x / 64.0, y / 64.0, _salt(seed, 6), 3)]
+        if x.size <= 256:  # scattered points (tree candidates): one batched noise call
+            f_t, f_m, f_c, f_detail, f_ridge, f_lake = fields(req)
+        else:  # a region: per-field calls use the lattice-table fast path
+            f_t, f_m, f_c, f_detail, f_ridge, f_lake = [(fbm if k == "fbm" else ridged)(a, b, sd, o) for k, a, b, sd, o in req]
+        t = np.clip(3.2 * f_t, -1, 1)
+        m = np.clip(3.2 * f_m, -1, 1)
+        c = np.clip(3.0 * f_c, -1, 1)
         ocean = _sig((-0.3 - c) / 0.07)
         desert = _sig((t - 0.25) / 0.07) * _sig((0.05 - m) / 0.07)
         snowy = _sig((-0.28 - t) / 0.07)
@@ -55,12 +63,11 @@ class Columns:
         w = np.concatenate([ocean[..., None], land * (1 - ocean)[..., None]], axis=-1)
         self.weights = w
 
-        ts = cfg.terrain_scale
-        detail = 2.2 * fbm(x / ts, y / ts, _salt(seed, 4), 5)
-        ridge = ridged(x / (1.6 * ts), y / (1.6 * ts), _salt(seed, 5), 4)
+        detail = 2.2 * f_detail
+        ridge = f_ridge
         relief = np.stack([detail, detail, detail, detail, 0.15 * detail + ridge], axis=-1)
         h = cfg.sea_level + (w * _BASE).sum(-1) + (w * _AMP * relief).sum(-1)
-        lake = 3.0 * fbm(x / 64.0, y / 64.0, _salt(seed, 6), 3)
+        lake = 3.0 * f_lake
         lake_w = np.clip((lake - 0.45) / 0.3, 0, 1) * (w[..., PLAINS] + w[..., FOREST])
         h = h - 11.0 * lake_w * lake_w * (3 - 2 * lake_w)
         self.height = np.clip(np.floor(h), 4, cfg.height - 24).astype(np.int32)

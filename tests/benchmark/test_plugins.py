@@ -111,9 +111,13 @@ def test_interrupted_run_leaves_no_results_and_resumes(bench_data: Path, tmp_pat
 
 def test_a_third_party_package_installed_with_pip(bench_data: Path, tmp_path: Path) -> None:
     """docs/plugins.md's example, installed the way a user would (pip), found through its entry point."""
+    import shutil
+
+    src = tmp_path / "plugin"  # a copy: building writes build/ and egg-info next to the sources
+    shutil.copytree(REPO / "examples" / "plugin", src, ignore=shutil.ignore_patterns("build", "*.egg-info"))
     site = tmp_path / "site"
     r = subprocess.run([sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--no-build-isolation",
-                        "--target", str(site), str(REPO / "examples" / "plugin")], capture_output=True, text=True)
+                        "--target", str(site), str(src)], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(site), os.environ.get("PYTHONPATH", "")]))
     r = subprocess.run([*BENCH, "ls"], capture_output=True, text=True, env=env)

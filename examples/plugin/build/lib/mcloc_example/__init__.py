@@ -1,1 +1,0 @@
-"""An example mcloc localizer plugin package (see docs/plugins.md)."""

@@ -146,6 +146,17 @@ def test_cli_errors_exit_2_and_table_merges(bench_data: Path, tmp_path: Path) ->
     r = subprocess.run([*BENCH, "run", "--model", "uniform", "--data", str(bench_data), "--contexts", "30"],
                        capture_output=True, text=True)
     assert r.returncode == 2 and "context size 30" in r.stderr
+    r = subprocess.run([*BENCH, "run", "--model", "uniform", "--data", str(bench_data), "--checkpoint",
+                        str(tmp_path / "missing.pt")], capture_output=True, text=True)
+    assert r.returncode == 2 and "does not exist" in r.stderr
+    ck = tmp_path / "weights.pt"
+    ck.write_bytes(b"x")
+    r = subprocess.run([*BENCH, "run", "--model", "uniform", "--data", str(bench_data), "--checkpoint", str(ck)],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and "takes no checkpoint" in r.stderr
+    r = subprocess.run([*BENCH, "run", "--model", "uniform", "--data", str(bench_data), "--device", "tpu"],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and "--device" in r.stderr
     r = subprocess.run([*BENCH, "validate", "--model", f"{PLUGINS}:NaNs"], capture_output=True, text=True)
     assert r.returncode == 2 and "NaN" in r.stderr
     paths = []

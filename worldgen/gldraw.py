@@ -118,22 +118,28 @@ class ChunkBuffer:
     ``plants`` and ``water`` are (first triangle, count) ranges after them.
     """
 
-    STRIDE = 9 * 4  # position 3, uv 2, colour 4 float32
+    # position 3 x float32, atlas uv 2 x uint16 (normalized), colour 4 x uint8 (normalized): 20 bytes.
+    VERTEX = np.dtype([("pos", np.float32, 3), ("uv", np.uint16, 2), ("col", np.uint8, 4)])
 
     def __init__(self, positions: np.ndarray, uvs: np.ndarray, colors: np.ndarray, indices: np.ndarray,
                  groups: list[tuple[int, int, float, float]], plants: tuple[int, int], water: tuple[int, int]):
         self.groups, self.plants, self.water = groups, plants, water
         self.water_z = (0.0, 0.0)  # height range of the water surface, set by the renderer
         self.n_triangles = int(indices.shape[0])
-        data = np.ascontiguousarray(np.concatenate([positions, uvs, colors], axis=1), dtype=np.float32)
+        data = np.empty(positions.shape[0], dtype=self.VERTEX)
+        data["pos"] = positions
+        data["uv"] = np.clip(np.round(uvs * 65535.0), 0, 65535)
+        data["col"] = np.clip(np.round(colors * 255.0), 0, 255)
         self.vao = int(GL.glGenVertexArrays(1))
         GL.glBindVertexArray(self.vao)
         self.vbo, self.ebo = (int(b) for b in GL.glGenBuffers(2))
         GL.glBindBuffer(GL.GL_ARRAY_BUFFER, self.vbo)
         GL.glBufferData(GL.GL_ARRAY_BUFFER, data.nbytes, data, GL.GL_STATIC_DRAW)
-        for loc, (n, off) in enumerate(((3, 0), (2, 12), (4, 20))):
+        stride = self.VERTEX.itemsize
+        for loc, (n, typ, norm, off) in enumerate(((3, GL.GL_FLOAT, GL.GL_FALSE, 0), (2, GL.GL_UNSIGNED_SHORT, GL.GL_TRUE, 12),
+                                                   (4, GL.GL_UNSIGNED_BYTE, GL.GL_TRUE, 16))):
             GL.glEnableVertexAttribArray(loc)
-            GL.glVertexAttribPointer(loc, n, GL.GL_FLOAT, GL.GL_FALSE, self.STRIDE, ctypes.c_void_p(off))
+            GL.glVertexAttribPointer(loc, n, typ, norm, stride, ctypes.c_void_p(off))
         GL.glBindBuffer(GL.GL_ELEMENT_ARRAY_BUFFER, self.ebo)
         idx = np.ascontiguousarray(indices, dtype=np.uint32)
         GL.glBufferData(GL.GL_ELEMENT_ARRAY_BUFFER, idx.nbytes, idx, GL.GL_STATIC_DRAW)

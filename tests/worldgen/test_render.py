@@ -63,29 +63,28 @@ def test_yaw_step_moves_content_by_fov_fraction_in_convention_direction() -> Non
 
 
 def test_camera_moved_along_x_sees_landmark_at_projected_pixel() -> None:
-    """Find a log block in the world, look at it from two points along +x, and check its pixel."""
+    """Find a log block with a clear line of sight along -x, look at it from two points along +x, and check
+    that the pixel it projects to shows it at the right depth."""
     size, fov = 96, 70.0
     w = World(2, {"lighting": "noon"})
     vox, (x0, y0, _) = w.voxels(-64, -64, 64, 64)
     logs = np.argwhere(np.isin(vox, [7, 9, 11]))
-    tops = [(i, j, k) for i, j, k in logs if vox[i, j, k + 1] in (8, 10, 12)]  # trunk top under a canopy
-    i, j, k = tops[0]
-    # Stand 9 blocks before the trunk in -x, at the trunk's lowest visible height, looking along +x.
-    target = np.array([x0 + i + 0.5, y0 + j + 0.5, k - 0.0])
+
+    def clear(i: int, j: int, k: int) -> bool:  # air from 0.5 to 10.5 blocks in front of the trunk's -x face
+        return i >= 11 and all(vox[i - t, j, k] == 0 for t in range(1, 12))
+
+    i, j, k = next((i, j, k) for i, j, k in logs if clear(i, j, k))
+    target = np.array([x0 + i, y0 + j + 0.5, k + 0.5])  # centre of the trunk block's -x face
     with Renderer({"size": size, "fov": fov}) as r:
         for back in (10.0, 7.0):
             pose = Pose(target[0] - back, target[1], target[2], 0.0, 0.0)
             img, depth = r.render(w, pose, depth=True)
             (col, row), front = project(pose, target[None], size, fov)[0][0], True
-            assert front
-            c, rr = int(col), int(row)
-            # The pixel where the trunk face should be is at the trunk's distance (back - 0.5 blocks),
-            # unless something nearer hides it; and never sky.
-            d = depth[rr, c]
-            assert d > 0
-            assert d <= back - 0.5 + 0.05
-            if not any(w.is_solid(target[0] - t, target[1], target[2]) for t in np.arange(1.0, back, 0.5)):
-                assert abs(d - (back - 0.5)) < 0.1
+            assert front and abs(col - size / 2) < 1e-6 and abs(row - size / 2) < 1e-6
+            # The four pixels around the image centre all lie on the face, at distance `back`.
+            d = depth[size // 2 - 1:size // 2 + 1, size // 2 - 1:size // 2 + 1]
+            assert np.allclose(d, back, atol=0.02), d
+            assert w.block_at(target[0] + 0.5, target[1], target[2]) in (7, 9, 11)
 
 
 def test_fog_blends_distant_terrain_into_sky(renderer: Renderer) -> None:

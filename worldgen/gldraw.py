@@ -41,6 +41,7 @@ class BlockProgram:
         GL.glDeleteShader(fs)
         self.view_proj = GL.glGetUniformLocation(self.id, "view_proj")
         self.atlas = GL.glGetUniformLocation(self.id, "atlas")
+        self.tile_size = GL.glGetUniformLocation(self.id, "tile_size")
 
     def delete(self) -> None:
         GL.glDeleteProgram(self.id)
@@ -118,17 +119,21 @@ class ChunkBuffer:
     ``plants`` and ``water`` are (first triangle, count) ranges after them.
     """
 
-    # position 3 x float32, atlas uv 2 x uint16 (normalized), colour 4 x uint8 (normalized): 20 bytes.
-    VERTEX = np.dtype([("pos", np.float32, 3), ("uv", np.uint16, 2), ("col", np.uint8, 4)])
+    # position 3 x float32, tile origin 2 x uint16 (normalized), face coordinates 2 x uint8, 2 bytes of
+    # padding, colour 4 x uint8 (normalized): 24 bytes.
+    VERTEX = np.dtype([("pos", np.float32, 3), ("tile", np.uint16, 2), ("local", np.uint8, 2), ("pad", np.uint8, 2),
+                       ("col", np.uint8, 4)])
 
-    def __init__(self, positions: np.ndarray, uvs: np.ndarray, colors: np.ndarray, indices: np.ndarray,
-                 groups: list[tuple[int, int, float, float]], plants: tuple[int, int], water: tuple[int, int]):
+    def __init__(self, positions: np.ndarray, tiles: np.ndarray, local: np.ndarray, colors: np.ndarray,
+                 indices: np.ndarray, groups: list[tuple[int, int, float, float]], plants: tuple[int, int],
+                 water: tuple[int, int]):
         self.groups, self.plants, self.water = groups, plants, water
         self.water_z = (0.0, 0.0)  # height range of the water surface, set by the renderer
         self.n_triangles = int(indices.shape[0])
-        data = np.empty(positions.shape[0], dtype=self.VERTEX)
+        data = np.zeros(positions.shape[0], dtype=self.VERTEX)
         data["pos"] = positions
-        data["uv"] = np.clip(np.round(uvs * 65535.0), 0, 65535)
+        data["tile"] = np.clip(np.round(tiles * 65535.0), 0, 65535)
+        data["local"] = np.round(local)
         data["col"] = np.clip(np.round(colors * 255.0), 0, 255)
         self.vao = int(GL.glGenVertexArrays(1))
         GL.glBindVertexArray(self.vao)
@@ -136,8 +141,9 @@ class ChunkBuffer:
         GL.glBindBuffer(GL.GL_ARRAY_BUFFER, self.vbo)
         GL.glBufferData(GL.GL_ARRAY_BUFFER, data.nbytes, data, GL.GL_STATIC_DRAW)
         stride = self.VERTEX.itemsize
-        for loc, (n, typ, norm, off) in enumerate(((3, GL.GL_FLOAT, GL.GL_FALSE, 0), (2, GL.GL_UNSIGNED_SHORT, GL.GL_TRUE, 12),
-                                                   (4, GL.GL_UNSIGNED_BYTE, GL.GL_TRUE, 16))):
+        attrs = ((3, GL.GL_FLOAT, GL.GL_FALSE, 0), (2, GL.GL_UNSIGNED_SHORT, GL.GL_TRUE, 12),
+                 (2, GL.GL_UNSIGNED_BYTE, GL.GL_FALSE, 16), (4, GL.GL_UNSIGNED_BYTE, GL.GL_TRUE, 20))
+        for loc, (n, typ, norm, off) in enumerate(attrs):
             GL.glEnableVertexAttribArray(loc)
             GL.glVertexAttribPointer(loc, n, typ, norm, stride, ctypes.c_void_p(off))
         GL.glBindBuffer(GL.GL_ELEMENT_ARRAY_BUFFER, self.ebo)

@@ -19,7 +19,7 @@ import numpy as np
 
 from .config import RenderConfig, from_dict
 from .glplatform import select_platform
-from .mesher import merge_meshes, mesh_chunk
+from .mesher import merge_meshes, mesh_chunk, tile_size
 from .pose import Pose, camera_rotation, pixel_rays
 from .textures import atlas
 from .world import World
@@ -163,7 +163,7 @@ class Renderer:
         first = meshes["opaque"].n_triangles if "opaque" in meshes else 0
         np_ = meshes["plants"].n_triangles if "plants" in meshes else 0
         nw = meshes["water"].n_triangles if "water" in meshes else 0
-        buf = self._gl.ChunkBuffer(pos, m.uvs, m.colors, m.indices, groups, (first, np_), (first + np_, nw))
+        buf = self._gl.ChunkBuffer(pos, m.uvs, m.local, m.colors, m.indices, groups, (first, np_), (first + np_, nw))
         if nw:
             wz = meshes["water"].positions[:, 2]
             buf.water_z = (float(wz.min()), float(wz.max()))
@@ -252,6 +252,7 @@ class Renderer:
         GL.glActiveTexture(GL.GL_TEXTURE0)
         GL.glBindTexture(GL.GL_TEXTURE_2D, self._tex)
         GL.glUniform1i(self._program.atlas, 0)
+        GL.glUniform2f(self._program.tile_size, *tile_size())
         GL.glDisable(GL.GL_BLEND)
         cam = (p.z, p.z, p.x, p.x, p.y, p.y)
         tris = 0

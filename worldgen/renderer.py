@@ -290,52 +290,64 @@ class Renderer:
         return color, zbuf
 
     def _sky(self, world: World, pose: Pose, dirs: np.ndarray, open_sky: np.ndarray) -> np.ndarray:
-        """Sky colour (n, 3) along unit rays ``dirs`` (n, 3): gradient, square sun, and clouds on the rays
-        flagged ``open_sky`` (nothing drawn in front: terrain is always below the cloud plane)."""
+        """Sky colour (n, 3) float32 along unit rays ``dirs`` (n, 3): gradient, square sun, and clouds on the
+        rays flagged ``open_sky`` (nothing drawn in front: terrain is always below the cloud plane)."""
         light = world.lighting
-        k = np.clip(dirs[:, 2] * (1.0 / 0.55), 0.0, 1.0) ** 0.8
+        dz = dirs[:, 2]
+        k = np.clip(dz * np.float32(1.0 / 0.55), 0.0, 1.0)
+        k **= np.float32(0.8)
         hor = np.asarray(light.horizon, dtype=np.float32)
-        sky = hor + (np.asarray(light.zenith, dtype=np.float32) - hor) * k[:, None]
+        sky = hor + k[:, None] * (np.asarray(light.zenith, dtype=np.float32) - hor)
         if light.show_sun:
-            s = np.asarray(light.sun_direction, dtype=np.float64)
-            a1 = np.cross(s, [0.0, 0.0, 1.0])
-            a1 /= np.linalg.norm(a1)
-            a2 = np.cross(a1, s)
-            proj = dirs @ np.stack([s, a1, a2], axis=1).astype(np.float32)
-            sun = (proj[:, 0] > 0) & (np.abs(proj[:, 1]) < 0.055) & (np.abs(proj[:, 2]) < 0.055)
-            sky[sun] = SUN_COLOR
-        up = np.nonzero(open_sky & (dirs[:, 2] > 0.02))[0]
+            basis = self._sun_basis(light).astype(np.float32)
+            near = np.flatnonzero(dirs @ basis[0] > 0.99)  # the sun square lies within 0.08 rad of its centre
+            if near.size:
+                proj = dirs[near] @ basis[1:].T
+                sky[near[(np.abs(proj[:, 0]) < 0.055) & (np.abs(proj[:, 1]) < 0.055)]] = SUN_COLOR
+        up = np.flatnonzero(open_sky & (dz > 0.02))
         if up.size:
             d = dirs[up]
             tz = (world.config.cloud_height - pose.z) / d[:, 2]
-            hd = tz * np.sqrt(np.maximum(0.0, 1.0 - d[:, 2] ** 2))
             cloudy = world.clouds_at(pose.x + tz * d[:, 0], pose.y + tz * d[:, 1])
-            a = np.where(cloudy, 0.85 * (1.0 - np.clip(hd * (1.0 / CLOUD_VIEW), 0.0, 1.0) ** 2), 0.0)[:, None]
-            sky[up] = sky[up] * (1 - a) + np.asarray(light.cloud_color) * a
+            up, tz, d = up[cloudy], tz[cloudy], d[cloudy]
+            hd = tz * np.sqrt(np.maximum(0.0, 1.0 - d[:, 2] ** 2))
+            a = (0.85 * (1.0 - np.clip(hd * (1.0 / CLOUD_VIEW), 0.0, 1.0) ** 2))[:, None]
+            sky[up] = sky[up] * (1 - a) + np.asarray(light.cloud_color, dtype=np.float32) * a
         return sky
 
+    def _sun_basis(self, light: Any) -> np.ndarray:
+        """Rows: the sun direction and two axes across it (the sun is a square in those axes)."""
+        s = np.asarray(light.sun_direction, dtype=np.float64)
+        a1 = np.cross(s, [0.0, 0.0, 1.0])
+        a1 /= np.linalg.norm(a1)
+        return np.stack([s, a1, np.cross(a1, s)])
+
     def _composite(self, world: World, pose: Pose, color: np.ndarray, zbuf: np.ndarray) -> np.ndarray:
-        """Blend fog and sky into the rendered colour, on the pixels that need it only."""
+        """Blend fog and sky into the rendered colour, on the pixels that need it only: the others keep
+        their rendered value exactly."""
         c = self.config
-        geom = zbuf > 0
-        dist = zbuf * self._ray_len
         underwater = world.is_water(pose.x, pose.y, pose.z)
+        out = np.ascontiguousarray(color)
+        flat = out.reshape(-1, 3)
+        z = zbuf.reshape(-1)
+        dist = z * self._ray_len.reshape(-1)
+        fs, fe = (0.0, c.underwater_view) if underwater else (c.fog_start * c.view_distance, c.view_distance)
         if underwater:
-            f = np.where(geom, np.clip(dist * (1.0 / c.underwater_view), 0.0, 1.0), 1.0)
+            idx = np.arange(z.size)  # the tint touches every pixel
         else:
-            fs, fe = c.fog_start * c.view_distance, c.view_distance
-            f = np.where(geom, np.clip((dist - fs) * (1.0 / (fe - fs)), 0.0, 1.0), 1.0)
-        rgb = color.astype(np.float32) * np.float32(1.0 / 255.0)
+            idx = np.flatnonzero((z == 0) | (dist > fs))
+        if idx.size == 0:
+            return out
+        geom = z[idx] > 0
+        f = np.where(geom, np.clip((dist[idx] - fs) * np.float32(1.0 / (fe - fs)), 0.0, 1.0), 1.0).astype(np.float32)
+        rgb = flat[idx].astype(np.float32) * np.float32(1.0 / 255.0)
         if underwater:
             rgb *= UNDERWATER_TINT.astype(np.float32)
-        idx = np.nonzero(f.reshape(-1) > 0)[0]
-        if idx.size:
-            flat = rgb.reshape(-1, 3)
-            if underwater:
-                target = (UNDERWATER_FOG * world.lighting.brightness)[None, :]
-            else:
-                dirs = self._unit_rays[idx] @ camera_rotation(pose.yaw, pose.pitch).T.astype(np.float32)
-                target = self._sky(world, pose, dirs, ~geom.reshape(-1)[idx])
-            ff = f.reshape(-1)[idx, None]
-            flat[idx] = flat[idx] * (1 - ff) + target * ff
-        return np.clip(rgb * 255.0 + 0.5, 0, 255).astype(np.uint8)
+            target = (UNDERWATER_FOG * world.lighting.brightness).astype(np.float32)[None, :]
+        else:
+            dirs = self._unit_rays[idx] @ camera_rotation(pose.yaw, pose.pitch).T.astype(np.float32)
+            target = self._sky(world, pose, dirs, ~geom)
+        ff = f[:, None]
+        rgb = rgb * (1 - ff) + target * ff
+        flat[idx] = np.clip(rgb * 255.0 + 0.5, 0, 255).astype(np.uint8)
+        return out

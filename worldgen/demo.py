@@ -37,6 +37,19 @@ def find_biome(world: World, biome: str, radius: int = 600, step: int = 24) -> t
     return float(xs[k]), float(ys[k])
 
 
+def _open_view(r: Renderer, w: World, pos: tuple[float, float], pitch: float, start: float) -> np.ndarray:
+    """Of eight headings, the view whose nearest tenth of the pixels is farthest (not a wall of leaves)."""
+    best, best_d = None, -1.0
+    for k in range(8):
+        img, depth = r.render(w, spawn_pose(w, *pos, yaw=(start + 45.0 * k + 180.0) % 360.0 - 180.0, pitch=pitch),
+                              depth=True)
+        d = np.where(depth > 0, depth, 1e3)
+        near = float(np.percentile(d, 10))
+        if near > best_d:
+            best, best_d = img, near
+    return best
+
+
 def contact_sheet(out: Path, size: int = 128, seeds: int = 3) -> Path:
     """One row per biome, one column per lighting preset (plus extra seeds), each tile labelled."""
     lights = sorted(PRESETS)
@@ -54,9 +67,8 @@ def contact_sheet(out: Path, size: int = 128, seeds: int = 3) -> Path:
                 if pos is None:
                     row.append(np.zeros((size, size, 3), np.uint8))
                     continue
-                yaw = (seed * 47.0) % 360.0 - 180.0
                 pitch = -8.0 if biome in ("ocean", "beach") else 0.0
-                row.append(r.render(w, spawn_pose(w, *pos, yaw=yaw, pitch=pitch)))
+                row.append(_open_view(r, w, pos, pitch, start=(seed * 47.0) % 360.0 - 180.0))
                 labels.append((len(tiles), len(row) - 1, f"{biome} / {light} / seed {seed}"))
             tiles.append(row)
         row = []

@@ -221,7 +221,7 @@ def generate(cfg: GenConfig, out: Path | str, workers: int | None = None, backen
         raise GenError(f"--backend must be 'local' or 'dask', got {backend!r}")
     if backend == "dask" and not scheduler:
         raise GenError("--backend dask needs --scheduler ADDRESS (e.g. tcp://host:8786)")
-    workers = os.cpu_count() or 1 if workers is None else workers
+    workers = (os.cpu_count() or 1) if workers is None else workers
     if workers < 1:
         raise GenError(f"--workers must be >= 1, got {workers}")
     _check_out(out)

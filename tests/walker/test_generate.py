@@ -152,6 +152,20 @@ def test_a_missing_shard_is_regenerated_identically(tiny_dataset: Path, tmp_path
     assert _files(out) == _files(tiny_dataset)
 
 
+def test_worker_count_is_honoured(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    import walker.generate as G
+
+    seen = []
+    monkeypatch.setattr(G, "_run_local", lambda cfg, todo, workers: seen.append(workers) or iter(()))
+    with pytest.raises(RuntimeError, match="unfinished"):  # nothing was produced by the stub
+        generate(tiny_config(), tmp_path / "a", workers=1)
+    with pytest.raises(RuntimeError):
+        generate(tiny_config(), tmp_path / "b")
+    assert seen == [1, os.cpu_count() or 1]
+    with pytest.raises(G.GenError, match="--workers"):
+        generate(tiny_config(), tmp_path / "c", workers=0)
+
+
 def test_generation_refuses_a_foreign_folder(tmp_path: Path) -> None:
     from walker.generate import GenError
 

@@ -79,15 +79,16 @@ def run_cmd(model: str, data: Path, contexts: str, episodes: int | None, device:
     from .harness import BenchError, run
 
     bar = None
-    if not quiet:
-        from tqdm import tqdm
 
-        bar = tqdm(total=0, unit="episode", dynamic_ncols=True)
+    def progress(done: int, total: int) -> None:  # the bar appears when there are episodes to score
+        nonlocal bar
+        if quiet:
+            return
+        if bar is None:
+            from tqdm import tqdm
 
-    def progress(done: int, total: int) -> None:
-        if bar is not None:
-            bar.total = total
-            bar.update(done - bar.n)
+            bar = tqdm(total=total, initial=done, unit="episode", dynamic_ncols=True)
+        bar.update(done - bar.n)
 
     try:
         path = run(model, data, out=out, contexts=_contexts(contexts), episodes=episodes, device=device,

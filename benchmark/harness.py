@@ -183,6 +183,8 @@ def run(model: str, data: Path | str, out: Path | str = "results", contexts: tup
     todo = [s for s in specs if s.key() not in done]
     n_done = len(specs) - len(todo)
     t_data = 0.0
+    if progress and todo:
+        progress(n_done, len(specs))
     with open(partial_path, "a") as f:
         for k in contexts:
             ks = [s for s in todo if s.k == k]

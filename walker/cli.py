@@ -68,15 +68,16 @@ def main(ctx: click.Context, scenes: int | None, out: Path | None, seed: int, si
     except (ConfigError, json.JSONDecodeError, TypeError) as e:
         _fail(str(e))
     bar = None
-    if not quiet:
-        from tqdm import tqdm
 
-        bar = tqdm(total=0, unit="frame", unit_scale=False, dynamic_ncols=True, smoothing=0.05, desc="frames")
+    def progress(done: int, total: int) -> None:  # the bar appears when there is work to do
+        nonlocal bar
+        if quiet:
+            return
+        if bar is None:
+            from tqdm import tqdm
 
-    def progress(done: int, total: int) -> None:
-        if bar is not None:
-            bar.total = total
-            bar.update(done - bar.n)
+            bar = tqdm(total=total, unit="frame", dynamic_ncols=True, smoothing=0.05, desc="frames")
+        bar.update(done - bar.n)
 
     try:
         summary = generate(cfg, out, workers=workers, backend=backend, scheduler=scheduler, progress=progress)

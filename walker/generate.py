@@ -315,6 +315,8 @@ def _produce(cfg: GenConfig, out: Path, work: Path, plans: list[ShardPlan], done
     finish_ready()
     total = len(missing) * cfg.frames
     frames = 0
+    if progress and total:
+        progress(0, total)
     source = _run_local(cfg_dict, missing, workers) if backend == "local" else _run_dask(cfg_dict, missing, scheduler or "")
     for rec in source:
         _save_scene(_scene_path(work, rec.index), rec)

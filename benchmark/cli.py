@@ -19,6 +19,8 @@ from pathlib import Path
 
 import click
 
+from walker.progress import LazyBar
+
 from .api import LocalizerError
 
 
@@ -78,28 +80,16 @@ def run_cmd(model: str, data: Path, contexts: str, episodes: int | None, device:
 
     from .harness import BenchError, run
 
-    bar = None
-
-    def progress(done: int, total: int) -> None:  # the bar appears when there are episodes to score
-        nonlocal bar
-        if quiet:
-            return
-        if bar is None:
-            from tqdm import tqdm
-
-            bar = tqdm(total=total, initial=done, unit="episode", dynamic_ncols=True)
-        bar.update(done - bar.n)
+    progress = LazyBar("episode", quiet)
 
     try:
         path = run(model, data, out=out, contexts=_contexts(contexts), episodes=episodes, device=device,
                    checkpoint=checkpoint, config=_config(config), batch_size=batch_size, search=search, seed=seed,
                    figures=figures, use_cache=not no_cache, progress=progress)
     except (BenchError, LocalizerError, ShardError, ValueError) as e:
-        if bar is not None:
-            bar.close()
+        progress.close()
         _fail(str(e))
-    if bar is not None:
-        bar.close()
+    progress.close()
     click.echo((path.parent / "table.md").read_text())
     click.echo(f"results: {path}")
 

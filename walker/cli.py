@@ -22,6 +22,7 @@ import click
 from worldgen.config import ConfigError
 
 from .config import GenConfig
+from .progress import LazyBar
 
 
 def _fail(msg: str) -> None:
@@ -67,26 +68,14 @@ def main(ctx: click.Context, scenes: int | None, out: Path | None, seed: int, si
                                    "shard_size": shard_size, "compression": compression, "policy": policy})
     except (ConfigError, json.JSONDecodeError, TypeError) as e:
         _fail(str(e))
-    bar = None
-
-    def progress(done: int, total: int) -> None:  # the bar appears when there is work to do
-        nonlocal bar
-        if quiet:
-            return
-        if bar is None:
-            from tqdm import tqdm
-
-            bar = tqdm(total=total, unit="frame", dynamic_ncols=True, smoothing=0.05, desc="frames")
-        bar.update(done - bar.n)
+    progress = LazyBar("frame", quiet)
 
     try:
         summary = generate(cfg, out, workers=workers, backend=backend, scheduler=scheduler, progress=progress)
     except (GenError, ShardError) as e:
-        if bar is not None:
-            bar.close()
+        progress.close()
         _fail(str(e))
-    if bar is not None:
-        bar.close()
+    progress.close()
     click.echo(summary.text())
 
 

@@ -1,0 +1,27 @@
+"""A progress bar (tqdm) that appears only once there is work, for the command-line tools."""
+
+from __future__ import annotations
+
+from typing import Any
+
+
+class LazyBar:
+    """Call with (done, total); the bar is created on the first call, so a run with nothing to do prints
+    nothing. ``quiet`` turns it off."""
+
+    def __init__(self, unit: str, quiet: bool = False):
+        self.unit, self.quiet = unit, quiet
+        self.bar: Any = None
+
+    def __call__(self, done: int, total: int) -> None:
+        if self.quiet:
+            return
+        if self.bar is None:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total, initial=done, unit=self.unit, dynamic_ncols=True, smoothing=0.05)
+        self.bar.update(done - self.bar.n)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()

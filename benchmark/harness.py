@@ -85,12 +85,19 @@ class Scorer:
         return belief
 
     def beliefs(self, batch: EpisodeBatch, truth: np.ndarray) -> PoseBelief:
-        name = self.loc.name
+        """The plugin's validated beliefs for a batch."""
+        return self.validate(self.run_model(batch, truth), batch)
+
+    def run_model(self, batch: EpisodeBatch, truth: np.ndarray) -> PoseBelief:
+        """Call the plugin (or the grid search around it); its exceptions name the failing episode."""
         try:
-            belief = self._call(batch, truth)
+            return self._call(batch, truth)
         except Exception as e:
             culprit = self._find_failing(batch, truth)
-            raise LocalizerError(f"plugin {name!r} raised {type(e).__name__}: {e} (episode {culprit})") from e
+            raise LocalizerError(f"plugin {self.loc.name!r} raised {type(e).__name__}: {e} (episode {culprit})") from e
+
+    def validate(self, belief: PoseBelief, batch: EpisodeBatch) -> PoseBelief:
+        name = self.loc.name
         if not isinstance(belief, PoseBelief):
             raise LocalizerError(f"plugin {name!r} returned {type(belief).__name__}, not a PoseBelief "
                                  f"(episodes {batch.specs[0].key()}..{batch.specs[-1].key()})")
@@ -182,33 +189,57 @@ def run(model: str, data: Path | str, out: Path | str = "results", contexts: tup
     scorer = Scorer(loc, search, chunk)
     todo = [s for s in specs if s.key() not in done]
     n_done = len(specs) - len(todo)
-    t_data = 0.0
     if progress and todo:
         progress(n_done, len(specs))
-    with open(partial_path, "a") as f:
-        for k in contexts:
-            ks = [s for s in todo if s.k == k]
-            for b0 in range(0, len(ks), batch_size):
-                part = ks[b0:b0 + batch_size]
-                t = time.perf_counter()
-                batch, truth = src.load(part)
-                t_data += time.perf_counter() - t
-                belief = scorer.beliefs(batch, truth)
-                for i, s in enumerate(part):
-                    rec = {"key": s.key(), "k": s.k, "scene": s.scene, "context": list(s.context), "target": s.target,
-                           "truth": truth[i].tolist(),
-                           **score_episode(belief.select(i), truth[i], batch.context_poses[i], src.data.position_scale)}
-                    done[s.key()] = rec
-                    f.write(json.dumps(rec) + "\n")
-                f.flush()
-                os.fsync(f.fileno())
-                n_done += len(part)
-                if progress:
-                    progress(n_done, len(specs))
+    parts: list[list[EpisodeSpec]] = []
+    for k in contexts:
+        ks = [s for s in todo if s.k == k]
+        parts += [ks[b0:b0 + batch_size] for b0 in range(0, len(ks), batch_size)]
+    scale = src.data.position_scale
+
+    def score(part: list[EpisodeSpec], batch: EpisodeBatch, truth: np.ndarray, belief: PoseBelief) -> list[dict[str, Any]]:
+        scorer.validate(belief, batch)
+        return [{"key": s.key(), "k": s.k, "scene": s.scene, "context": list(s.context), "target": s.target,
+                 "truth": truth[i].tolist(), **score_episode(belief.select(i), truth[i], batch.context_poses[i], scale)}
+                for i, s in enumerate(part)]
+
+    # A pipeline: the next batch loads and the previous one is validated, scored and written while the
+    # plugin works on the current one (in this thread: plugins need not be thread-safe).
+    from concurrent.futures import Future, ThreadPoolExecutor
+
+    with open(partial_path, "a") as f, ThreadPoolExecutor(2) as pool:
+        def write(fut: Future | None) -> None:
+            nonlocal n_done
+            if fut is None:
+                return
+            recs = fut.result()
+            for rec in recs:
+                done[rec["key"]] = rec
+                f.write(json.dumps(rec) + "\n")
+            f.flush()
+            os.fsync(f.fileno())
+            n_done += len(recs)
+            if progress:
+                progress(n_done, len(specs))
+
+        pending: Future | None = None
+        loading = pool.submit(src.load, parts[0]) if parts else None
+        for n, part in enumerate(parts):
+            batch, truth = loading.result()  # type: ignore[union-attr]
+            if n + 1 < len(parts):
+                loading = pool.submit(src.load, parts[n + 1])
+            try:
+                belief = scorer.run_model(batch, truth)
+            except BaseException:
+                write(pending)  # keep what was scored before the failure
+                raise
+            write(pending)
+            pending = pool.submit(score, part, batch, truth, belief)
+        write(pending)
     records = [done[s.key()] for s in specs]
     per_k = {str(k): aggregate([r for r in records if r["k"] == k]) for k in contexts}
     total = time.perf_counter() - t_start
-    timing = {"total_s": total, "model_s": scorer.model_seconds, "data_s": t_data,
+    timing = {"total_s": total, "model_s": scorer.model_seconds,
               "harness_s": total - scorer.model_seconds, "episodes_scored_now": len(todo),
               "model_s_per_episode": scorer.model_seconds / max(len(todo), 1)}
     if loc.kind == "generative":
@@ -224,7 +255,7 @@ def run(model: str, data: Path | str, out: Path | str = "results", contexts: tup
         first = [s for s in specs if s.k == max(contexts)][:figures]
         batch, truth = src.load(first)
         write_figures(run_dir / "figures", loc.name, batch, truth, scorer.beliefs(batch, truth), records_for(first, done))
-    _write_atomic(results_path, json.dumps(results, indent=1))
+    _write_atomic(results_path, json.dumps(results, separators=(",", ":")))
     partial_path.unlink()
     return results_path
 

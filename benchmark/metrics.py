@@ -92,7 +92,7 @@ def bootstrap_ci(values: np.ndarray, stat: Any = None, n: int = 1000, seed: int 
     return float(lo), float(hi)
 
 
-# name -> (per-episode field, statistic, description); a statistic of None means "mean".
+# name -> (per-episode field, statistic, description).
 AGGREGATES: dict[str, tuple[str, str, str]] = {
     "xy_mse": ("xy_sqerr", "mean", "MSE of the ML x,y estimate (normalized units squared)"),
     "yaw_mse_rad2": ("yaw_sqerr_rad2", "mean", "MSE of the ML yaw estimate (radians squared)"),
@@ -129,16 +129,43 @@ def _stat(kind: str) -> Any:
     raise ValueError(kind)
 
 
+class Resamples:
+    """One set of bootstrap resamples of n episodes (fixed seed), shared by every metric of an aggregate.
+
+    Mean-like statistics (means, recalls, RMSE) are computed from the resample counts with one matrix
+    product; medians gather the resampled values."""
+
+    def __init__(self, n: int, n_boot: int = 1000, seed: int = 0):
+        self.idx = np.random.default_rng(seed).integers(0, n, size=(n_boot, n))
+        rows = np.repeat(np.arange(n_boot) * n, n)
+        self.counts = np.bincount(rows + self.idx.ravel(), minlength=n_boot * n).reshape(n_boot, n).astype(np.float64)
+        self.n = n
+
+    def ci(self, values: np.ndarray, kind: str) -> tuple[float, float]:
+        v = np.asarray(values, dtype=np.float64)
+        if kind == "median":
+            stats = np.median(v[self.idx], axis=1)
+        elif kind.startswith("le:"):
+            stats = self.counts @ (v <= float(kind[3:])).astype(np.float64) / self.n
+        else:
+            with np.errstate(invalid="ignore"):
+                stats = self.counts @ v / self.n
+            if kind == "rmse_deg":
+                stats = np.degrees(np.sqrt(stats))
+        lo, hi = np.percentile(stats, [2.5, 97.5])
+        return float(lo), float(hi)
+
+
 def aggregate(records: list[dict[str, Any]], n_boot: int = 1000, seed: int = 0) -> dict[str, Any]:
-    """Aggregate metrics over episodes with 95% bootstrap CIs; metrics of absent components are left out."""
+    """Aggregate metrics over episodes with 95% bootstrap CIs (the same resamples for every metric);
+    metrics of absent components are left out."""
     out: dict[str, Any] = {"episodes": len(records)}
+    res = Resamples(len(records), n_boot, seed) if records else None
     for name, (field, kind, _desc) in AGGREGATES.items():
         vals = np.array([r[field] for r in records if field in r], dtype=np.float64)
-        if vals.size == 0 or vals.size < len(records):
+        if vals.size == 0 or vals.size < len(records) or res is None:
             continue
-        f = _stat(kind)
-        lo, hi = bootstrap_ci(vals, f, n=n_boot, seed=seed)
-        out[name] = {"value": float(f(vals)), "ci95": [lo, hi]}
+        out[name] = {"value": float(_stat(kind)(vals)), "ci95": list(res.ci(vals, kind))}
     if records and "xy_truth_outside" in records[0]:
         out["xy_truth_outside_grid"] = int(sum(r["xy_truth_outside"] for r in records))
     return out

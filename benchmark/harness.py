@@ -197,27 +197,29 @@ def run(model: str, data: Path | str, out: Path | str = "results", contexts: tup
         parts += [ks[b0:b0 + batch_size] for b0 in range(0, len(ks), batch_size)]
     scale = src.data.position_scale
 
-    def score(part: list[EpisodeSpec], batch: EpisodeBatch, truth: np.ndarray, belief: PoseBelief) -> list[dict[str, Any]]:
+    def score(part: list[EpisodeSpec], batch: EpisodeBatch, truth: np.ndarray, belief: PoseBelief,
+              f: Any) -> list[dict[str, Any]]:
+        """Validate, score and append one batch's records (in a worker thread; one batch at a time, in order)."""
         scorer.validate(belief, batch)
-        return [{"key": s.key(), "k": s.k, "scene": s.scene, "context": list(s.context), "target": s.target,
+        recs = [{"key": s.key(), "k": s.k, "scene": s.scene, "context": list(s.context), "target": s.target,
                  "truth": truth[i].tolist(), **score_episode(belief.select(i), truth[i], batch.context_poses[i], scale)}
                 for i, s in enumerate(part)]
+        f.write("".join(json.dumps(rec) + "\n" for rec in recs))
+        f.flush()
+        os.fsync(f.fileno())
+        return recs
 
-    # A pipeline: the next batch loads and the previous one is validated, scored and written while the
+    # A pipeline: the next batch loads, and the previous one is validated, scored and written, while the
     # plugin works on the current one (in this thread: plugins need not be thread-safe).
     from concurrent.futures import Future, ThreadPoolExecutor
 
     with open(partial_path, "a") as f, ThreadPoolExecutor(2) as pool:
-        def write(fut: Future | None) -> None:
+        def collect(fut: Future | None) -> None:
             nonlocal n_done
             if fut is None:
                 return
-            recs = fut.result()
-            for rec in recs:
-                done[rec["key"]] = rec
-                f.write(json.dumps(rec) + "\n")
-            f.flush()
-            os.fsync(f.fileno())
+            recs = fut.result()  # raises the batch's validation error, naming plugin and episode
+            done.update((rec["key"], rec) for rec in recs)
             n_done += len(recs)
             if progress:
                 progress(n_done, len(specs))
@@ -231,11 +233,11 @@ def run(model: str, data: Path | str, out: Path | str = "results", contexts: tup
             try:
                 belief = scorer.run_model(batch, truth)
             except BaseException:
-                write(pending)  # keep what was scored before the failure
+                collect(pending)  # keep what was scored before the failure
                 raise
-            write(pending)
-            pending = pool.submit(score, part, batch, truth, belief)
-        write(pending)
+            collect(pending)
+            pending = pool.submit(score, part, batch, truth, belief, f)
+        collect(pending)
     records = [done[s.key()] for s in specs]
     per_k = {str(k): aggregate([r for r in records if r["k"] == k]) for k in contexts}
     total = time.perf_counter() - t_start

@@ -13,22 +13,13 @@ from pathlib import Path
 
 import numpy as np
 
+from walker.downscale import block_sums, to_float
+
+__all__ = ["block_sums", "cache_dir", "split_cache", "to_float"]
+
 
 def cache_dir() -> Path:
     return Path(os.environ.get("MCLOC_CACHE", Path.home() / ".cache" / "mcloc"))
-
-
-def block_sums(images: np.ndarray, size: int) -> np.ndarray:
-    """uint8 (n, H, W, 3) -> uint16 (n, 3, size, size): sums over f x f blocks, f = H / size."""
-    n, h = images.shape[0], images.shape[1]
-    f = h // size
-    x = images.reshape(n, size, f, size, f, 3).sum(axis=(2, 4), dtype=np.uint16)
-    return np.ascontiguousarray(x.transpose(0, 3, 1, 2))
-
-
-def to_float(sums: np.ndarray, factor: int) -> np.ndarray:
-    """Block sums -> float32 images in [0, 1] (the block means)."""
-    return sums.astype(np.float32) * np.float32(1.0 / (factor * factor * 255.0))
 
 
 def split_cache(data: object, fingerprint: str, split: str, size: int) -> np.ndarray | None:

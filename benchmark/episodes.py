@@ -116,19 +116,15 @@ class EpisodeSource:
         return episode_specs(self.n_scenes, self.frames, contexts, seed, episodes)
 
     def _images(self, scene: int, frames: list[int]) -> np.ndarray:
-        from .cache import block_sums, split_cache, to_float
-
-        size, full = self.image_size, self.data.config.size
-        if full % size == 0:
-            if self.use_cache and self._cache is None:
-                self._cache = split_cache(self.data, self.fingerprint, self.split, size)
-            if self._cache is not None:
-                sums = np.asarray(self._cache[scene, frames])
-            else:
-                sums = block_sums(self.data.scene(self.split, scene, frames=frames).images, size)
-            return to_float(sums, full // size)
         from walker.torch_data import downscale
 
+        from .cache import split_cache, to_float
+
+        size, full = self.image_size, self.data.config.size
+        if self.use_cache and full % size == 0:
+            if self._cache is None:
+                self._cache = split_cache(self.data, self.fingerprint, self.split, size)
+            return to_float(np.asarray(self._cache[scene, frames]), full // size)
         return downscale(self.data.scene(self.split, scene, frames=frames).images, size).numpy()
 
     def load(self, specs: list[EpisodeSpec]) -> tuple[EpisodeBatch, np.ndarray]:

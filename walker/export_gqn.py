@@ -15,18 +15,15 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from .downscale import block_sums, to_uint8
 from .reader import WalkDataset
 
 
 def _resize(images: np.ndarray, size: int) -> np.ndarray:
     h = images.shape[1]
-    if h == size:
-        return images
     if h % size:
         raise ValueError(f"--size must divide the frame size {h}, got {size}")
-    f = h // size
-    x = images.reshape(images.shape[0], size, f, size, f, 3).mean(axis=(2, 4))
-    return np.clip(np.round(x), 0, 255).astype(np.uint8)
+    return images if h == size else to_uint8(block_sums(images, size), h // size)
 
 
 def export_gqn(data: Path | str, out: Path | str, size: int = 64, batch: int = 32, raw: bool = False,

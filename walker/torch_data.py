@@ -14,18 +14,18 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from .downscale import block_sums, to_float
 from .labels import to_model_vector
 from .reader import WalkDataset
 
 
 def downscale(images: np.ndarray, size: int) -> torch.Tensor:
-    """uint8 (n, H, W, 3) -> float (n, 3, size, size) in [0, 1]; box average when H is a multiple of size."""
-    x = torch.from_numpy(np.ascontiguousarray(images)).permute(0, 3, 1, 2).float().div_(255.0)
-    h = x.shape[-1]
-    if h == size:
-        return x
+    """uint8 (n, H, W, 3) -> float (n, 3, size, size) in [0, 1]; the exact box average
+    (:mod:`walker.downscale`, as the benchmark computes it) when H is a multiple of size."""
+    h = images.shape[1]
     if h % size == 0:
-        return F.avg_pool2d(x, h // size)
+        return torch.from_numpy(to_float(block_sums(np.asarray(images), size), h // size))
+    x = torch.from_numpy(np.ascontiguousarray(images)).permute(0, 3, 1, 2).float().div_(255.0)
     return F.interpolate(x, size=(size, size), mode="bilinear", antialias=True, align_corners=False)
 
 

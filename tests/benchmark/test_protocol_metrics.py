@@ -94,13 +94,16 @@ def test_generative_grid_search_finds_the_truth_full_and_coarse(bench_data: Path
 
 
 def test_block_sums_are_the_box_average() -> None:
+    import torch
+    import torch.nn.functional as F
+
     from benchmark.cache import block_sums, to_float
-    from walker.torch_data import downscale
 
     img = np.random.default_rng(0).integers(0, 256, (2, 128, 128, 3), dtype=np.uint8)
     ours = to_float(block_sums(img, 32), 4)
     assert ours.shape == (2, 3, 32, 32)
-    assert np.allclose(ours, downscale(img, 32).numpy(), atol=1e-6)
+    pooled = F.avg_pool2d(torch.from_numpy(img).permute(0, 3, 1, 2).float() / 255.0, 4).numpy()
+    assert np.allclose(ours, pooled, atol=1e-6)
     assert ours[0, 1, 0, 0] == pytest.approx(img[0, :4, :4, 1].mean() / 255.0, abs=1e-7)
 
 

@@ -19,6 +19,8 @@ from typing import Any
 
 import numpy as np
 
+from walker.files import write_text_atomic
+
 from .api import GenerativeLocalizer, Localizer, LocalizerError
 from .belief import BeliefError, PoseBelief
 from .episodes import DEFAULT_CONTEXTS, DEFAULT_IMAGE_SIZE, DEFAULT_SEED, PROTOCOL, EpisodeBatch, EpisodeSource, EpisodeSpec
@@ -119,12 +121,6 @@ class Scorer:
         return f"{batch.specs[0].key()}..{batch.specs[-1].key()} (only together)"
 
 
-def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
 def _read_partial(path: Path) -> tuple[dict[str, Any] | None, dict[str, dict[str, Any]]]:
     if not path.exists():
         return None, {}
@@ -185,7 +181,7 @@ def run(model: str, data: Path | str, out: Path | str = "results", contexts: tup
         raise BenchError(f"{partial_path} holds an unfinished run with other arguments; re-run with those "
                          "arguments to finish it, or remove it")
     if prev is None:
-        _write_atomic(partial_path, json.dumps(same) + "\n")
+        write_text_atomic(partial_path, json.dumps(same) + "\n")
     scorer = Scorer(loc, search, chunk)
     todo = [s for s in specs if s.key() not in done]
     n_done = len(specs) - len(todo)
@@ -251,13 +247,13 @@ def run(model: str, data: Path | str, out: Path | str = "results", contexts: tup
                "per_context": per_k, "episodes": records, "timing": timing}
     from .report import markdown_table, write_csv, write_figures
 
-    _write_atomic(run_dir / "table.md", markdown_table(results))
+    write_text_atomic(run_dir / "table.md", markdown_table(results))
     write_csv(run_dir / "table.csv", results)
     if figures > 0:
         first = [s for s in specs if s.k == max(contexts)][:figures]
         batch, truth = src.load(first)
         write_figures(run_dir / "figures", loc.name, batch, truth, scorer.beliefs(batch, truth), records_for(first, done))
-    _write_atomic(results_path, json.dumps(results, separators=(",", ":")))
+    write_text_atomic(results_path, json.dumps(results, separators=(",", ":")))
     partial_path.unlink()
     return results_path
 

@@ -9,6 +9,8 @@ from typing import Any
 
 import numpy as np
 
+from walker.files import atomic_open
+
 from .episodes import EpisodeBatch
 from .grids import YAW, X, Y
 from .metrics import AGGREGATES, PAPER_METRICS
@@ -39,8 +41,7 @@ def markdown_table(results: dict[str, Any]) -> str:
 
 
 def write_csv(path: Path, results: dict[str, Any]) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w", newline="") as f:
+    with atomic_open(path, "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["model", "k", "metric", "value", "ci95_low", "ci95_high", "episodes"])
         for k, agg in results["per_context"].items():
@@ -48,7 +49,6 @@ def write_csv(path: Path, results: dict[str, Any]) -> None:
                 if isinstance(v, dict):
                     w.writerow([results["header"]["model"]["name"], k, m, v["value"], v["ci95"][0], v["ci95"][1],
                                 agg["episodes"]])
-    tmp.replace(path)
 
 
 def merge_tables(paths: list[Path], metrics: tuple[str, ...] = PAPER_METRICS) -> str:

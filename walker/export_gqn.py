@@ -9,13 +9,13 @@ normalized ones by default (docs/dataset.md), or the raw block coordinates with 
 from __future__ import annotations
 
 import gzip
-import os
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from .downscale import block_sums, to_uint8
+from .files import atomic_open
 from .reader import WalkDataset
 
 
@@ -43,9 +43,7 @@ def export_gqn(data: Path | str, out: Path | str, size: int = 64, batch: int = 3
                 cams = np.column_stack([p[:, :3], np.radians(p[:, 3]), np.radians(p[:, 4])]).astype(np.float32)
                 items.append((_resize(sc.images, size), cams))
             path = folder / f"{fi}.pt.gz"
-            tmp = path.with_name(path.name + ".tmp")
-            with gzip.open(tmp, "wb") as f:
+            with atomic_open(path, "wb") as raw, gzip.GzipFile(fileobj=raw, mode="wb") as f:
                 torch.save(items, f)
-            os.replace(tmp, path)
             written.append(path)
     return written

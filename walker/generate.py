@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from .config import GenConfig
+from .files import atomic_open
 from .scene import REJECT_REASONS, SceneRecord, make_scene
 from .shards import MANIFEST, ShardError, generator_version, sha256, shard_name, write_json_atomic, write_shard
 
@@ -193,10 +194,8 @@ def _lock(work: Path) -> Iterator[None]:
 
 
 def _save_scene(path: Path, rec: SceneRecord) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
+    with atomic_open(path, "wb") as f:
         pickle.dump(rec, f, protocol=pickle.HIGHEST_PROTOCOL)
-    os.replace(tmp, path)
 
 
 def _load_scene(path: Path, index: int) -> SceneRecord | None:

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import os
-import zlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -13,6 +12,7 @@ import h5py
 import numpy as np
 
 from .config import GenConfig
+from .scene import decode_frame
 from .shards import ShardError, load_manifest, open_shard, sha256
 
 
@@ -94,8 +94,7 @@ class WalkDataset:
     def _frame(self, h: h5py.File, j: int, f: int) -> np.ndarray:
         ds = h["images"]
         if ds.compression == "gzip":  # decompress the frame's chunk directly: much faster than a selection
-            _, data = ds.id.read_direct_chunk((j, f, 0, 0, 0))
-            return np.frombuffer(zlib.decompress(data), np.uint8).reshape(ds.shape[2:])
+            return decode_frame(ds.id.read_direct_chunk((j, f, 0, 0, 0))[1], "gzip", ds.shape[2])
         return ds[j, f]
 
     def scene(self, split: str, i: int, frames: list[int] | np.ndarray | None = None) -> Scene:

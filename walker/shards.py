@@ -9,13 +9,13 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 from pathlib import Path
 from typing import Any
 
 import h5py
 import numpy as np
 
+from .files import atomic_open
 from .scene import SceneRecord
 
 FORMAT = "mcloc-walk"
@@ -45,12 +45,8 @@ def sha256(path: Path, block: int = 1 << 22) -> str:
 
 
 def write_json_atomic(path: Path, data: Any) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w") as f:
+    with atomic_open(path) as f:
         json.dump(data, f, indent=1, sort_keys=True)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
 
 
 def write_shard(path: Path, records: list[SceneRecord], cfg_dict: dict[str, Any], split: str, shard: int) -> None:

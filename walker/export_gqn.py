@@ -43,7 +43,7 @@ def export_gqn(data: Path | str, out: Path | str, size: int = 64, batch: int = 3
                 cams = np.column_stack([p[:, :3], np.radians(p[:, 3]), np.radians(p[:, 4])]).astype(np.float32)
                 items.append((_resize(sc.images, size), cams))
             path = folder / f"{fi}.pt.gz"
-            with atomic_open(path, "wb") as raw, gzip.GzipFile(fileobj=raw, mode="wb") as f:
+            with atomic_open(path, "wb") as out_file, gzip.GzipFile(fileobj=out_file, mode="wb") as f:
                 torch.save(items, f)
             written.append(path)
     return written

@@ -72,65 +72,60 @@ def perlin(x: np.ndarray, y: np.ndarray, seed: int | np.ndarray) -> np.ndarray:
     return (nx0 + v * (nx1 - nx0)) * 1.4142135623730951
 
 
+_STEP = {"fbm": 7919, "ridged": 104729}  # seed offsets between octaves
+
+
+def _octaves(kind: str, x: np.ndarray, y: np.ndarray, seed: int, octaves: int,
+             lacunarity: float = 2.0) -> list[tuple[np.ndarray, np.ndarray, int]]:
+    """The (x, y, seed) of each octave's Perlin layer of an ``fbm`` or ``ridged`` field."""
+    x, y = np.asarray(x), np.asarray(y)
+    out, freq = [], 1.0
+    for o in range(octaves):
+        out.append((x * freq, y * freq, seed + _STEP[kind] * o))
+        freq *= lacunarity
+    return out
+
+
+def _sum_octaves(kind: str, layers: list[np.ndarray], gain: float = 0.5) -> np.ndarray:
+    """Combine the octave layers: a plain fractal sum (fbm) or squared ridges (ridged), normalized."""
+    total = np.zeros(layers[0].shape)
+    amp, norm = 1.0, 0.0
+    for layer in layers:
+        if kind == "fbm":
+            total += amp * layer
+        else:
+            r = 1.0 - np.abs(layer)
+            total += amp * r * r
+        norm += amp
+        amp *= gain
+    return total / norm
+
+
 def fbm(x: np.ndarray, y: np.ndarray, seed: int, octaves: int = 4, lacunarity: float = 2.0,
         gain: float = 0.5) -> np.ndarray:
     """Fractal sum of ``octaves`` Perlin layers, normalized to roughly [-1, 1]."""
-    total = np.zeros(np.broadcast(np.asarray(x), np.asarray(y)).shape)
-    amp, freq, norm = 1.0, 1.0, 0.0
-    for o in range(octaves):
-        total += amp * perlin(np.asarray(x) * freq, np.asarray(y) * freq, seed + FBM_STEP * o)
-        norm += amp
-        amp *= gain
-        freq *= lacunarity
-    return total / norm
+    return _sum_octaves("fbm", [perlin(*o) for o in _octaves("fbm", x, y, seed, octaves, lacunarity)], gain)
 
 
 def ridged(x: np.ndarray, y: np.ndarray, seed: int, octaves: int = 4) -> np.ndarray:
     """Ridged multifractal in [0, 1]: sharp crests, for mountain ranges."""
-    total = np.zeros(np.broadcast(np.asarray(x), np.asarray(y)).shape)
-    amp, freq, norm = 1.0, 1.0, 0.0
-    for o in range(octaves):
-        r = 1.0 - np.abs(perlin(np.asarray(x) * freq, np.asarray(y) * freq, seed + RIDGED_STEP * o))
-        total += amp * r * r
-        norm += amp
-        amp *= 0.5
-        freq *= 2.0
-    return total / norm
-
-
-FBM_STEP, RIDGED_STEP = 7919, 104729  # seed offsets between octaves
+    return _sum_octaves("ridged", [perlin(*o) for o in _octaves("ridged", x, y, seed, octaves)])
 
 
 def fields(requests: list[tuple[str, np.ndarray, np.ndarray, int, int]]) -> list[np.ndarray]:
     """Several ``fbm`` / ``ridged`` fields, given as (kind, x, y, seed, octaves), from a single Perlin call
     over all their octaves. The values are bit-identical to calling the functions one by one; for a few
     scattered points this removes most of the per-call overhead."""
-    xs, ys, ss, shapes = [], [], [], []
-    for kind, x, y, seed, octaves in requests:
-        x, y = np.broadcast_arrays(np.asarray(x, np.float64), np.asarray(y, np.float64))
-        step = FBM_STEP if kind == "fbm" else RIDGED_STEP
-        freq = 1.0
-        for o in range(octaves):
-            xs.append((x * freq).ravel())
-            ys.append((y * freq).ravel())
-            ss.append(np.full(x.size, seed + step * o, dtype=np.int64))
-            freq *= 2.0
-        shapes.append(x.shape)
-    layers = perlin(np.concatenate(xs), np.concatenate(ys), np.concatenate(ss))
+    inputs = [[(*np.broadcast_arrays(ox, oy), s) for ox, oy, s in _octaves(kind, x, y, seed, octaves)]
+              for kind, x, y, seed, octaves in requests]
+    flat = [o for req in inputs for o in req]
+    layers = perlin(np.concatenate([ox.ravel() for ox, _, _ in flat]), np.concatenate([oy.ravel() for _, oy, _ in flat]),
+                    np.concatenate([np.full(ox.size, s, dtype=np.int64) for ox, _, s in flat]))
     out, pos = [], 0
-    for (kind, _, _, _, octaves), shape in zip(requests, shapes, strict=True):
-        n = int(np.prod(shape))
-        total = np.zeros(shape)
-        amp, norm = 1.0, 0.0
-        for _ in range(octaves):
-            layer = layers[pos:pos + n].reshape(shape)
-            pos += n
-            if kind == "fbm":
-                total += amp * layer
-            else:
-                r = 1.0 - np.abs(layer)
-                total += amp * r * r
-            norm += amp
-            amp *= 0.5
-        out.append(total / norm)
+    for (kind, *_), req in zip(requests, inputs, strict=True):
+        parts = []
+        for ox, _, _ in req:
+            parts.append(layers[pos:pos + ox.size].reshape(ox.shape))
+            pos += ox.size
+        out.append(_sum_octaves(kind, parts))
     return out

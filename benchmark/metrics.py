@@ -80,18 +80,6 @@ def score_episode(belief: PoseBelief, truth: np.ndarray, context: np.ndarray, po
     return r
 
 
-def bootstrap_ci(values: np.ndarray, stat: Any = None, n: int = 1000, seed: int = 0) -> tuple[float, float]:
-    """95% percentile bootstrap interval of ``stat`` over episodes (fixed seed: reproducible). ``stat`` maps
-    an array (..., episodes) to (...) along the last axis; the mean by default."""
-    stat = stat or (lambda a: a.mean(axis=-1))
-    v = np.asarray(values, dtype=np.float64)
-    if v.size == 0:
-        return (float("nan"), float("nan"))
-    idx = np.random.default_rng(seed).integers(0, v.size, size=(n, v.size))
-    lo, hi = np.percentile(stat(v[idx]), [2.5, 97.5])
-    return float(lo), float(hi)
-
-
 # name -> (per-episode field, statistic, description).
 AGGREGATES: dict[str, tuple[str, str, str]] = {
     "xy_mse": ("xy_sqerr", "mean", "MSE of the ML x,y estimate (normalized units squared)"),

@@ -50,7 +50,8 @@ def _score(model: GenerativeLocalizer, state: Any, batch: EpisodeBatch, poses: n
 
 
 def _with(truth: np.ndarray, m: int, **cols: np.ndarray) -> np.ndarray:
-    """Candidates (B, M, 5): the truth repeated M times with the given columns replaced."""
+    """Candidates (B, M, 5): the truth repeated M times with the given columns replaced by (M,) values
+    shared by all episodes or (B, M) values per episode."""
     c = np.repeat(truth[:, None, :], m, axis=1).astype(np.float64)
     idx = {"x": 0, "y": 1, "z": 2, "yaw": 3, "pitch": 4}
     for k, v in cols.items():
@@ -83,9 +84,7 @@ def grid_search(model: GenerativeLocalizer, batch: EpisodeBatch, truth: np.ndarr
         da, dc = np.repeat(np.arange(XY_BLOCK), XY_BLOCK), np.tile(np.arange(XY_BLOCK), XY_BLOCK)
         ci = (bi[:, :, None] * XY_BLOCK + da).reshape(b, -1)  # every cell of each refined block
         cj = (bj[:, :, None] * XY_BLOCK + dc).reshape(b, -1)
-        cand = np.repeat(truth[:, None, :], ci.shape[1], axis=1).astype(np.float64)
-        cand[:, :, 0], cand[:, :, 1] = xs[ci], ys[cj]
-        fine = _score(model, state, batch, cand, chunk, stats)
+        fine = _score(model, state, batch, _with(truth, ci.shape[1], x=xs[ci], y=ys[cj]), chunk, stats)
         xy[np.arange(b)[:, None], ci, cj] = fine
         ny = YAW.n // YAW_BLOCK
         ybc = YAW.lo + (np.arange(ny) + 0.5) * YAW_BLOCK * YAW.width
@@ -93,9 +92,7 @@ def grid_search(model: GenerativeLocalizer, batch: EpisodeBatch, truth: np.ndarr
         yaw = np.repeat(ycoarse, YAW_BLOCK, axis=1)
         ybest = np.argsort(-ycoarse, axis=1)[:, :4]
         yi = (ybest[:, :, None] * YAW_BLOCK + np.arange(YAW_BLOCK)).reshape(b, -1)
-        cand = np.repeat(truth[:, None, :], yi.shape[1], axis=1).astype(np.float64)
-        cand[:, :, 3] = yaws[yi]
-        yaw[np.arange(b)[:, None], yi] = _score(model, state, batch, cand, chunk, stats)
+        yaw[np.arange(b)[:, None], yi] = _score(model, state, batch, _with(truth, yi.shape[1], yaw=yaws[yi]), chunk, stats)
     else:
         raise ValueError(f"search mode must be 'full' or 'coarse', got {mode!r}")
     return PoseBelief(xy=log_normalize(xy, (1, 2)), yaw=log_normalize(yaw, (1,)))

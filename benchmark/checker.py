@@ -14,9 +14,9 @@ from typing import Any
 import numpy as np
 
 from .api import KINDS, GenerativeLocalizer, Localizer, LocalizerError
-from .belief import BeliefError, PoseBelief
+from .belief import PoseBelief
 from .episodes import EpisodeBatch, EpisodeSpec
-from .search import grid_search
+from .harness import Scorer
 
 
 def synthetic_batch(b: int = 3, k: int = 5, size: int = 32, seed: int = 0) -> tuple[EpisodeBatch, np.ndarray]:
@@ -73,24 +73,9 @@ def check_localizer(model: Localizer | type[Localizer], config: dict[str, Any] |
     batch, truth = synthetic_batch()
     one = batch.subset([1])
 
-    def run(bt: EpisodeBatch, tr: np.ndarray) -> PoseBelief:
-        try:
-            if isinstance(obj, GenerativeLocalizer):
-                return grid_search(obj, bt, tr, mode="coarse", chunk=257)
-            belief = obj.localize(bt)  # type: ignore[attr-defined]
-        except LocalizerError:
-            raise
-        except Exception as e:
-            raise LocalizerError(f"{label}: raised {type(e).__name__}: {e}") from e
-        if not isinstance(belief, PoseBelief):
-            raise LocalizerError(f"{label}: localize must return a PoseBelief, got {type(belief).__name__}")
-        return belief
-
+    # The harness's own calling and validation (generative plugins through the coarse grid search).
+    run = Scorer(obj, search="coarse", chunk=257).beliefs
     b1 = run(batch, truth)
-    try:
-        b1.validate(batch.size)
-    except BeliefError as e:
-        raise LocalizerError(f"{label}: {e}") from e
     checks.append("shapes, finite, normalized")
     _beliefs_equal(b1, run(batch, truth), "not deterministic: the same episodes gave different maps", label)
     checks.append("deterministic")

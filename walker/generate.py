@@ -18,6 +18,7 @@ import pickle
 import shutil
 import threading
 import time
+from collections import Counter
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -355,10 +356,7 @@ def _assemble(cfg_dict: dict[str, Any], out: Path, work: Path, p: ShardPlan) -> 
 
 
 def _count(items: Any) -> dict[str, int]:
-    d: dict[str, int] = {}
-    for x in items:
-        d[x] = d.get(x, 0) + 1
-    return dict(sorted(d.items()))
+    return dict(sorted(Counter(items).items()))
 
 
 def _write_manifest(cfg: GenConfig, out: Path, plans: list[ShardPlan], work: Path) -> None:

@@ -126,9 +126,9 @@ class ChunkBuffer:
 
     def __init__(self, positions: np.ndarray, tiles: np.ndarray, local: np.ndarray, colors: np.ndarray,
                  indices: np.ndarray, groups: list[tuple[int, int, float, float]], plants: tuple[int, int],
-                 water: tuple[int, int]):
+                 water: tuple[int, int], water_z: tuple[float, float] = (0.0, 0.0)):
         self.groups, self.plants, self.water = groups, plants, water
-        self.water_z = (0.0, 0.0)  # height range of the water surface, set by the renderer
+        self.water_z = water_z  # height range of the water surface
         self.n_triangles = int(indices.shape[0])
         data = np.zeros(positions.shape[0], dtype=self.VERTEX)
         data["pos"] = positions

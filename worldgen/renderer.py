@@ -163,10 +163,9 @@ class Renderer:
         first = meshes["opaque"].n_triangles if "opaque" in meshes else 0
         np_ = meshes["plants"].n_triangles if "plants" in meshes else 0
         nw = meshes["water"].n_triangles if "water" in meshes else 0
-        buf = self._gl.ChunkBuffer(pos, m.uvs, m.local, m.colors, m.indices, groups, (first, np_), (first + np_, nw))
-        if nw:
-            wz = meshes["water"].positions[:, 2]
-            buf.water_z = (float(wz.min()), float(wz.max()))
+        wz = meshes["water"].positions[:, 2] if nw else np.zeros(1)
+        buf = self._gl.ChunkBuffer(pos, m.uvs, m.local, m.colors, m.indices, groups, (first, np_), (first + np_, nw),
+                                   (float(wz.min()), float(wz.max())))
         zlo, zhi = float(pos[:, 2].min()), float(pos[:, 2].max())
         self._nodes[(cx, cy)] = (buf, zlo, zhi)
 

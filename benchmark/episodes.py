@@ -116,8 +116,6 @@ class EpisodeSource:
         return episode_specs(self.n_scenes, self.frames, contexts, seed, episodes)
 
     def _images(self, scene: int, frames: list[int]) -> np.ndarray:
-        from walker.torch_data import downscale
-
         from .cache import split_cache, to_float
 
         size, full = self.image_size, self.data.config.size
@@ -125,6 +123,8 @@ class EpisodeSource:
             if self._cache is None:
                 self._cache = split_cache(self.data, self.fingerprint, self.split, size)
             return to_float(np.asarray(self._cache[scene, frames]), full // size)
+        from walker.torch_data import downscale  # imports torch: only off the cached path
+
         return downscale(self.data.scene(self.split, scene, frames=frames).images, size).numpy()
 
     def load(self, specs: list[EpisodeSpec]) -> tuple[EpisodeBatch, np.ndarray]:

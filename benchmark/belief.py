@@ -73,16 +73,15 @@ class PoseBelief:
                 raise BeliefError(f"{c} map has shape {a.shape}, expected {want}")
             if not np.issubdtype(a.dtype, np.floating):
                 raise BeliefError(f"{c} map has dtype {a.dtype}, expected floating point")
-            bad = ~np.isfinite(a) & ~(np.isneginf(a))
-            if bad.any():
-                ep = int(np.argwhere(bad)[0][0])
-                raise BeliefError(f"{c} map of episode {ep} holds NaN or +inf")
             flat = a.reshape(batch, -1)
-            with np.errstate(under="ignore"):
-                total = np.exp(flat - flat.max(1, keepdims=True)).sum(1) * np.exp(flat.max(1))
+            m = flat.max(axis=1)  # NaN and +inf propagate into the maximum: one pass finds them
+            with np.errstate(invalid="ignore", over="ignore"):
+                total = np.exp(flat - np.where(np.isfinite(m), m, 0.0)[:, None]).sum(axis=1) * np.exp(m)
             off = np.nonzero(~np.isfinite(total) | (np.abs(total - 1.0) > atol))[0]
             if off.size:
                 ep = int(off[0])
+                if np.isnan(flat[ep]).any() or np.isposinf(flat[ep]).any():
+                    raise BeliefError(f"{c} map of episode {ep} holds NaN or +inf")
                 raise BeliefError(f"{c} map of episode {ep} is not normalized: its probabilities sum to {total[ep]:.6g}")
 
     def select(self, i: int) -> PoseBelief:

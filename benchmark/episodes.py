@@ -109,36 +109,37 @@ class EpisodeSource:
         self.fingerprint = dataset_fingerprint(root)
         self.use_cache = use_cache
         self._cache: np.ndarray | None = None
-        self._poses = [self.data.poses(split, i) for i in range(self.n_scenes)]
+        self._poses = self.data.split_poses(split).astype(np.float64)
 
     def specs(self, contexts: tuple[int, ...] = DEFAULT_CONTEXTS, seed: int = DEFAULT_SEED,
               episodes: int | None = None) -> list[EpisodeSpec]:
         return episode_specs(self.n_scenes, self.frames, contexts, seed, episodes)
 
-    def _images(self, scene: int, frames: list[int]) -> np.ndarray:
+    def _images(self, scenes: np.ndarray, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """float32 images (B, n - 1, 3, S, S) and (B, 3, S, S) of ``frames`` (B, n) of ``scenes`` (B,): all but
+        the last frame of each row, and the last."""
         from .cache import split_cache, to_float
 
         size, full = self.image_size, self.data.config.size
         if self.use_cache and full % size == 0:
             if self._cache is None:
                 self._cache = split_cache(self.data, self.fingerprint, self.split, size)
-            return to_float(np.asarray(self._cache[scene, frames]), full // size)
+            sums = np.asarray(self._cache[scenes[:, None], frames])
+            return to_float(sums[:, :-1], full // size), to_float(sums[:, -1], full // size)
         from walker.torch_data import downscale  # imports torch: only off the cached path
 
-        return downscale(self.data.scene(self.split, scene, frames=frames).images, size).numpy()
+        imgs = np.stack([downscale(self.data.scene(self.split, int(s), frames=f).images, size).numpy()
+                         for s, f in zip(scenes, frames, strict=True)])
+        return np.ascontiguousarray(imgs[:, :-1]), np.ascontiguousarray(imgs[:, -1])
 
     def load(self, specs: list[EpisodeSpec]) -> tuple[EpisodeBatch, np.ndarray]:
         """The batch for ``specs`` (same k) and the targets' true normalized poses (B, 5)."""
-        ci, cp, ti, tp = [], [], [], []
-        for s in specs:
-            idx = [*s.context, s.target]
-            imgs = self._images(s.scene, idx)
-            poses = self._poses[s.scene][idx].astype(np.float64)
-            ci.append(imgs[:-1])
-            ti.append(imgs[-1])
-            cp.append(poses[:-1])
-            tp.append(poses[-1])
-        return EpisodeBatch(np.stack(ci), np.stack(cp), np.stack(ti), list(specs)), np.stack(tp)
+        scenes = np.array([s.scene for s in specs], dtype=np.int64)
+        frames = np.array([[*s.context, s.target] for s in specs], dtype=np.int64)  # (B, k + 1); raises if k differ
+        context, target = self._images(scenes, frames)
+        poses = self._poses[scenes[:, None], frames]
+        c = np.ascontiguousarray
+        return EpisodeBatch(context, c(poses[:, :-1]), target, list(specs)), c(poses[:, -1])
 
     def describe(self) -> dict[str, Any]:
         return {"root": str(self.root), "fingerprint": self.fingerprint, "split": self.split,

@@ -24,9 +24,9 @@ from walker.files import write_text_atomic
 from .api import GenerativeLocalizer, Localizer, LocalizerError
 from .belief import BeliefError, PoseBelief
 from .episodes import DEFAULT_CONTEXTS, DEFAULT_IMAGE_SIZE, DEFAULT_SEED, PROTOCOL, EpisodeBatch, EpisodeSource, EpisodeSpec
-from .metrics import aggregate, score_episode
+from .metrics import aggregate, score_batch
 from .registry import resolve
-from .search import SearchStats, grid_search
+from .search import SearchScores, SearchStats, search_scores
 
 RESULTS_VERSION = 1
 
@@ -75,12 +75,12 @@ class Scorer:
         self.model_seconds = 0.0
         self.stats = SearchStats()
 
-    def _call(self, batch: EpisodeBatch, truth: np.ndarray) -> PoseBelief:
+    def _call(self, batch: EpisodeBatch, truth: np.ndarray) -> PoseBelief | SearchScores:
         if isinstance(self.loc, GenerativeLocalizer):
             before = self.stats.seconds
-            belief = grid_search(self.loc, batch, truth, mode=self.search, chunk=self.chunk, stats=self.stats)
+            scores = search_scores(self.loc, batch, truth, mode=self.search, chunk=self.chunk, stats=self.stats)
             self.model_seconds += self.stats.seconds - before
-            return belief
+            return scores
         t = time.perf_counter()
         belief = self.loc.localize(batch)  # type: ignore[attr-defined]
         self.model_seconds += time.perf_counter() - t
@@ -90,20 +90,25 @@ class Scorer:
         """The plugin's validated beliefs for a batch."""
         return self.validate(self.run_model(batch, truth), batch)
 
-    def run_model(self, batch: EpisodeBatch, truth: np.ndarray) -> PoseBelief:
-        """Call the plugin (or the grid search around it); its exceptions name the failing episode."""
+    def run_model(self, batch: EpisodeBatch, truth: np.ndarray) -> PoseBelief | SearchScores:
+        """Call the plugin (or feed it the grid search's candidates); its exceptions name the failing episode.
+        A generative plugin's scores become maps in :meth:`validate`."""
         try:
             return self._call(batch, truth)
         except Exception as e:
             culprit = self._find_failing(batch, truth)
             raise LocalizerError(f"plugin {self.loc.name!r} raised {type(e).__name__}: {e} (episode {culprit})") from e
 
-    def validate(self, belief: PoseBelief, batch: EpisodeBatch) -> PoseBelief:
+    def validate(self, belief: PoseBelief | SearchScores, batch: EpisodeBatch) -> PoseBelief:
+        """The checked belief (maps assembled from a grid search's scores); errors name plugin and episode."""
         name = self.loc.name
-        if not isinstance(belief, PoseBelief):
+        if not isinstance(belief, PoseBelief | SearchScores):
             raise LocalizerError(f"plugin {name!r} returned {type(belief).__name__}, not a PoseBelief "
                                  f"(episodes {batch.specs[0].key()}..{batch.specs[-1].key()})")
         try:
+            if isinstance(belief, SearchScores):
+                belief.check()  # then the maps the search builds are normalized: no need to sum them again
+                return belief.belief()
             belief.validate(batch.size)
         except BeliefError as e:
             m = re.search(r"episode (\d+)", str(e))
@@ -188,29 +193,38 @@ def run(model: str, data: Path | str, out: Path | str = "results", contexts: tup
     if progress and todo:
         progress(n_done, len(specs))
     parts: list[list[EpisodeSpec]] = []
+    last_part: dict[int, int] = {}  # k -> index of its last part
     for k in contexts:
         ks = [s for s in todo if s.k == k]
         parts += [ks[b0:b0 + batch_size] for b0 in range(0, len(ks), batch_size)]
+        if ks:
+            last_part[k] = len(parts) - 1
     scale = src.data.position_scale
 
-    def score(part: list[EpisodeSpec], batch: EpisodeBatch, truth: np.ndarray, belief: PoseBelief,
+    def score(part: list[EpisodeSpec], batch: EpisodeBatch, truth: np.ndarray, out: PoseBelief | SearchScores,
               f: Any) -> list[dict[str, Any]]:
         """Validate, score and append one batch's records (in a worker thread; one batch at a time, in order)."""
-        scorer.validate(belief, batch)
+        belief = scorer.validate(out, batch)
+        scores = score_batch(belief, truth, batch.context_poses, scale)
         recs = [{"key": s.key(), "k": s.k, "scene": s.scene, "context": list(s.context), "target": s.target,
-                 "truth": truth[i].tolist(), **score_episode(belief.select(i), truth[i], batch.context_poses[i], scale)}
-                for i, s in enumerate(part)]
+                 "truth": t, **m} for s, t, m in zip(part, truth.tolist(), scores, strict=True)]
         f.write("".join(json.dumps(rec) + "\n" for rec in recs))
         f.flush()
         os.fsync(f.fileno())
         return recs
 
     # A pipeline: the next batch loads, and the previous one is validated, scored and written, while the
-    # plugin works on the current one (in this thread: plugins need not be thread-safe).
+    # plugin works on the current one (in this thread: plugins need not be thread-safe). A context size's
+    # aggregate is computed as soon as its last episode is scored.
     from concurrent.futures import Future, ThreadPoolExecutor
 
-    with open(partial_path, "a") as f, ThreadPoolExecutor(2) as pool:
-        def collect(fut: Future | None) -> None:
+    with open(partial_path, "a") as f, ThreadPoolExecutor(3) as pool:
+        aggregates: dict[int, Future] = {}
+
+        def aggregate_later(k: int) -> None:
+            aggregates[k] = pool.submit(aggregate, [done[s.key()] for s in specs if s.k == k])
+
+        def collect(fut: Future | None, n: int) -> None:
             nonlocal n_done
             if fut is None:
                 return
@@ -219,7 +233,13 @@ def run(model: str, data: Path | str, out: Path | str = "results", contexts: tup
             n_done += len(recs)
             if progress:
                 progress(n_done, len(specs))
+            k = parts[n][0].k
+            if last_part[k] == n:
+                aggregate_later(k)
 
+        for k in dict.fromkeys(contexts):
+            if k not in last_part:  # every episode of k was scored before a resume
+                aggregate_later(k)
         pending: Future | None = None
         loading = pool.submit(src.load, parts[0]) if parts else None
         for n, part in enumerate(parts):
@@ -227,15 +247,15 @@ def run(model: str, data: Path | str, out: Path | str = "results", contexts: tup
             if n + 1 < len(parts):
                 loading = pool.submit(src.load, parts[n + 1])
             try:
-                belief = scorer.run_model(batch, truth)
+                out = scorer.run_model(batch, truth)
             except BaseException:
-                collect(pending)  # keep what was scored before the failure
+                collect(pending, n - 1)  # keep what was scored before the failure
                 raise
-            collect(pending)
-            pending = pool.submit(score, part, batch, truth, belief, f)
-        collect(pending)
+            collect(pending, n - 1)
+            pending = pool.submit(score, part, batch, truth, out, f)
+        collect(pending, len(parts) - 1)
+        per_k = {str(k): aggregates[k].result() for k in contexts}
     records = [done[s.key()] for s in specs]
-    per_k = {str(k): aggregate([r for r in records if r["k"] == k]) for k in contexts}
     total = time.perf_counter() - t_start
     timing = {"total_s": total, "model_s": scorer.model_seconds,
               "harness_s": total - scorer.model_seconds, "episodes_scored_now": len(todo),

@@ -9,6 +9,7 @@ yaw is in radians squared; RMSE yaw is reported in degrees.
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import numpy as np
@@ -20,64 +21,78 @@ POS_RECALL_BLOCKS = (1.0, 2.0, 5.0)
 YAW_RECALL_DEG = (5.0, 10.0, 20.0)
 
 
-def _context_mass_xy(logp: np.ndarray, ctx: np.ndarray) -> float:
-    """log of the probability mass in the union of the 3x3 cells around each context x, y."""
-    mask = np.zeros(logp.shape, bool)
-    for i, j in zip(X.index(ctx[:, 0]), Y.index(ctx[:, 1]), strict=True):
-        mask[max(i - 1, 0):i + 2, max(j - 1, 0):j + 2] = True
-    return float(_logsum(logp[mask]))
+def _union_logsum(logp: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """(B,) log of the probability mass of each episode's map (B, ...) in the union of its cells, given as
+    flat indices (B, n) into one map (repeats count once)."""
+    b, size = logp.shape[0], int(np.prod(logp.shape[1:]))
+    codes = np.unique((np.arange(b)[:, None] * size + cells.reshape(b, -1)).ravel())
+    rows = codes // size
+    v = logp.reshape(-1)[codes]
+    starts = np.flatnonzero(np.r_[True, rows[1:] != rows[:-1]])
+    m = np.maximum.reduceat(v, starts)
+    safe = np.where(np.isfinite(m), m, 0.0)
+    with np.errstate(divide="ignore"):
+        return safe + np.log(np.add.reduceat(np.exp(v - safe[rows]), starts))
 
 
-def _context_mass_yaw(logp: np.ndarray, ctx: np.ndarray) -> float:
-    """log of the probability mass in the 3 yaw cells around each context yaw (wrapping)."""
-    mask = np.zeros(logp.shape, bool)
-    for k in YAW.index(ctx):
-        mask[[(k - 1) % YAW.n, k, (k + 1) % YAW.n]] = True
-    return float(_logsum(logp[mask]))
+def _context_mass_xy(logp: np.ndarray, ctx: np.ndarray) -> np.ndarray:
+    """(B,) log of the probability mass in the union of the 3x3 cells around each context x, y."""
+    d = np.arange(-1, 2)
+    i = np.clip(X.index(ctx[..., 0])[:, :, None, None] + d[:, None], 0, X.n - 1)  # (B, k, 3, 1)
+    j = np.clip(Y.index(ctx[..., 1])[:, :, None, None] + d, 0, Y.n - 1)           # (B, k, 1, 3)
+    return _union_logsum(logp, i * Y.n + j)
 
 
-def _logsum(v: np.ndarray) -> float:
-    m = np.max(v)
-    if not np.isfinite(m):
-        return float(m)
-    return float(m + np.log(np.sum(np.exp(v - m))))
+def _context_mass_yaw(logp: np.ndarray, ctx_yaw: np.ndarray) -> np.ndarray:
+    """(B,) log of the probability mass in the 3 yaw cells around each context yaw (wrapping)."""
+    return _union_logsum(logp, (YAW.index(ctx_yaw)[:, :, None] + np.arange(-1, 2)) % YAW.n)
 
 
-def score_episode(belief: PoseBelief, truth: np.ndarray, context: np.ndarray, position_scale: float) -> dict[str, Any]:
-    """Metrics of one episode: ``belief`` of batch 1, ``truth`` (5,), ``context`` poses (k, 5)."""
-    r: dict[str, Any] = {}
+def score_batch(belief: PoseBelief, truth: np.ndarray, context: np.ndarray, position_scale: float) -> list[dict[str, Any]]:
+    """Metrics of each episode of a batch: ``belief`` of batch B, ``truth`` (B, 5), ``context`` poses (B, k, 5)."""
+    truth = np.asarray(truth, dtype=np.float64)
+    context = np.asarray(context, dtype=np.float64)
+    b = truth.shape[0]
+    rows = np.arange(b)
+    cols: dict[str, list[Any]] = {}
     if belief.xy is not None:
-        lp = np.asarray(belief.xy[0], dtype=np.float64)
-        i, j = np.unravel_index(int(np.argmax(lp)), lp.shape)
-        ti, tj = int(X.index(truth[0])), int(Y.index(truth[1]))
+        lp = np.asarray(belief.xy, dtype=np.float64)
+        i, j = np.divmod(np.argmax(lp.reshape(b, -1), axis=1), Y.n)
+        ti, tj = X.index(truth[:, 0]), Y.index(truth[:, 1])
         dx, dy = X.centres[i] - X.centres[ti], Y.centres[j] - Y.centres[tj]
-        r["xy_est"] = [float(X.centres[i]), float(Y.centres[j])]
-        r["xy_sqerr"] = float(dx * dx + dy * dy)
-        r["pos_err_blocks"] = float(np.sqrt(dx * dx + dy * dy) * position_scale)
-        r["xy_logp_true"] = float(lp[ti, tj])
-        r["xy_ctx_logmass"] = _context_mass_xy(lp, context)
-        r["xy_truth_outside"] = bool(not (X.inside(truth[0]) and Y.inside(truth[1])))
+        sq = dx * dx + dy * dy
+        cols["xy_est"] = np.stack([X.centres[i], Y.centres[j]], axis=1).tolist()
+        cols["xy_sqerr"] = sq.tolist()
+        cols["pos_err_blocks"] = (np.sqrt(sq) * position_scale).tolist()
+        cols["xy_logp_true"] = lp[rows, ti, tj].tolist()
+        cols["xy_ctx_logmass"] = _context_mass_xy(lp, context).tolist()
+        cols["xy_truth_outside"] = (~(X.inside(truth[:, 0]) & Y.inside(truth[:, 1]))).tolist()
     if belief.yaw is not None:
-        lp = np.asarray(belief.yaw[0], dtype=np.float64)
-        k = int(np.argmax(lp))
-        tk = int(YAW.index(truth[3]))
-        err = float(wrap_degrees(YAW.centres[k] - YAW.centres[tk]))
-        r["yaw_est"] = float(YAW.centres[k])
-        r["yaw_err_deg"] = abs(err)
-        r["yaw_sqerr_rad2"] = float(np.radians(err) ** 2)
-        r["yaw_logp_true"] = float(lp[tk])
-        r["yaw_ctx_logmass"] = _context_mass_yaw(lp, context[:, 3])
+        lp = np.asarray(belief.yaw, dtype=np.float64)
+        k = np.argmax(lp, axis=1)
+        tk = YAW.index(truth[:, 3])
+        err = wrap_degrees(YAW.centres[k] - YAW.centres[tk])
+        cols["yaw_est"] = YAW.centres[k].tolist()
+        cols["yaw_err_deg"] = np.abs(err).tolist()
+        cols["yaw_sqerr_rad2"] = (np.radians(err) ** 2).tolist()
+        cols["yaw_logp_true"] = lp[rows, tk].tolist()
+        cols["yaw_ctx_logmass"] = _context_mass_yaw(lp, context[:, :, 3]).tolist()
     for comp, grid, col, scale in (("z", Z, 2, position_scale), ("pitch", PITCH, 4, 1.0)):
         m = getattr(belief, comp)
         if m is None:
             continue
-        lp = np.asarray(m[0], dtype=np.float64)
-        k = int(np.argmax(lp))
-        tk = int(grid.index(truth[col]))
-        r[f"{comp}_est"] = float(grid.centres[k])
-        r[f"{comp}_abs_err"] = float(abs(grid.centres[k] - grid.centres[tk]) * (scale if comp == "z" else 1.0))
-        r[f"{comp}_logp_true"] = float(lp[tk])
-    return r
+        lp = np.asarray(m, dtype=np.float64)
+        k = np.argmax(lp, axis=1)
+        tk = grid.index(truth[:, col])
+        cols[f"{comp}_est"] = grid.centres[k].tolist()
+        cols[f"{comp}_abs_err"] = (np.abs(grid.centres[k] - grid.centres[tk]) * scale).tolist()
+        cols[f"{comp}_logp_true"] = lp[rows, tk].tolist()
+    return [{name: v[n] for name, v in cols.items()} for n in range(b)]
+
+
+def score_episode(belief: PoseBelief, truth: np.ndarray, context: np.ndarray, position_scale: float) -> dict[str, Any]:
+    """Metrics of one episode: ``belief`` of batch 1, ``truth`` (5,), ``context`` poses (k, 5)."""
+    return score_batch(belief, np.asarray(truth)[None], np.asarray(context)[None], position_scale)[0]
 
 
 # name -> (per-episode field, statistic, description).
@@ -144,11 +159,17 @@ class Resamples:
         return float(lo), float(hi)
 
 
+@functools.lru_cache(maxsize=4)
+def resamples(n: int, n_boot: int = 1000, seed: int = 0) -> Resamples:
+    """The shared resamples of n episodes (context sizes with as many episodes share them)."""
+    return Resamples(n, n_boot, seed)
+
+
 def aggregate(records: list[dict[str, Any]], n_boot: int = 1000, seed: int = 0) -> dict[str, Any]:
     """Aggregate metrics over episodes with 95% bootstrap CIs (the same resamples for every metric);
     metrics of absent components are left out."""
     out: dict[str, Any] = {"episodes": len(records)}
-    res = Resamples(len(records), n_boot, seed) if records else None
+    res = resamples(len(records), n_boot, seed) if records else None
     for name, (field, kind, _desc) in AGGREGATES.items():
         vals = np.array([r[field] for r in records if field in r], dtype=np.float64)
         if vals.size == 0 or vals.size < len(records) or res is None:

@@ -7,18 +7,21 @@ over the grid, are normalized into log-probability maps. z and pitch are not sea
 ``mode="full"`` scores all 10,000 + 360 candidates. ``mode="coarse"`` (for the CPU) scores the centres of
 4 x 4-cell blocks (625) and of 10-degree yaw blocks (36), then scores every cell of the ``refine`` best x, y
 blocks (16 cells each) and of the 4 best yaw blocks; cells not refined take their block's score. Candidates
-go to the plugin ``batch`` at a time; the context is encoded once per batch of episodes.
+go to the plugin ``chunk`` at a time; the context is encoded once per batch of episodes. The harness feeds
+the candidates (:func:`search_scores`) in its main thread and assembles the maps
+(:meth:`SearchScores.belief`) in a worker thread while the plugin works on the next batch.
 """
 
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from .api import GenerativeLocalizer
-from .belief import PoseBelief, log_normalize
+from .belief import BeliefError, PoseBelief, log_normalize
 from .episodes import EpisodeBatch
 from .grids import YAW, X, Y
 
@@ -52,16 +55,62 @@ def _score(model: GenerativeLocalizer, state: Any, batch: EpisodeBatch, poses: n
 def _with(truth: np.ndarray, m: int, **cols: np.ndarray) -> np.ndarray:
     """Candidates (B, M, 5): the truth repeated M times with the given columns replaced by (M,) values
     shared by all episodes or (B, M) values per episode."""
-    c = np.repeat(truth[:, None, :], m, axis=1).astype(np.float64)
+    c = np.empty((truth.shape[0], m, 5), dtype=np.float64)
+    c[:] = truth[:, None, :]
     idx = {"x": 0, "y": 1, "z": 2, "yaw": 3, "pitch": 4}
     for k, v in cols.items():
         c[:, :, idx[k]] = v
     return c
 
 
-def grid_search(model: GenerativeLocalizer, batch: EpisodeBatch, truth: np.ndarray, mode: str = "full",
-                chunk: int = 2048, refine: int = 16, stats: SearchStats | None = None) -> PoseBelief:
-    """The x, y and yaw maps of a generative localizer for a batch of episodes with true poses (B, 5)."""
+@dataclass
+class SearchScores:
+    """A batch's candidate log-likelihoods as the search produced them; :meth:`belief` assembles the maps.
+
+    Full search: ``xy`` (B, 10000) and ``yaw`` (B, 360). Coarse search: ``xy`` (B, 625) block scores with
+    ``xy_cells`` (B, n) the flat x, y cells refined and ``xy_fine`` (B, n) their scores; ``yaw`` (B, 36) with
+    ``yaw_cells`` and ``yaw_fine`` likewise."""
+
+    mode: str
+    xy: np.ndarray
+    yaw: np.ndarray
+    xy_cells: np.ndarray | None = None
+    xy_fine: np.ndarray | None = None
+    yaw_cells: np.ndarray | None = None
+    yaw_fine: np.ndarray | None = None
+
+    def check(self) -> None:
+        """Raise :class:`BeliefError` naming the first episode whose candidate scores hold NaN or +inf, or are
+        all -inf (the maps would not be probabilities); maps built from scores that pass are normalized."""
+        for what, arrays in (("x, y", (self.xy, self.xy_fine)), ("yaw", (self.yaw, self.yaw_fine))):
+            a = np.concatenate([v for v in arrays if v is not None], axis=1)
+            m = a.max(axis=1)  # NaN and +inf propagate into the maximum
+            bad = np.flatnonzero(~np.isfinite(m))
+            if bad.size:
+                ep = int(bad[0])
+                kind = "NaN or +inf" if np.isnan(m[ep]) or m[ep] > 0 else "-inf for every candidate"
+                raise BeliefError(f"log_likelihood of episode {ep} is {kind} (the {what} search)")
+
+    def belief(self) -> PoseBelief:
+        """The normalized x, y and yaw maps (cells not refined take their block's score)."""
+        b = self.xy.shape[0]
+        if self.mode == "full":
+            xy, yaw = self.xy.reshape(b, X.n, Y.n), self.yaw
+        else:
+            nb = X.n // XY_BLOCK
+            xy = np.repeat(np.repeat(self.xy.reshape(b, nb, nb), XY_BLOCK, 1), XY_BLOCK, 2).reshape(b, -1)
+            xy[np.arange(b)[:, None], self.xy_cells] = self.xy_fine
+            xy = xy.reshape(b, X.n, Y.n)
+            yaw = np.repeat(self.yaw, YAW_BLOCK, axis=1)
+            yaw[np.arange(b)[:, None], self.yaw_cells] = self.yaw_fine
+        return PoseBelief(xy=log_normalize(xy, (1, 2)), yaw=log_normalize(yaw, (1,)))
+
+
+def search_scores(model: GenerativeLocalizer, batch: EpisodeBatch, truth: np.ndarray, mode: str = "full",
+                  chunk: int = 2048, refine: int = 16, stats: SearchStats | None = None) -> SearchScores:
+    """Feed the candidates of the search to ``model`` for a batch of episodes with true poses (B, 5)."""
+    if mode not in ("full", "coarse"):
+        raise ValueError(f"search mode must be 'full' or 'coarse', got {mode!r}")
     stats = stats or SearchStats()
     t = time.perf_counter()
     state = model.encode(batch)
@@ -71,28 +120,28 @@ def grid_search(model: GenerativeLocalizer, batch: EpisodeBatch, truth: np.ndarr
     if mode == "full":
         gx, gy = np.meshgrid(xs, ys, indexing="ij")
         xy = _score(model, state, batch, _with(truth, gx.size, x=gx.ravel(), y=gy.ravel()), chunk, stats)
-        xy = xy.reshape(b, X.n, Y.n)
         yaw = _score(model, state, batch, _with(truth, YAW.n, yaw=yaws), chunk, stats)
-    elif mode == "coarse":
-        nb = X.n // XY_BLOCK
-        bc = X.lo + (np.arange(nb) + 0.5) * XY_BLOCK * X.width
-        gx, gy = np.meshgrid(bc, bc, indexing="ij")
-        coarse = _score(model, state, batch, _with(truth, gx.size, x=gx.ravel(), y=gy.ravel()), chunk, stats)
-        xy = np.repeat(np.repeat(coarse.reshape(b, nb, nb), XY_BLOCK, 1), XY_BLOCK, 2)
-        best = np.argsort(-coarse, axis=1)[:, :refine]  # (B, refine) block indices
-        bi, bj = np.divmod(best, nb)
-        da, dc = np.repeat(np.arange(XY_BLOCK), XY_BLOCK), np.tile(np.arange(XY_BLOCK), XY_BLOCK)
-        ci = (bi[:, :, None] * XY_BLOCK + da).reshape(b, -1)  # every cell of each refined block
-        cj = (bj[:, :, None] * XY_BLOCK + dc).reshape(b, -1)
-        fine = _score(model, state, batch, _with(truth, ci.shape[1], x=xs[ci], y=ys[cj]), chunk, stats)
-        xy[np.arange(b)[:, None], ci, cj] = fine
-        ny = YAW.n // YAW_BLOCK
-        ybc = YAW.lo + (np.arange(ny) + 0.5) * YAW_BLOCK * YAW.width
-        ycoarse = _score(model, state, batch, _with(truth, ny, yaw=ybc), chunk, stats)
-        yaw = np.repeat(ycoarse, YAW_BLOCK, axis=1)
-        ybest = np.argsort(-ycoarse, axis=1)[:, :4]
-        yi = (ybest[:, :, None] * YAW_BLOCK + np.arange(YAW_BLOCK)).reshape(b, -1)
-        yaw[np.arange(b)[:, None], yi] = _score(model, state, batch, _with(truth, yi.shape[1], yaw=yaws[yi]), chunk, stats)
-    else:
-        raise ValueError(f"search mode must be 'full' or 'coarse', got {mode!r}")
-    return PoseBelief(xy=log_normalize(xy, (1, 2)), yaw=log_normalize(yaw, (1,)))
+        return SearchScores("full", xy, yaw)
+    nb = X.n // XY_BLOCK
+    bc = X.lo + (np.arange(nb) + 0.5) * XY_BLOCK * X.width
+    gx, gy = np.meshgrid(bc, bc, indexing="ij")
+    coarse = _score(model, state, batch, _with(truth, gx.size, x=gx.ravel(), y=gy.ravel()), chunk, stats)
+    best = np.argsort(-coarse, axis=1)[:, :refine]  # (B, refine) block indices
+    bi, bj = np.divmod(best, nb)
+    da, dc = np.repeat(np.arange(XY_BLOCK), XY_BLOCK), np.tile(np.arange(XY_BLOCK), XY_BLOCK)
+    ci = (bi[:, :, None] * XY_BLOCK + da).reshape(b, -1)  # every cell of each refined block
+    cj = (bj[:, :, None] * XY_BLOCK + dc).reshape(b, -1)
+    fine = _score(model, state, batch, _with(truth, ci.shape[1], x=xs[ci], y=ys[cj]), chunk, stats)
+    ny = YAW.n // YAW_BLOCK
+    ybc = YAW.lo + (np.arange(ny) + 0.5) * YAW_BLOCK * YAW.width
+    ycoarse = _score(model, state, batch, _with(truth, ny, yaw=ybc), chunk, stats)
+    ybest = np.argsort(-ycoarse, axis=1)[:, :4]
+    yi = (ybest[:, :, None] * YAW_BLOCK + np.arange(YAW_BLOCK)).reshape(b, -1)
+    yfine = _score(model, state, batch, _with(truth, yi.shape[1], yaw=yaws[yi]), chunk, stats)
+    return SearchScores("coarse", coarse, ycoarse, ci * Y.n + cj, fine, yi, yfine)
+
+
+def grid_search(model: GenerativeLocalizer, batch: EpisodeBatch, truth: np.ndarray, mode: str = "full",
+                chunk: int = 2048, refine: int = 16, stats: SearchStats | None = None) -> PoseBelief:
+    """The x, y and yaw maps of a generative localizer for a batch of episodes with true poses (B, 5)."""
+    return search_scores(model, batch, truth, mode, chunk, refine, stats).belief()

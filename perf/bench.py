@@ -1,12 +1,19 @@
-"""Benchmark harness speed: time per episode of each built-in, the harness's share, and the candidate poses
-per second that the generative grid search feeds a plugin.
+"""Benchmark harness speed: what the harness adds to a run of each built-in, its time per episode, and the
+candidate poses per second that the generative grid search feeds a plugin.
 
-    .venv/bin/python perf/bench.py --data data/card
+    .venv/bin/python perf/bench.py --data data/bench1000
 
-Each model runs the full protocol (k = 5, 10, 20 over the test split) into a temporary folder, without
-figures. ``model`` is time inside the plugin's calls; ``harness`` is the rest of the wall time (what loading,
-validation, scoring and writing add beyond what overlaps the plugin's work), and "harness share" is
-harness / model: how much the harness adds to a run of that model.
+For each model, two timings of the same work, alternated ``--repeat`` times (the minimum of each is kept):
+
+- ``run``: the wall time of a whole ``benchmark.harness.run(...)`` call, full protocol (k = 5, 10, 20 over the
+  test split), no figures: opening the data, drawing the episodes, loading, calling the plugin, building the
+  maps, validating, scoring, aggregating with bootstrap CIs and writing every results file.
+- ``bare``: the plugin alone on the same batches, loaded beforehand: ``localize`` for a discriminative
+  plugin; for a generative one, ``encode`` and ``log_likelihood`` on exactly the candidates the search fed
+  it (recorded beforehand), so neither candidate building nor map assembly is counted.
+
+"harness adds" is (run - bare) / bare: how much longer a benchmark run takes than the model's own work.
+The run's own split (time inside the plugin's calls, measured in the run) is shown too.
 """
 
 from __future__ import annotations
@@ -14,31 +21,103 @@ from __future__ import annotations
 import argparse
 import json
 import tempfile
+import time
 from pathlib import Path
+from typing import Any
 
-from benchmark.harness import run
+import numpy as np
+
+from benchmark.api import GenerativeLocalizer
+from benchmark.episodes import EpisodeSource
+from benchmark.harness import make_localizer, run
+from benchmark.search import search_scores
+
+RUNS = [("uniform", "full"), ("context_prior", "full"), ("nearest_image", "full"), ("nearest_view", "full"),
+        ("nearest_view", "coarse")]
+
+
+class _Recorder(GenerativeLocalizer):
+    """Wraps a generative plugin and keeps every candidate array the search feeds it."""
+
+    name = "recorder"
+
+    def __init__(self, inner: GenerativeLocalizer):
+        super().__init__()
+        self.inner, self.calls = inner, []  # type: list[np.ndarray]
+
+    def encode(self, batch: Any) -> Any:
+        return self.inner.encode(batch)
+
+    def log_likelihood(self, state: Any, batch: Any, poses: np.ndarray) -> np.ndarray:
+        self.calls.append(np.array(poses))
+        return self.inner.log_likelihood(state, batch, poses)
+
+
+def _batches(data: str, batch_size: int, episodes: int | None) -> list[tuple[Any, np.ndarray]]:
+    src = EpisodeSource(data)
+    specs = src.specs(episodes=episodes)
+    out = []
+    for k in sorted({s.k for s in specs}):
+        ks = [s for s in specs if s.k == k]
+        out += [src.load(ks[i:i + batch_size]) for i in range(0, len(ks), batch_size)]
+    return out
+
+
+def _bare(model: str, search: str, batches: list[tuple[Any, np.ndarray]]) -> float:
+    loc = make_localizer(model)
+    if not isinstance(loc, GenerativeLocalizer):
+        t = time.perf_counter()
+        for batch, _ in batches:
+            loc.localize(batch)  # type: ignore[attr-defined]
+        return time.perf_counter() - t
+    rec = _Recorder(loc)
+    calls = []
+    for batch, truth in batches:
+        rec.calls = []
+        search_scores(rec, batch, truth, mode=search)
+        calls.append(rec.calls)
+    t = time.perf_counter()
+    for (batch, _), cands in zip(batches, calls, strict=True):
+        state = loc.encode(batch)
+        for c in cands:
+            loc.log_likelihood(state, batch, c)
+    return time.perf_counter() - t
+
+
+def _run(model: str, search: str, data: str, episodes: int | None) -> tuple[float, dict[str, Any]]:
+    with tempfile.TemporaryDirectory() as d:
+        t = time.perf_counter()
+        path = run(model, data, out=d, episodes=episodes, search=search, figures=0)
+        wall = time.perf_counter() - t
+        return wall, json.loads(Path(path).read_text())["timing"]
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--data", required=True)
     ap.add_argument("--episodes", type=int, default=None)
+    ap.add_argument("--repeat", type=int, default=2)
+    ap.add_argument("--only", default=None, help="comma-separated rows, e.g. nearest_view:coarse,context_prior")
     a = ap.parse_args()
-    runs = [("uniform", "full"), ("context_prior", "full"), ("nearest_image", "full"), ("nearest_view", "full"),
-            ("nearest_view", "coarse")]
-    print("| model | search | episodes | total s | model s | harness s | model ms/episode | harness ms/episode | "
-          "harness share | candidates/s |")
+    rows = RUNS if a.only is None else [(r.split(":")[0], (r.split(":") + ["full"])[1]) for r in a.only.split(",")]
+    batches = _batches(a.data, 16, a.episodes)
+    n = sum(b.size for b, _ in batches)
+    _run("uniform", "full", a.data, a.episodes)  # warm: imports, the split cache, the page cache
+    print("| model | search | episodes | run s | bare s | harness adds | model ms/episode | harness ms/episode | "
+          "in-run model s | candidates/s |")
     print("|---|---|---|---|---|---|---|---|---|---|")
-    for model, search in runs:
-        with tempfile.TemporaryDirectory() as d:
-            res = json.loads(Path(run(model, a.data, out=d, episodes=a.episodes, search=search, figures=0)).read_text())
-        t = res["timing"]
-        n = t["episodes_scored_now"]
-        cps = f"{t['candidates_per_s']:,.0f}" if t.get("candidates_per_s") else "-"
+    for model, search in rows:
+        runs, bares = [], []
+        for _ in range(a.repeat):
+            runs.append(_run(model, search, a.data, a.episodes))
+            bares.append(_bare(model, search, batches))
+        wall, timing = min(runs, key=lambda r: r[0])
+        bare = min(bares)
+        cps = f"{timing['candidates_per_s']:,.0f}" if timing.get("candidates_per_s") else "-"
         srch = search if model == "nearest_view" else "-"
-        share = t["harness_s"] / t["model_s"] if t["model_s"] > 0 else float("inf")
-        print(f"| {model} | {srch} | {n} | {t['total_s']:.2f} | {t['model_s']:.2f} | {t['harness_s']:.2f} | "
-              f"{1e3 * t['model_s'] / n:.2f} | {1e3 * t['harness_s'] / n:.2f} | {share:.1%} | {cps} |")
+        adds = f"{(wall - bare) / bare:.1%}" if bare > 0.05 * wall else "(model does almost nothing)"
+        print(f"| {model} | {srch} | {n} | {wall:.2f} | {bare:.2f} | {adds} | {1e3 * bare / n:.2f} | "
+              f"{1e3 * (wall - bare) / n:.2f} | {timing['model_s']:.2f} | {cps} |", flush=True)
 
 
 if __name__ == "__main__":

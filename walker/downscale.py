@@ -18,7 +18,7 @@ def block_sums(images: np.ndarray, size: int) -> np.ndarray:
 
 def to_float(sums: np.ndarray, factor: int) -> np.ndarray:
     """Block sums of ``factor`` x ``factor`` blocks -> float32 images in [0, 1] (the block means)."""
-    return sums.astype(np.float32) * np.float32(1.0 / (factor * factor * 255.0))
+    return np.multiply(sums, np.float32(1.0 / (factor * factor * 255.0)), dtype=np.float32)  # one pass
 
 
 def to_uint8(sums: np.ndarray, factor: int) -> np.ndarray:

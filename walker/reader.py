@@ -117,6 +117,14 @@ class WalkDataset:
         name, j = self._locate(split, i)
         return self._arrays(name)["poses_raw" if raw else "poses"][j]
 
+    def split_poses(self, split: str, raw: bool = False) -> np.ndarray:
+        """The poses (scenes, frames, 5) of every scene of ``split``, in order; no images read."""
+        names = self.manifest["splits"][split]["shards"]
+        key = "poses_raw" if raw else "poses"
+        if not names:
+            return np.zeros((0, self.config.frames, 5), np.float64 if raw else np.float32)
+        return np.concatenate([self._arrays(name)[key] for name in names])
+
     def world(self, split: str, i: int) -> Any:
         """The scene's world, regenerated from its metadata (to re-render or check a frame)."""
         from worldgen import World

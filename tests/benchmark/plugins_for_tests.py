@@ -106,3 +106,31 @@ class Flaky(DiscriminativeLocalizer):
             for s in batch.specs:
                 f.write(s.key() + "\n")
         return PoseBelief.uniform(batch.size)
+
+
+class GenerativeNaN(GenerativeLocalizer):
+    """A finite likelihood except for one candidate of scene 1's episode: NaN."""
+
+    name = "generative_nan"
+
+    def encode(self, batch: EpisodeBatch) -> Any:
+        return np.array([s.scene for s in batch.specs])
+
+    def log_likelihood(self, state: Any, batch: EpisodeBatch, poses: np.ndarray) -> np.ndarray:
+        out = -np.sum(poses[..., :2] ** 2, -1)
+        out[state == 1, -1] = np.nan
+        return out
+
+
+class GenerativeImpossible(GenerativeLocalizer):
+    """Every candidate of scene 0's episode has likelihood 0 (log -inf): no map can be made of it."""
+
+    name = "generative_impossible"
+
+    def encode(self, batch: EpisodeBatch) -> Any:
+        return np.array([s.scene for s in batch.specs])
+
+    def log_likelihood(self, state: Any, batch: EpisodeBatch, poses: np.ndarray) -> np.ndarray:
+        out = -np.sum(poses[..., :2] ** 2, -1)
+        out[state == 0] = -np.inf
+        return out

@@ -58,7 +58,8 @@ def test_config_merges_over_defaults_and_refuses_unknown_keys() -> None:
 
 
 def test_the_checker_catches_broken_plugins() -> None:
-    for cls_name, msg in (("WrongShape", "shape"), ("NaNs", "NaN"), ("Unnormalized", "not normalized")):
+    for cls_name, msg in (("WrongShape", "shape"), ("NaNs", "NaN"), ("Unnormalized", "not normalized"),
+                          ("GenerativeNaN", "NaN"), ("GenerativeImpossible", "-inf for every")):
         with pytest.raises(LocalizerError, match=msg):
             check_localizer(resolve(f"{PLUGINS}:{cls_name}"))
 
@@ -79,7 +80,9 @@ def test_the_checker_catches_broken_plugins() -> None:
 @pytest.mark.parametrize("cls_name,msg", [("Raises", "raised RuntimeError: boom (episode k5-s1)"),
                                           ("WrongShape", "xy map has shape"),
                                           ("NaNs", "episode k5-s1: yaw map holds NaN"),
-                                          ("Unnormalized", "episode k5-s0: xy map is not normalized")])
+                                          ("Unnormalized", "episode k5-s0: xy map is not normalized"),
+                                          ("GenerativeNaN", "episode k5-s1: log_likelihood is NaN or +inf"),
+                                          ("GenerativeImpossible", "episode k5-s0: log_likelihood is -inf for every")])
 def test_plugin_failures_name_the_plugin_and_episode(bench_data: Path, tmp_path: Path, cls_name: str, msg: str) -> None:
     with pytest.raises(LocalizerError) as e:
         run(f"{PLUGINS}:{cls_name}", bench_data, out=tmp_path, figures=0)

@@ -117,7 +117,7 @@ def test_the_frame_cache_changes_nothing(bench_data: Path, tmp_path: Path) -> No
         assert np.array_equal(ba.context_images, bb.context_images) and np.array_equal(ba.target_images, bb.target_images)
         assert np.array_equal(ta, tb) and ba.context_images.shape == (len(ks), k, 3, 32, 32)
     sc = a.data.scene("test", 0, frames=[3])  # the tiny dataset is 32 px already: the cache is the identity
-    assert np.allclose(a._images(0, [3])[0], sc.images[0].transpose(2, 0, 1) / 255.0, atol=1e-7)
+    assert np.allclose(a._images(np.array([0]), np.array([[3]]))[1][0], sc.images[0].transpose(2, 0, 1) / 255.0, atol=1e-7)
     r1 = json.loads(run("nearest_image", bench_data, out=tmp_path / "c", figures=0).read_text())
     r2 = json.loads(run("nearest_image", bench_data, out=tmp_path / "n", figures=0, use_cache=False).read_text())
     assert r1["per_context"] == r2["per_context"]

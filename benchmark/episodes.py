@@ -46,7 +46,7 @@ def episode_specs(n_scenes: int, frames: int, contexts: tuple[int, ...] = DEFAUL
             raise ValueError(f"context size {k} needs 1 <= k < {frames} frames per scene")
         for i in range(n):
             idx = np.random.default_rng([seed, k, i]).choice(frames, size=k + 1, replace=False)
-            out.append(EpisodeSpec(k=k, scene=i, context=tuple(int(v) for v in idx[:-1]), target=int(idx[-1])))
+            out.append(EpisodeSpec(k=k, scene=i, context=tuple(idx[:-1].tolist()), target=int(idx[-1])))
     return out
 
 

@@ -9,7 +9,6 @@ results file and a re-run with the same arguments resumes from the episodes alre
 from __future__ import annotations
 
 import json
-import os
 import platform
 import re
 import time
@@ -209,8 +208,7 @@ def run(model: str, data: Path | str, out: Path | str = "results", contexts: tup
         recs = [{"key": s.key(), "k": s.k, "scene": s.scene, "context": list(s.context), "target": s.target,
                  "truth": t, **m} for s, t, m in zip(part, truth.tolist(), scores, strict=True)]
         f.write("".join(json.dumps(rec) + "\n" for rec in recs))
-        f.flush()
-        os.fsync(f.fileno())
+        f.flush()  # in the OS's hands: survives the process being killed (a cut last line is scored again)
         return recs
 
     # A pipeline: the next batch loads, and the previous one is validated, scored and written, while the

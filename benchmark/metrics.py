@@ -25,7 +25,8 @@ def _union_logsum(logp: np.ndarray, cells: np.ndarray) -> np.ndarray:
     """(B,) log of the probability mass of each episode's map (B, ...) in the union of its cells, given as
     flat indices (B, n) into one map (repeats count once)."""
     b, size = logp.shape[0], int(np.prod(logp.shape[1:]))
-    codes = np.unique((np.arange(b)[:, None] * size + cells.reshape(b, -1)).ravel())
+    codes = np.sort((np.arange(b)[:, None] * size + cells.reshape(b, -1)).ravel())
+    codes = codes[np.r_[True, codes[1:] != codes[:-1]]]  # the union: each cell once
     rows = codes // size
     v = logp.reshape(-1)[codes]
     starts = np.flatnonzero(np.r_[True, rows[1:] != rows[:-1]])

@@ -35,13 +35,22 @@ class SearchStats:
         self.seconds = 0.0
 
 
-def _score(model: GenerativeLocalizer, state: Any, batch: EpisodeBatch, poses: np.ndarray, chunk: int,
-           stats: SearchStats) -> np.ndarray:
-    """log-likelihoods (B, M) for candidate poses (B, M, 5), fed in chunks of ``chunk`` candidates."""
-    b, m = poses.shape[:2]
+_COLUMN = {"x": 0, "y": 1, "z": 2, "yaw": 3, "pitch": 4}
+
+
+def _score(model: GenerativeLocalizer, state: Any, batch: EpisodeBatch, truth: np.ndarray, chunk: int,
+           stats: SearchStats, **cols: np.ndarray) -> np.ndarray:
+    """log-likelihoods (B, M) of candidate poses: the truth (B, 5) with the given columns replaced by (M,)
+    values shared by all episodes or (B, M) values per episode. Candidates are built and fed ``chunk`` at a
+    time (a chunk's poses are still in cache when the plugin reads them)."""
+    b = truth.shape[0]
+    m = next(iter(cols.values())).shape[-1]
     out = np.empty((b, m), dtype=np.float64)
     for s in range(0, m, chunk):
-        part = poses[:, s:s + chunk]
+        part = np.empty((b, min(chunk, m - s), 5), dtype=np.float64)
+        part[:] = truth[:, None, :]
+        for k, v in cols.items():
+            part[:, :, _COLUMN[k]] = v[..., s:s + chunk]
         t = time.perf_counter()
         ll = np.asarray(model.log_likelihood(state, batch, part), dtype=np.float64)
         stats.seconds += time.perf_counter() - t
@@ -50,17 +59,6 @@ def _score(model: GenerativeLocalizer, state: Any, batch: EpisodeBatch, poses: n
             raise ValueError(f"log_likelihood returned shape {ll.shape} for {part.shape[:2]} candidates")
         out[:, s:s + chunk] = ll
     return out
-
-
-def _with(truth: np.ndarray, m: int, **cols: np.ndarray) -> np.ndarray:
-    """Candidates (B, M, 5): the truth repeated M times with the given columns replaced by (M,) values
-    shared by all episodes or (B, M) values per episode."""
-    c = np.empty((truth.shape[0], m, 5), dtype=np.float64)
-    c[:] = truth[:, None, :]
-    idx = {"x": 0, "y": 1, "z": 2, "yaw": 3, "pitch": 4}
-    for k, v in cols.items():
-        c[:, :, idx[k]] = v
-    return c
 
 
 @dataclass
@@ -119,25 +117,25 @@ def search_scores(model: GenerativeLocalizer, batch: EpisodeBatch, truth: np.nda
     xs, ys, yaws = X.centres, Y.centres, YAW.centres
     if mode == "full":
         gx, gy = np.meshgrid(xs, ys, indexing="ij")
-        xy = _score(model, state, batch, _with(truth, gx.size, x=gx.ravel(), y=gy.ravel()), chunk, stats)
-        yaw = _score(model, state, batch, _with(truth, YAW.n, yaw=yaws), chunk, stats)
+        xy = _score(model, state, batch, truth, chunk, stats, x=gx.ravel(), y=gy.ravel())
+        yaw = _score(model, state, batch, truth, chunk, stats, yaw=yaws)
         return SearchScores("full", xy, yaw)
     nb = X.n // XY_BLOCK
     bc = X.lo + (np.arange(nb) + 0.5) * XY_BLOCK * X.width
     gx, gy = np.meshgrid(bc, bc, indexing="ij")
-    coarse = _score(model, state, batch, _with(truth, gx.size, x=gx.ravel(), y=gy.ravel()), chunk, stats)
+    coarse = _score(model, state, batch, truth, chunk, stats, x=gx.ravel(), y=gy.ravel())
     best = np.argsort(-coarse, axis=1)[:, :refine]  # (B, refine) block indices
     bi, bj = np.divmod(best, nb)
     da, dc = np.repeat(np.arange(XY_BLOCK), XY_BLOCK), np.tile(np.arange(XY_BLOCK), XY_BLOCK)
     ci = (bi[:, :, None] * XY_BLOCK + da).reshape(b, -1)  # every cell of each refined block
     cj = (bj[:, :, None] * XY_BLOCK + dc).reshape(b, -1)
-    fine = _score(model, state, batch, _with(truth, ci.shape[1], x=xs[ci], y=ys[cj]), chunk, stats)
+    fine = _score(model, state, batch, truth, chunk, stats, x=xs[ci], y=ys[cj])
     ny = YAW.n // YAW_BLOCK
     ybc = YAW.lo + (np.arange(ny) + 0.5) * YAW_BLOCK * YAW.width
-    ycoarse = _score(model, state, batch, _with(truth, ny, yaw=ybc), chunk, stats)
+    ycoarse = _score(model, state, batch, truth, chunk, stats, yaw=ybc)
     ybest = np.argsort(-ycoarse, axis=1)[:, :4]
     yi = (ybest[:, :, None] * YAW_BLOCK + np.arange(YAW_BLOCK)).reshape(b, -1)
-    yfine = _score(model, state, batch, _with(truth, yi.shape[1], yaw=yaws[yi]), chunk, stats)
+    yfine = _score(model, state, batch, truth, chunk, stats, yaw=yaws[yi])
     return SearchScores("coarse", coarse, ycoarse, ci * Y.n + cj, fine, yi, yfine)
 
 

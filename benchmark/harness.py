@@ -25,7 +25,7 @@ from .belief import BeliefError, PoseBelief
 from .episodes import DEFAULT_CONTEXTS, DEFAULT_IMAGE_SIZE, DEFAULT_SEED, PROTOCOL, EpisodeBatch, EpisodeSource, EpisodeSpec
 from .metrics import aggregate, score_batch
 from .registry import resolve
-from .search import SearchScores, SearchStats, search_scores
+from .search import SearchScores, SearchStats, full_candidates, search_scores
 
 RESULTS_VERSION = 1
 
@@ -74,10 +74,11 @@ class Scorer:
         self.model_seconds = 0.0
         self.stats = SearchStats()
 
-    def _call(self, batch: EpisodeBatch, truth: np.ndarray) -> PoseBelief | SearchScores:
+    def _call(self, batch: EpisodeBatch, truth: np.ndarray, candidates: Any = None) -> PoseBelief | SearchScores:
         if isinstance(self.loc, GenerativeLocalizer):
             before = self.stats.seconds
-            scores = search_scores(self.loc, batch, truth, mode=self.search, chunk=self.chunk, stats=self.stats)
+            scores = search_scores(self.loc, batch, truth, mode=self.search, chunk=self.chunk, stats=self.stats,
+                                   candidates=candidates)
             self.model_seconds += self.stats.seconds - before
             return scores
         t = time.perf_counter()
@@ -89,11 +90,11 @@ class Scorer:
         """The plugin's validated beliefs for a batch."""
         return self.validate(self.run_model(batch, truth), batch)
 
-    def run_model(self, batch: EpisodeBatch, truth: np.ndarray) -> PoseBelief | SearchScores:
-        """Call the plugin (or feed it the grid search's candidates); its exceptions name the failing episode.
-        A generative plugin's scores become maps in :meth:`validate`."""
+    def run_model(self, batch: EpisodeBatch, truth: np.ndarray, candidates: Any = None) -> PoseBelief | SearchScores:
+        """Call the plugin (or feed it the grid search's candidates, ``candidates`` if built ahead); its
+        exceptions name the failing episode. A generative plugin's scores become maps in :meth:`validate`."""
         try:
-            return self._call(batch, truth)
+            return self._call(batch, truth, candidates)
         except Exception as e:
             culprit = self._find_failing(batch, truth)
             raise LocalizerError(f"plugin {self.loc.name!r} raised {type(e).__name__}: {e} (episode {culprit})") from e
@@ -199,6 +200,12 @@ def run(model: str, data: Path | str, out: Path | str = "results", contexts: tup
         if ks:
             last_part[k] = len(parts) - 1
     scale = src.data.position_scale
+    ahead = loc.kind == "generative" and search == "full"
+
+    def load(part: list[EpisodeSpec]) -> tuple[EpisodeBatch, np.ndarray, Any]:
+        """A batch, its truth and (full search) its candidates, built in a worker thread."""
+        batch, truth = src.load(part)
+        return batch, truth, full_candidates(truth) if ahead else None
 
     def score(part: list[EpisodeSpec], batch: EpisodeBatch, truth: np.ndarray, out: PoseBelief | SearchScores,
               f: Any) -> list[dict[str, Any]]:
@@ -239,13 +246,13 @@ def run(model: str, data: Path | str, out: Path | str = "results", contexts: tup
             if k not in last_part:  # every episode of k was scored before a resume
                 aggregate_later(k)
         pending: Future | None = None
-        loading = pool.submit(src.load, parts[0]) if parts else None
+        loading = pool.submit(load, parts[0]) if parts else None
         for n, part in enumerate(parts):
-            batch, truth = loading.result()  # type: ignore[union-attr]
+            batch, truth, cands = loading.result()  # type: ignore[union-attr]
             if n + 1 < len(parts):
-                loading = pool.submit(src.load, parts[n + 1])
+                loading = pool.submit(load, parts[n + 1])
             try:
-                out = scorer.run_model(batch, truth)
+                out = scorer.run_model(batch, truth, cands)
             except BaseException:
                 collect(pending, n - 1)  # keep what was scored before the failure
                 raise

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -38,19 +39,30 @@ class SearchStats:
 _COLUMN = {"x": 0, "y": 1, "z": 2, "yaw": 3, "pitch": 4}
 
 
-def _score(model: GenerativeLocalizer, state: Any, batch: EpisodeBatch, truth: np.ndarray, chunk: int,
-           stats: SearchStats, **cols: np.ndarray) -> np.ndarray:
-    """log-likelihoods (B, M) of candidate poses: the truth (B, 5) with the given columns replaced by (M,)
-    values shared by all episodes or (B, M) values per episode. Candidates are built and fed ``chunk`` at a
-    time (a chunk's poses are still in cache when the plugin reads them)."""
-    b = truth.shape[0]
-    m = next(iter(cols.values())).shape[-1]
-    out = np.empty((b, m), dtype=np.float64)
+def _candidates(truth: np.ndarray, lo: int, hi: int, **cols: np.ndarray) -> np.ndarray:
+    """Candidates lo..hi (B, hi - lo, 5): the truth (B, 5) with the given columns replaced by (M,) values
+    shared by all episodes or (B, M) values per episode."""
+    part = np.empty((truth.shape[0], hi - lo, 5), dtype=np.float64)
+    part[:] = truth[:, None, :]
+    for k, v in cols.items():
+        part[:, :, _COLUMN[k]] = v[..., lo:hi]
+    return part
+
+
+def full_candidates(truth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The full search's candidates for true poses (B, 5): x, y (B, 10000, 5) and yaw (B, 360, 5). The
+    harness builds them in its loader thread, ahead of the plugin's call."""
+    gx, gy = np.meshgrid(X.centres, Y.centres, indexing="ij")
+    return (_candidates(truth, 0, gx.size, x=gx.ravel(), y=gy.ravel()),
+            _candidates(truth, 0, YAW.n, yaw=YAW.centres))
+
+
+def _score(model: GenerativeLocalizer, state: Any, batch: EpisodeBatch, chunk: int, stats: SearchStats, m: int,
+           make: Callable[[int, int], np.ndarray]) -> np.ndarray:
+    """log-likelihoods (B, M) of the M candidates that ``make(lo, hi)`` gives, fed ``chunk`` at a time."""
+    out = np.empty((batch.size, m), dtype=np.float64)
     for s in range(0, m, chunk):
-        part = np.empty((b, min(chunk, m - s), 5), dtype=np.float64)
-        part[:] = truth[:, None, :]
-        for k, v in cols.items():
-            part[:, :, _COLUMN[k]] = v[..., s:s + chunk]
+        part = make(s, min(s + chunk, m))
         t = time.perf_counter()
         ll = np.asarray(model.log_likelihood(state, batch, part), dtype=np.float64)
         stats.seconds += time.perf_counter() - t
@@ -59,6 +71,15 @@ def _score(model: GenerativeLocalizer, state: Any, batch: EpisodeBatch, truth: n
             raise ValueError(f"log_likelihood returned shape {ll.shape} for {part.shape[:2]} candidates")
         out[:, s:s + chunk] = ll
     return out
+
+
+def _built(truth: np.ndarray, **cols: np.ndarray) -> tuple[int, Callable[[int, int], np.ndarray]]:
+    """(M, make) for candidates built chunk by chunk (a chunk's poses are still in cache when the plugin reads them)."""
+    return next(iter(cols.values())).shape[-1], lambda lo, hi: _candidates(truth, lo, hi, **cols)
+
+
+def _given(cands: np.ndarray) -> tuple[int, Callable[[int, int], np.ndarray]]:
+    return cands.shape[1], lambda lo, hi: cands[:, lo:hi]
 
 
 @dataclass
@@ -81,8 +102,7 @@ class SearchScores:
         """Raise :class:`BeliefError` naming the first episode whose candidate scores hold NaN or +inf, or are
         all -inf (the maps would not be probabilities); maps built from scores that pass are normalized."""
         for what, arrays in (("x, y", (self.xy, self.xy_fine)), ("yaw", (self.yaw, self.yaw_fine))):
-            a = np.concatenate([v for v in arrays if v is not None], axis=1)
-            m = a.max(axis=1)  # NaN and +inf propagate into the maximum
+            m = np.max([v.max(axis=1) for v in arrays if v is not None], axis=0)  # NaN and +inf propagate
             bad = np.flatnonzero(~np.isfinite(m))
             if bad.size:
                 ep = int(bad[0])
@@ -105,8 +125,10 @@ class SearchScores:
 
 
 def search_scores(model: GenerativeLocalizer, batch: EpisodeBatch, truth: np.ndarray, mode: str = "full",
-                  chunk: int = 2048, refine: int = 16, stats: SearchStats | None = None) -> SearchScores:
-    """Feed the candidates of the search to ``model`` for a batch of episodes with true poses (B, 5)."""
+                  chunk: int = 2048, refine: int = 16, stats: SearchStats | None = None,
+                  candidates: tuple[np.ndarray, np.ndarray] | None = None) -> SearchScores:
+    """Feed the candidates of the search to ``model`` for a batch of episodes with true poses (B, 5);
+    ``candidates``: the full search's, from :func:`full_candidates`, when built ahead."""
     if mode not in ("full", "coarse"):
         raise ValueError(f"search mode must be 'full' or 'coarse', got {mode!r}")
     stats = stats or SearchStats()
@@ -116,26 +138,26 @@ def search_scores(model: GenerativeLocalizer, batch: EpisodeBatch, truth: np.nda
     b = batch.size
     xs, ys, yaws = X.centres, Y.centres, YAW.centres
     if mode == "full":
-        gx, gy = np.meshgrid(xs, ys, indexing="ij")
-        xy = _score(model, state, batch, truth, chunk, stats, x=gx.ravel(), y=gy.ravel())
-        yaw = _score(model, state, batch, truth, chunk, stats, yaw=yaws)
+        cxy, cyaw = candidates if candidates is not None else full_candidates(truth)
+        xy = _score(model, state, batch, chunk, stats, *_given(cxy))
+        yaw = _score(model, state, batch, chunk, stats, *_given(cyaw))
         return SearchScores("full", xy, yaw)
     nb = X.n // XY_BLOCK
     bc = X.lo + (np.arange(nb) + 0.5) * XY_BLOCK * X.width
     gx, gy = np.meshgrid(bc, bc, indexing="ij")
-    coarse = _score(model, state, batch, truth, chunk, stats, x=gx.ravel(), y=gy.ravel())
+    coarse = _score(model, state, batch, chunk, stats, *_built(truth, x=gx.ravel(), y=gy.ravel()))
     best = np.argsort(-coarse, axis=1)[:, :refine]  # (B, refine) block indices
     bi, bj = np.divmod(best, nb)
     da, dc = np.repeat(np.arange(XY_BLOCK), XY_BLOCK), np.tile(np.arange(XY_BLOCK), XY_BLOCK)
     ci = (bi[:, :, None] * XY_BLOCK + da).reshape(b, -1)  # every cell of each refined block
     cj = (bj[:, :, None] * XY_BLOCK + dc).reshape(b, -1)
-    fine = _score(model, state, batch, truth, chunk, stats, x=xs[ci], y=ys[cj])
+    fine = _score(model, state, batch, chunk, stats, *_built(truth, x=xs[ci], y=ys[cj]))
     ny = YAW.n // YAW_BLOCK
     ybc = YAW.lo + (np.arange(ny) + 0.5) * YAW_BLOCK * YAW.width
-    ycoarse = _score(model, state, batch, truth, chunk, stats, yaw=ybc)
+    ycoarse = _score(model, state, batch, chunk, stats, *_built(truth, yaw=ybc))
     ybest = np.argsort(-ycoarse, axis=1)[:, :4]
     yi = (ybest[:, :, None] * YAW_BLOCK + np.arange(YAW_BLOCK)).reshape(b, -1)
-    yfine = _score(model, state, batch, truth, chunk, stats, yaw=yaws[yi])
+    yfine = _score(model, state, batch, chunk, stats, *_built(truth, yaw=yaws[yi]))
     return SearchScores("coarse", coarse, ycoarse, ci * Y.n + cj, fine, yi, yfine)
 
 

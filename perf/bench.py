@@ -3,7 +3,8 @@ candidate poses per second that the generative grid search feeds a plugin.
 
     .venv/bin/python perf/bench.py --data data/bench1000
 
-For each model, two timings of the same work, alternated ``--repeat`` times (the minimum of each is kept):
+For each model, two timings of the same work, alternated ``--repeat`` times (the minimum of each is kept,
+and each adjacent pair's ratio is listed too: the machine's speed drifts, so the spread shows the noise):
 
 - ``run``: the wall time of a whole ``benchmark.harness.run(...)`` call, full protocol (k = 5, 10, 20 over the
   test split), no figures: opening the data, drawing the episodes, loading, calling the plugin, building the
@@ -96,7 +97,7 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--data", required=True)
     ap.add_argument("--episodes", type=int, default=None)
-    ap.add_argument("--repeat", type=int, default=2)
+    ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--only", default=None, help="comma-separated rows, e.g. nearest_view:coarse,context_prior")
     a = ap.parse_args()
     rows = RUNS if a.only is None else [(r.split(":")[0], (r.split(":") + ["full"])[1]) for r in a.only.split(",")]
@@ -108,17 +109,22 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|---|---|---|")
     for model, search in rows:
         runs, bares = [], []
-        for _ in range(a.repeat):
-            runs.append(_run(model, search, a.data, a.episodes))
-            bares.append(_bare(model, search, batches))
+        for i in range(a.repeat):  # alternate the order so that drift of the machine's speed cancels
+            if i % 2:
+                bares.append(_bare(model, search, batches))
+                runs.append(_run(model, search, a.data, a.episodes))
+            else:
+                runs.append(_run(model, search, a.data, a.episodes))
+                bares.append(_bare(model, search, batches))
         wall, timing = min(runs, key=lambda r: r[0])
         bare = min(bares)
+        ratios = sorted((r[0] - b) / b for r, b in zip(runs, bares, strict=True) if b > 0)
         cps = f"{timing['candidates_per_s']:,.0f}" if timing.get("candidates_per_s") else "-"
         srch = search if model == "nearest_view" else "-"
-        adds = f"{(wall - bare) / bare:.1%}" if bare > 0.05 * wall else "(model does almost nothing)"
+        adds = (f"{(wall - bare) / bare:.1%} (pairs: {', '.join(f'{r:.1%}' for r in ratios)})"
+                if bare > 0.05 * wall else "(model does almost nothing)")
         print(f"| {model} | {srch} | {n} | {wall:.2f} | {bare:.2f} | {adds} | {1e3 * bare / n:.2f} | "
               f"{1e3 * (wall - bare) / n:.2f} | {timing['model_s']:.2f} | {cps} |", flush=True)
-
 
 if __name__ == "__main__":
     main()

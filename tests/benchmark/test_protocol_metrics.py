@@ -121,3 +121,71 @@ def test_the_frame_cache_changes_nothing(bench_data: Path, tmp_path: Path) -> No
     r1 = json.loads(run("nearest_image", bench_data, out=tmp_path / "c", figures=0).read_text())
     r2 = json.loads(run("nearest_image", bench_data, out=tmp_path / "n", figures=0, use_cache=False).read_text())
     assert r1["per_context"] == r2["per_context"]
+
+
+def _reference_scores(belief: PoseBelief, truth: np.ndarray, ctx: np.ndarray) -> list[dict[str, float]]:
+    """The metrics computed one episode at a time, the plain way: an independent check of score_batch."""
+    out = []
+    for b in range(truth.shape[0]):
+        xy, yaw = belief.xy[b], belief.yaw[b]
+        i, j = np.unravel_index(int(np.argmax(xy)), xy.shape)
+        ti, tj = int(X.index(truth[b, 0])), int(Y.index(truth[b, 1]))
+        mask = np.zeros(xy.shape, bool)
+        for ci, cj in zip(X.index(ctx[b, :, 0]), Y.index(ctx[b, :, 1]), strict=True):
+            mask[max(ci - 1, 0):ci + 2, max(cj - 1, 0):cj + 2] = True
+        ymask = np.zeros(yaw.shape, bool)
+        for k in YAW.index(ctx[b, :, 3]):
+            ymask[[(k - 1) % 360, k, (k + 1) % 360]] = True
+        k, tk = int(np.argmax(yaw)), int(YAW.index(truth[b, 3]))
+        err = float(wrap_degrees(YAW.centres[k] - YAW.centres[tk]))
+        out.append({"xy_sqerr": (X.centres[i] - X.centres[ti]) ** 2 + (Y.centres[j] - Y.centres[tj]) ** 2,
+                    "xy_logp_true": xy[ti, tj], "xy_ctx_logmass": np.log(np.exp(xy[mask]).sum()),
+                    "yaw_err_deg": abs(err), "yaw_logp_true": yaw[tk], "yaw_ctx_logmass": np.log(np.exp(yaw[ymask]).sum())})
+    return out
+
+
+def test_batch_scores_match_one_episode_at_a_time() -> None:
+    from benchmark.checker import synthetic_batch
+    from benchmark.metrics import score_batch, score_episode
+
+    rng = np.random.default_rng(3)
+    batch, truth = synthetic_batch(b=6, k=20, seed=3)
+    ctx = batch.context_poses.copy()
+    ctx[0, :, :2] = [-0.999, 0.999]  # context at the grid's corner: its 3x3 cells are clipped, and all the same
+    ctx[1, :, 3] = 179.7             # context yaws at the wrap: cells 359, 0 and 358
+    belief = PoseBelief.from_logits(xy=rng.normal(size=(6, 100, 100)) * 3, yaw=rng.normal(size=(6, 360)) * 3)
+    got = score_batch(belief, truth, ctx, position_scale=20.0)
+    for g, want in zip(got, _reference_scores(belief, truth, ctx), strict=True):
+        for key, v in want.items():
+            assert g[key] == pytest.approx(v, rel=1e-12, abs=1e-12), key
+    assert score_episode(belief.select(2), truth[2], ctx[2], 20.0) == got[2]
+
+
+def test_search_maps_are_the_normalized_likelihoods_of_the_grid() -> None:
+    from baselines.nearest_view import NearestView
+    from benchmark.belief import log_normalize
+    from benchmark.checker import synthetic_batch
+    from benchmark.search import XY_BLOCK, full_candidates, grid_search, search_scores
+
+    model = NearestView()
+    batch, truth = synthetic_batch(b=3, k=5, seed=1)
+    gx, gy = np.meshgrid(X.centres, Y.centres, indexing="ij")
+    cand = np.repeat(truth[:, None], 10000, 1)
+    cand[:, :, 0], cand[:, :, 1] = gx.ravel(), gy.ravel()
+    direct = log_normalize(model.log_likelihood(model.encode(batch), batch, cand).reshape(3, 100, 100), (1, 2))
+    full = grid_search(model, batch, truth, mode="full", chunk=777)
+    assert np.allclose(full.xy, direct, rtol=0, atol=1e-12)
+    ahead = search_scores(model, batch, truth, mode="full", candidates=full_candidates(truth)).belief()
+    assert np.array_equal(ahead.xy, grid_search(model, batch, truth, mode="full").xy)
+    assert np.array_equal(ahead.yaw, full.yaw)
+    # Coarse: every cell of a refined block has its own score, others their block centre's.
+    s = search_scores(model, batch, truth, mode="coarse", chunk=100)
+    coarse = s.belief().xy
+    raw = model.log_likelihood(model.encode(batch), batch, cand).reshape(3, 100, 100)
+    for b in range(3):
+        refined = np.zeros(10000, bool)
+        refined[s.xy_cells[b]] = True
+        shift = coarse[b].ravel()[s.xy_cells[b][0]] - raw[b].ravel()[s.xy_cells[b][0]]
+        assert np.allclose(coarse[b].ravel()[refined], raw[b].ravel()[refined] + shift, atol=1e-9)
+        blocks = np.repeat(np.repeat(s.xy[b].reshape(25, 25), XY_BLOCK, 0), XY_BLOCK, 1).ravel()
+        assert np.allclose(coarse[b].ravel()[~refined], blocks[~refined] + shift, atol=1e-9)

@@ -9,9 +9,10 @@ and each adjacent pair's ratio is listed too: the machine's speed drifts, so the
 - ``run``: the wall time of a whole ``benchmark.harness.run(...)`` call, full protocol (k = 5, 10, 20 over the
   test split), no figures: opening the data, drawing the episodes, loading, calling the plugin, building the
   maps, validating, scoring, aggregating with bootstrap CIs and writing every results file.
-- ``bare``: the plugin alone on the same batches, loaded beforehand: ``localize`` for a discriminative
-  plugin; for a generative one, ``encode`` and ``log_likelihood`` on exactly the candidates the search fed
-  it (recorded beforehand), so neither candidate building nor map assembly is counted.
+- ``bare``: the time inside the plugin's calls on the same batches in a plain loop, each batch loaded just
+  before its call (not timed): ``localize`` for a discriminative plugin; for a generative one, ``encode``
+  and ``log_likelihood`` on exactly the candidates the search fed it (recorded beforehand, each copied just
+  before its call), so neither loading, candidate building nor map assembly is counted.
 
 "harness adds" is (run - bare) / bare: how much longer a benchmark run takes than the model's own work.
 The run's own split (time inside the plugin's calls, measured in the run) is shown too.
@@ -54,35 +55,50 @@ class _Recorder(GenerativeLocalizer):
         return self.inner.log_likelihood(state, batch, poses)
 
 
-def _batches(data: str, batch_size: int, episodes: int | None) -> list[tuple[Any, np.ndarray]]:
+def _parts(data: str, batch_size: int, episodes: int | None) -> tuple[EpisodeSource, list[list[Any]]]:
     src = EpisodeSource(data)
     specs = src.specs(episodes=episodes)
-    out = []
+    parts = []
     for k in sorted({s.k for s in specs}):
         ks = [s for s in specs if s.k == k]
-        out += [src.load(ks[i:i + batch_size]) for i in range(0, len(ks), batch_size)]
-    return out
+        parts += [ks[i:i + batch_size] for i in range(0, len(ks), batch_size)]
+    return src, parts
 
 
-def _bare(model: str, search: str, batches: list[tuple[Any, np.ndarray]]) -> float:
+def _replay(model: str, search: str, src: EpisodeSource, parts: list[list[Any]]) -> list[list[np.ndarray]] | None:
+    """The candidate arrays the search feeds a generative plugin, per batch (None for a discriminative one)."""
     loc = make_localizer(model)
     if not isinstance(loc, GenerativeLocalizer):
-        t = time.perf_counter()
-        for batch, _ in batches:
-            loc.localize(batch)  # type: ignore[attr-defined]
-        return time.perf_counter() - t
-    rec = _Recorder(loc)
-    calls = []
-    for batch, truth in batches:
+        return None
+    rec, calls = _Recorder(loc), []
+    for part in parts:
         rec.calls = []
-        search_scores(rec, batch, truth, mode=search)
+        search_scores(rec, *src.load(part), mode=search)
         calls.append(rec.calls)
-    t = time.perf_counter()
-    for (batch, _), cands in zip(batches, calls, strict=True):
-        state = loc.encode(batch)
-        for c in cands:
-            loc.log_likelihood(state, batch, c)
-    return time.perf_counter() - t
+    return calls
+
+
+def _bare(model: str, src: EpisodeSource, parts: list[list[Any]], calls: list[list[np.ndarray]] | None) -> float:
+    """Seconds inside the plugin's calls, each batch loaded (and each candidate array copied) just before, as
+    in a user's own loop: the data is as fresh in the caches as the harness makes it."""
+    loc = make_localizer(model)
+    total = 0.0
+    for n, part in enumerate(parts):
+        batch, _ = src.load(part)
+        if calls is None:
+            t = time.perf_counter()
+            loc.localize(batch)  # type: ignore[attr-defined]
+            total += time.perf_counter() - t
+            continue
+        t = time.perf_counter()
+        state = loc.encode(batch)  # type: ignore[attr-defined]
+        total += time.perf_counter() - t
+        for c in calls[n]:
+            c = c.copy()
+            t = time.perf_counter()
+            loc.log_likelihood(state, batch, c)  # type: ignore[attr-defined]
+            total += time.perf_counter() - t
+    return total
 
 
 def _run(model: str, search: str, data: str, episodes: int | None) -> tuple[float, dict[str, Any]]:
@@ -101,21 +117,22 @@ def main() -> None:
     ap.add_argument("--only", default=None, help="comma-separated rows, e.g. nearest_view:coarse,context_prior")
     a = ap.parse_args()
     rows = RUNS if a.only is None else [(r.split(":")[0], (r.split(":") + ["full"])[1]) for r in a.only.split(",")]
-    batches = _batches(a.data, 16, a.episodes)
-    n = sum(b.size for b, _ in batches)
+    src, parts = _parts(a.data, 16, a.episodes)
+    n = sum(len(p) for p in parts)
     _run("uniform", "full", a.data, a.episodes)  # warm: imports, the split cache, the page cache
     print("| model | search | episodes | run s | bare s | harness adds | model ms/episode | harness ms/episode | "
           "in-run model s | candidates/s |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     for model, search in rows:
         runs, bares = [], []
+        calls = _replay(model, search, src, parts)
         for i in range(a.repeat):  # alternate the order so that drift of the machine's speed cancels
             if i % 2:
-                bares.append(_bare(model, search, batches))
+                bares.append(_bare(model, src, parts, calls))
                 runs.append(_run(model, search, a.data, a.episodes))
             else:
                 runs.append(_run(model, search, a.data, a.episodes))
-                bares.append(_bare(model, search, batches))
+                bares.append(_bare(model, src, parts, calls))
         wall, timing = min(runs, key=lambda r: r[0])
         bare = min(bares)
         ratios = sorted((r[0] - b) / b for r, b in zip(runs, bares, strict=True) if b > 0)
@@ -123,6 +140,7 @@ def main() -> None:
         srch = search if model == "nearest_view" else "-"
         adds = (f"{(wall - bare) / bare:.1%} (pairs: {', '.join(f'{r:.1%}' for r in ratios)})"
                 if bare > 0.05 * wall else "(model does almost nothing)")
+        del calls
         print(f"| {model} | {srch} | {n} | {wall:.2f} | {bare:.2f} | {adds} | {1e3 * bare / n:.2f} | "
               f"{1e3 * (wall - bare) / n:.2f} | {timing['model_s']:.2f} | {cps} |", flush=True)
 

@@ -15,8 +15,8 @@ the candidates (:func:`search_scores`) in its main thread and assembles the maps
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np

@@ -89,8 +89,8 @@ def check_localizer(model: Localizer | type[Localizer], config: dict[str, Any] |
         ll = np.asarray(obj.log_likelihood(state, batch, cand))
         if ll.shape != (batch.size, 7):
             raise LocalizerError(f"{label}: log_likelihood returned shape {ll.shape}, expected {(batch.size, 7)}")
-        if not np.all(np.isfinite(ll)):
-            raise LocalizerError(f"{label}: log_likelihood returned NaN or inf")
+        if np.isnan(ll).any() or np.isposinf(ll).any():  # -inf is allowed: a pose the model rules out
+            raise LocalizerError(f"{label}: log_likelihood returned NaN or +inf")
         parts = np.concatenate([obj.log_likelihood(state, batch, cand[:, :3]),
                                 obj.log_likelihood(state, batch, cand[:, 3:])], axis=1)
         _same(ll, parts, "candidate scores depend on how candidates are split into calls", label)

@@ -134,3 +134,15 @@ class GenerativeImpossible(GenerativeLocalizer):
         out = -np.sum(poses[..., :2] ** 2, -1)
         out[state == 0] = -np.inf
         return out
+
+
+class GenerativeRulesOut(GenerativeLocalizer):
+    """A valid plugin that gives likelihood 0 (log -inf) to every pose with x > 0.3."""
+
+    name = "generative_rules_out"
+
+    def encode(self, batch: EpisodeBatch) -> Any:
+        return None
+
+    def log_likelihood(self, state: Any, batch: EpisodeBatch, poses: np.ndarray) -> np.ndarray:
+        return np.where(poses[..., 0] > 0.3, -np.inf, -np.sum(poses[..., :2] ** 2, -1))

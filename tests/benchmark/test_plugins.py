@@ -75,6 +75,8 @@ def test_the_checker_catches_broken_plugins() -> None:
 
     with pytest.raises(LocalizerError, match="not deterministic"):
         check_localizer(Random)
+    # -inf is a valid log-likelihood (a pose ruled out), as long as some candidate of each episode is possible.
+    assert "candidate chunking independent" in check_localizer(resolve(f"{PLUGINS}:GenerativeRulesOut"))["checks"]
 
 
 @pytest.mark.parametrize("cls_name,msg", [("Raises", "raised RuntimeError: boom (episode k5-s1)"),

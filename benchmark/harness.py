@@ -28,6 +28,7 @@ from .registry import resolve
 from .search import SearchScores, SearchStats, full_candidates, search_scores
 
 RESULTS_VERSION = 1
+COMPACT = (",", ":")
 
 
 class BenchError(Exception):
@@ -182,6 +183,7 @@ def run(model: str, data: Path | str, out: Path | str = "results", contexts: tup
             return results_path
         raise BenchError(f"{results_path} holds a run with other arguments; use another --out or remove it")
     prev, done = _read_partial(partial_path)
+    encoded: dict[str, str] = {}  # key -> the JSON of episodes scored in this run
     if prev is not None and prev != same:
         raise BenchError(f"{partial_path} holds an unfinished run with other arguments; re-run with those "
                          "arguments to finish it, or remove it")
@@ -214,9 +216,10 @@ def run(model: str, data: Path | str, out: Path | str = "results", contexts: tup
         scores = score_batch(belief, truth, batch.context_poses, scale)
         recs = [{"key": s.key(), "k": s.k, "scene": s.scene, "context": list(s.context), "target": s.target,
                  "truth": t, **m} for s, t, m in zip(part, truth.tolist(), scores, strict=True)]
-        f.write("".join(json.dumps(rec) + "\n" for rec in recs))
+        lines = [json.dumps(rec, separators=COMPACT) for rec in recs]
+        f.write("".join(line + "\n" for line in lines))
         f.flush()  # in the OS's hands: survives the process being killed (a cut last line is scored again)
-        return recs
+        return list(zip(recs, lines, strict=True))
 
     # A pipeline: the next batch loads, and the previous one is validated, scored and written, while the
     # plugin works on the current one (in this thread: plugins need not be thread-safe). A context size's
@@ -234,7 +237,8 @@ def run(model: str, data: Path | str, out: Path | str = "results", contexts: tup
             if fut is None:
                 return
             recs = fut.result()  # raises the batch's validation error, naming plugin and episode
-            done.update((rec["key"], rec) for rec in recs)
+            for rec, line in recs:
+                done[rec["key"]], encoded[rec["key"]] = rec, line
             n_done += len(recs)
             if progress:
                 progress(n_done, len(specs))
@@ -278,7 +282,11 @@ def run(model: str, data: Path | str, out: Path | str = "results", contexts: tup
         first = [s for s in specs if s.k == max(contexts)][:figures]
         batch, truth = src.load(first)
         write_figures(run_dir / "figures", loc.name, batch, truth, scorer.beliefs(batch, truth), records_for(first, done))
-    write_text_atomic(results_path, json.dumps(results, separators=(",", ":")))
+    # The episodes' JSON was encoded once, for partial.jsonl: splice it in rather than encode it again.
+    head = json.dumps({k: v for k, v in results.items() if k not in ("episodes", "timing")}, separators=COMPACT)
+    episodes_json = ",".join(encoded.get(s.key()) or json.dumps(done[s.key()], separators=COMPACT) for s in specs)
+    write_text_atomic(results_path, f'{head[:-1]},"episodes":[{episodes_json}],"timing":'
+                                    f'{json.dumps(timing, separators=COMPACT)}}}')
     partial_path.unlink()
     return results_path
 

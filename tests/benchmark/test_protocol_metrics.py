@@ -189,3 +189,20 @@ def test_search_maps_are_the_normalized_likelihoods_of_the_grid() -> None:
         assert np.allclose(coarse[b].ravel()[refined], raw[b].ravel()[refined] + shift, atol=1e-9)
         blocks = np.repeat(np.repeat(s.xy[b].reshape(25, 25), XY_BLOCK, 0), XY_BLOCK, 1).ravel()
         assert np.allclose(coarse[b].ravel()[~refined], blocks[~refined] + shift, atol=1e-9)
+
+
+def test_results_file_is_the_json_of_its_content_after_a_resume(bench_data: Path, tmp_path: Path) -> None:
+    # results.json splices in the episodes' JSON written for partial.jsonl, including episodes read back
+    # from a partial file: it must be exactly the compact JSON of what it holds.
+    first = run("uniform", bench_data, out=tmp_path, figures=0, contexts=(5, 10))
+    lines = tmp_path / "uniform" / "partial.jsonl"
+    res = json.loads(first.read_text())
+    assert first.read_text() == json.dumps(res, separators=(",", ":")) and not lines.exists()
+    # A resumed run: keep the k=5 episodes in a partial file, drop results.json, run again.
+    keep = [json.dumps(res["header"])] + [json.dumps(e) for e in res["episodes"] if e["k"] == 5]
+    first.unlink()
+    lines.write_text("\n".join(keep) + "\n")
+    again = run("uniform", bench_data, out=tmp_path, figures=0, contexts=(5, 10))
+    res2 = json.loads(again.read_text())
+    assert again.read_text() == json.dumps(res2, separators=(",", ":"))
+    assert res2["episodes"] == res["episodes"] and res2["timing"]["episodes_scored_now"] == len(res["episodes"]) // 2

@@ -210,8 +210,9 @@ def run(model: str, data: Path | str, out: Path | str = "results", contexts: tup
         return batch, truth, full_candidates(truth) if ahead else None
 
     def score(part: list[EpisodeSpec], batch: EpisodeBatch, truth: np.ndarray, out: PoseBelief | SearchScores,
-              f: Any) -> list[dict[str, Any]]:
-        """Validate, score and append one batch's records (in a worker thread; one batch at a time, in order)."""
+              f: Any) -> list[tuple[dict[str, Any], str]]:
+        """Validate, score and append one batch's records; returns each with its JSON line (in a worker
+        thread; one batch at a time, in order)."""
         belief = scorer.validate(out, batch)
         scores = score_batch(belief, truth, batch.context_poses, scale)
         recs = [{"key": s.key(), "k": s.k, "scene": s.scene, "context": list(s.context), "target": s.target,

@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from .api import GenerativeLocalizer
-from .belief import BeliefError, PoseBelief, log_normalize
+from .belief import BeliefError, PoseBelief
 from .episodes import EpisodeBatch
 from .grids import YAW, X, Y
 
@@ -121,7 +121,7 @@ class SearchScores:
             xy = xy.reshape(b, X.n, Y.n)
             yaw = np.repeat(self.yaw, YAW_BLOCK, axis=1)
             yaw[np.arange(b)[:, None], self.yaw_cells] = self.yaw_fine
-        return PoseBelief(xy=log_normalize(xy, (1, 2)), yaw=log_normalize(yaw, (1,)))
+        return PoseBelief.from_logits(xy=xy, yaw=yaw)
 
 
 def search_scores(model: GenerativeLocalizer, batch: EpisodeBatch, truth: np.ndarray, mode: str = "full",

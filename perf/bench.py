@@ -55,14 +55,18 @@ class _Recorder(GenerativeLocalizer):
         return self.inner.log_likelihood(state, batch, poses)
 
 
-def _parts(data: str, batch_size: int, episodes: int | None) -> tuple[EpisodeSource, list[list[Any]]]:
-    src = EpisodeSource(data)
-    specs = src.specs(episodes=episodes)
+def _batches_of(specs: list[Any], batch_size: int) -> list[list[Any]]:
+    """The episodes in batches of one context size each, as the harness forms them."""
     parts = []
     for k in sorted({s.k for s in specs}):
         ks = [s for s in specs if s.k == k]
         parts += [ks[i:i + batch_size] for i in range(0, len(ks), batch_size)]
-    return src, parts
+    return parts
+
+
+def _parts(data: str, batch_size: int, episodes: int | None) -> tuple[EpisodeSource, list[list[Any]]]:
+    src = EpisodeSource(data)
+    return src, _batches_of(src.specs(episodes=episodes), batch_size)
 
 
 def _replay(model: str, search: str, src: EpisodeSource, parts: list[list[Any]]) -> list[list[np.ndarray]] | None:

@@ -20,11 +20,11 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
 
-from bench import _bare, _parts, _replay, _run  # noqa: E402
+from bench import _bare, _batches_of, _parts, _replay, _run  # noqa: E402
 
 import benchmark.harness as harness  # noqa: E402
 from benchmark.episodes import EpisodeSource  # noqa: E402
-from benchmark.harness import make_localizer  # noqa: E402
+from benchmark.harness import COMPACT, make_localizer  # noqa: E402
 from benchmark.metrics import aggregate, score_batch  # noqa: E402
 
 
@@ -35,10 +35,7 @@ def parts(data: str, model: str) -> None:
     t = time.perf_counter()
     specs = src.specs()
     t_specs = time.perf_counter() - t
-    groups = []
-    for k in sorted({s.k for s in specs}):
-        ks = [s for s in specs if s.k == k]
-        groups += [ks[i:i + 16] for i in range(0, len(ks), 16)]
+    groups = _batches_of(specs, 16)
     t = time.perf_counter()
     loaded = [src.load(g) for g in groups]
     t_load = time.perf_counter() - t
@@ -56,11 +53,12 @@ def parts(data: str, model: str) -> None:
         recs += score_batch(bel, truth, b.context_poses, src.data.position_scale)
     t_score = time.perf_counter() - t
     t = time.perf_counter()
-    "".join(json.dumps(r) + "\n" for r in recs)
+    "".join(json.dumps(r, separators=COMPACT) + "\n" for r in recs)
     t_json = time.perf_counter() - t
     t = time.perf_counter()
-    for k in sorted({s.k for s in specs}):
-        aggregate([r for r, s in zip(recs, [s for g in groups for s in g], strict=True) if s.k == k])
+    ks = [s.k for g in groups for s in g]  # the records' context sizes, in order
+    for k in sorted(set(ks)):
+        aggregate([r for r, rk in zip(recs, ks, strict=True) if rk == k])
     t_agg = time.perf_counter() - t
     print(f"{len(specs)} episodes; {model} itself: {t_model:.3f} s")
     for name, v in (("open the split", t_open), ("draw the episodes", t_specs), ("load batches", t_load),

@@ -1,17 +1,20 @@
-"""The localizer plugin contract. A plugin subclasses one of the two kinds below.
+"""The localizer plugin contract. A plugin subclasses one of the two kinds below (docs/plugins.md).
 
 Discriminative: ``localize(batch) -> PoseBelief`` (log-probability maps over the pose grids).
-Generative: ``encode(batch) -> state`` once per batch of episodes, then
+Generative: ``encode(batch) -> state`` once per search of a batch of episodes, then
 ``log_likelihood(state, batch, poses) -> (B, M)``: log p(target image | candidate pose, context) for M
 candidate poses per episode; the harness turns these into maps by grid search (docs/benchmark.md).
 
 A plugin declares ``name``, ``kind``, ``default_config`` (the caller's config is merged over it; unknown keys
-are refused) and ``devices`` (which ``--device`` values it supports).
+are refused) and ``devices`` (which ``--device`` values it supports: ``"cuda"`` admits ``cuda:N``). The
+methods a kind requires are abstract, so an incomplete plugin fails when it is constructed.
 """
 
 from __future__ import annotations
 
 import difflib
+import re
+from abc import ABC, abstractmethod
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -41,7 +44,17 @@ def merge_config(defaults: dict[str, Any], config: dict[str, Any] | None, owner:
     return {**defaults, **config}
 
 
-class Localizer:
+NAME_RE = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]*$")
+
+
+def check_name(name: object, owner: str) -> None:
+    """A plugin's name becomes a folder under ``--out``: letters, digits, ``_ . -``, not starting with a dot."""
+    if not isinstance(name, str) or not NAME_RE.match(name):
+        raise LocalizerError(f"{owner}: name must be a non-empty string of letters, digits, '_', '.', '-' not "
+                             f"starting with '.' or '-' (it names the results folder), got {name!r}")
+
+
+class Localizer(ABC):  # noqa: B024 - its kinds below declare the abstract methods
     """Base of every localizer plugin."""
 
     name: ClassVar[str] = ""
@@ -51,7 +64,7 @@ class Localizer:
 
     def __init__(self, config: dict[str, Any] | None = None, device: str = "cpu"):
         owner = self.name or type(self).__name__
-        if device not in self.devices:
+        if device not in self.devices and device.split(":")[0] not in self.devices:
             raise LocalizerError(f"{owner} does not run on {device!r}; it supports {', '.join(self.devices)}")
         self.config = merge_config(dict(self.default_config), config, owner)
         self.device = device
@@ -66,20 +79,24 @@ class DiscriminativeLocalizer(Localizer):
 
     kind: ClassVar[str] = "discriminative"
 
+    @abstractmethod
     def localize(self, batch: EpisodeBatch) -> PoseBelief:
-        raise NotImplementedError
+        """Log-probability maps for every episode of ``batch``."""
 
 
 class GenerativeLocalizer(Localizer):
     """Scores candidate poses by the likelihood of the target image."""
 
     kind: ClassVar[str] = "generative"
+    max_candidates: ClassVar[int] = 32768
+    """The most candidates (episodes x candidates per episode) one ``log_likelihood`` call receives."""
 
     def encode(self, batch: EpisodeBatch) -> Any:
-        """Process the context once per batch of episodes (e.g. a GQN scene representation)."""
+        """Process the context (e.g. a GQN scene representation); called afresh for each search of a batch,
+        so no state crosses searches or batches."""
         return None
 
+    @abstractmethod
     def log_likelihood(self, state: Any, batch: EpisodeBatch, poses: np.ndarray) -> np.ndarray:
-        """log p(target image | pose, context), shape (B, M), for candidate poses (B, M, 5) (normalized
-        x, y, z, yaw deg, pitch deg)."""
-        raise NotImplementedError
+        """log p(target image | pose, context), shape (B, M), for candidate poses (B, M, 5): x, y, z in the
+        episode frame (as ``batch.context_poses``), yaw and pitch in degrees."""

@@ -18,7 +18,12 @@ COMPONENTS = tuple(SHAPES)
 
 
 class BeliefError(ValueError):
-    """A belief has the wrong shape, non-finite values or maps that do not sum to one."""
+    """A belief has the wrong shape, non-finite values or maps that do not sum to one; ``episode`` is the
+    index in the batch of the episode at fault, where one is."""
+
+    def __init__(self, message: str, episode: int | None = None):
+        super().__init__(message)
+        self.episode = episode
 
 
 def log_normalize(logits: np.ndarray, axes: tuple[int, ...]) -> np.ndarray:
@@ -63,7 +68,8 @@ class PoseBelief:
         return 0
 
     def validate(self, batch: int, atol: float = 1e-3) -> None:
-        """Raise :class:`BeliefError` naming the component and episode (index in the batch) at fault."""
+        """Raise :class:`BeliefError` naming the component and episode (index in the batch) at fault; a map's
+        probabilities must sum to 1 within ``atol``."""
         if not self.present():
             raise BeliefError("the belief has no maps at all (xy, z, yaw and pitch are all None)")
         for c in self.present():
@@ -81,8 +87,9 @@ class PoseBelief:
             if off.size:
                 ep = int(off[0])
                 if np.isnan(flat[ep]).any() or np.isposinf(flat[ep]).any():
-                    raise BeliefError(f"{c} map of episode {ep} holds NaN or +inf")
-                raise BeliefError(f"{c} map of episode {ep} is not normalized: its probabilities sum to {total[ep]:.6g}")
+                    raise BeliefError(f"{c} map holds NaN or +inf", ep)
+                raise BeliefError(f"{c} map is not normalized: its probabilities sum to {total[ep]:.6g} "
+                                  f"(tolerance {atol:g})", ep)
 
     def select(self, i: int) -> PoseBelief:
         """The belief of episode ``i`` alone (batch of 1)."""

@@ -1,41 +1,47 @@
 """``check_localizer``: the public conformance check every localizer must pass (run by the test suite over
 every registered localizer, and by ``mcloc-bench validate --model X``).
 
-It feeds synthetic episodes (seeded random images and poses; no dataset needed) and checks: the declared
-name, kind, config and devices; output shapes; finite, normalized maps; determinism (the same input twice
-gives the same output); batch independence (an episode's result does not depend on the other episodes in
-its batch); for generative plugins also that candidates scored in one call or split over several agree.
+It is a list of named checks (:data:`CHECKS`) run in order on synthetic episodes (seeded random images and
+poses; no dataset needed), through the harness's own calling code (:mod:`benchmark.calls`). Comparisons
+allow ``|a - b| <= ATOL + RTOL * |b|`` (log-probabilities and log-likelihoods, in nats), enough for bf16
+and GPU kernels whose summation order varies. ``quick=True`` runs the cheap checks only (one coarse-search
+batch of two episodes and what can reuse it), for models whose full checks take minutes.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from .api import KINDS, GenerativeLocalizer, Localizer, LocalizerError
+from .api import KINDS, GenerativeLocalizer, Localizer, LocalizerError, check_name
 from .belief import PoseBelief
-from .episodes import EpisodeBatch, EpisodeSpec
-from .harness import Scorer
+from .calls import Caller, validate
+from .episodes import EpisodeBatch, episode_key
+from .search import _search_xy, _search_yaw, conditioning_of
+
+RTOL = 1e-3
+ATOL = 1e-3
 
 
 def synthetic_batch(b: int = 3, k: int = 5, size: int = 32, seed: int = 0) -> tuple[EpisodeBatch, np.ndarray]:
-    """Random episodes (images in [0, 1], poses inside the grids) and their true target poses."""
-    rng = np.random.default_rng(seed)
+    """Random episodes (images in [0, 1], poses inside the grids, read-only) and their true target poses."""
+    rng = np.random.default_rng([seed, k])
 
     def poses(*shape: int) -> np.ndarray:
         return np.stack([rng.uniform(-0.8, 0.8, shape), rng.uniform(-0.8, 0.8, shape), rng.uniform(-0.3, 0.3, shape),
                          rng.uniform(-180, 180, shape), rng.uniform(-20, 30, shape)], -1)
 
-    batch = EpisodeBatch(context_images=rng.random((b, k, 3, size, size), dtype=np.float32), context_poses=poses(b, k),
-                         target_images=rng.random((b, 3, size, size), dtype=np.float32),
-                         specs=[EpisodeSpec(k=k, scene=i, context=tuple(range(k)), target=k) for i in range(b)])
+    batch = EpisodeBatch.of(rng.random((b, k, 3, size, size), dtype=np.float32), poses(b, k),
+                            rng.random((b, 3, size, size), dtype=np.float32), [episode_key(k, i) for i in range(b)])
     return batch, poses(b)
 
 
-def _same(a: np.ndarray, b: np.ndarray, what: str, name: str, atol: float = 1e-6) -> None:
-    a, b = np.asarray(a), np.asarray(b)
-    if a.shape != b.shape or not np.allclose(a, b, atol=atol, rtol=0, equal_nan=True):
+def _same(a: Any, b: Any, what: str, name: str) -> None:
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    if a.shape != b.shape or not np.allclose(a, b, rtol=RTOL, atol=ATOL, equal_nan=True):
         raise LocalizerError(f"{name}: {what}")
 
 
@@ -46,53 +52,173 @@ def _beliefs_equal(x: PoseBelief, y: PoseBelief, what: str, name: str) -> None:
         _same(getattr(x, c), getattr(y, c), f"{what} ({c} map differs)", name)
 
 
-def check_localizer(model: Localizer | type[Localizer], config: dict[str, Any] | None = None,
-                    device: str = "cpu") -> dict[str, Any]:
+@dataclass
+class Context:
+    """What the checks share: the class, an instance, the synthetic episodes and the first result."""
+
+    cls: type[Localizer]
+    obj: Localizer
+    label: str
+    config: dict[str, Any] | None
+    device: str
+    quick: bool
+    batch: EpisodeBatch
+    truth: np.ndarray
+    first: PoseBelief | None = None
+    components: tuple[str, ...] = field(default=())
+
+    @property
+    def generative(self) -> bool:
+        return isinstance(self.obj, GenerativeLocalizer)
+
+    def fresh(self) -> Localizer:
+        return self.cls(config=self.config, device=self.device)
+
+    def beliefs(self, batch: EpisodeBatch, truth: np.ndarray, obj: Localizer | None = None,
+                search: str = "coarse") -> PoseBelief:
+        cond = conditioning_of(truth)
+        out = Caller(obj or self.obj, search=search, chunk=257).output(batch, cond, lambda i: conditioning_of(truth[i:i + 1]))
+        return validate(self.label, out, batch.keys)
+
+
+def _declaration(c: Context) -> None:
+    check_name(c.cls.name, c.label)
+    if c.cls.kind not in KINDS:
+        raise LocalizerError(f"{c.label}: kind must be one of {KINDS}, got {c.cls.kind!r}")
+    if not isinstance(c.cls.default_config, dict):
+        raise LocalizerError(f"{c.label}: default_config must be a dict")
+    if not c.cls.devices or not all(isinstance(d, str) for d in c.cls.devices):
+        raise LocalizerError(f"{c.label}: devices must be a non-empty tuple of device names")
+
+
+def _unknown_config(c: Context) -> None:
+    try:
+        c.cls(config={"__not_a_key__": 1}, device=c.device)
+    except LocalizerError:
+        return
+    raise LocalizerError(f"{c.label}: accepted an unknown config key; call Localizer.__init__ to merge configs")
+
+
+def _valid_maps(c: Context) -> None:
+    c.first = c.beliefs(c.batch, c.truth)
+    c.components = c.first.present()
+
+
+def _deterministic(c: Context) -> None:
+    _beliefs_equal(c.first, c.beliefs(c.batch, c.truth), "not deterministic: the same episodes gave different maps",
+                   c.label)
+
+
+def _batch_independent(c: Context) -> None:
+    _beliefs_equal(c.first.select(1), c.beliefs(c.batch.subset([1]), c.truth[1:2]),
+                   "not batch independent: an episode's maps change with the other episodes in its batch", c.label)
+
+
+def _inputs_unchanged(c: Context) -> None:
+    before = [np.array(a) for a in (c.batch.context_images, c.batch.context_poses, c.batch.target_images)]
+    c.beliefs(c.batch, c.truth)
+    after = (c.batch.context_images, c.batch.context_poses, c.batch.target_images)
+    for name, a, b in zip(("context_images", "context_poses", "target_images"), before, after, strict=True):
+        if not np.array_equal(a, b, equal_nan=True):
+            raise LocalizerError(f"{c.label}: changed its input batch.{name} (inputs are read-only; copy them first)")
+
+
+def _fresh_instances_agree(c: Context) -> None:
+    _beliefs_equal(c.beliefs(c.batch, c.truth, c.fresh()), c.beliefs(c.batch, c.truth, c.fresh()),
+                   "two fresh instances with the same config gave different maps", c.label)
+
+
+def _several_context_sizes(c: Context) -> None:
+    for k in (1, 20):
+        batch, truth = synthetic_batch(2, k, seed=1)
+        c.beliefs(batch, truth)
+
+
+def _full_search(c: Context) -> None:
+    c.beliefs(c.batch.subset([0]), c.truth[:1], search="full")
+
+
+def _search_isolation(c: Context) -> None:
+    """A search's scores do not depend on whether the other search ran before it (on the same instance)."""
+    cond = conditioning_of(c.truth)
+    for first, second in ((_search_xy, _search_yaw), (_search_yaw, _search_xy)):
+        alone = _one_search(second, c.fresh(), c.batch, cond)
+        obj = c.fresh()
+        _one_search(first, obj, c.batch, cond)
+        after = _one_search(second, obj, c.batch, cond)
+        which = "yaw" if second is _search_yaw else "x, y"
+        for a, b in zip(alone, after, strict=True):
+            if (a is None) != (b is None) or (a is not None and not np.allclose(a, b, rtol=RTOL, atol=ATOL)):
+                raise LocalizerError(f"{c.label}: the {which} search's scores change when the other search ran "
+                                     "before it: state crosses searches (keep each search's state in encode's result)")
+
+
+def _one_search(fn: Callable[..., Any], obj: Localizer, batch: EpisodeBatch, cond: Any) -> tuple[Any, ...]:
+    from .search import SearchStats
+
+    which = "yaw" if fn is _search_yaw else "xy"
+    args = (obj, batch, cond(which), "coarse", 257) + ((16,) if fn is _search_xy else ()) + (SearchStats(),)
+    return fn(*args)
+
+
+def _chunking(c: Context) -> None:
+    obj = c.obj
+    state = obj.encode(c.batch)  # type: ignore[attr-defined]
+    cand = np.repeat(c.truth[:, None], 7, 1)
+    cand[:, :, 0] += np.linspace(-0.5, 0.5, 7)
+    ll = np.asarray(obj.log_likelihood(state, c.batch, cand))  # type: ignore[attr-defined]
+    if ll.shape != (c.batch.size, 7):
+        raise LocalizerError(f"{c.label}: log_likelihood returned shape {ll.shape}, expected {(c.batch.size, 7)}")
+    if np.isnan(ll).any() or np.isposinf(ll).any():  # -inf is allowed: a pose the model rules out
+        raise LocalizerError(f"{c.label}: log_likelihood returned NaN or +inf")
+    parts = np.concatenate([obj.log_likelihood(state, c.batch, cand[:, :3]),  # type: ignore[attr-defined]
+                            obj.log_likelihood(state, c.batch, cand[:, 3:])], axis=1)  # type: ignore[attr-defined]
+    _same(ll, parts, "candidate scores depend on how candidates are split into calls", c.label)
+
+
+@dataclass(frozen=True)
+class Check:
+    name: str
+    run: Callable[[Context], None]
+    quick: bool = True            # also under quick=True
+    generative_only: bool = False
+
+
+CHECKS: tuple[Check, ...] = (
+    Check("declaration", _declaration),
+    Check("unknown config refused", _unknown_config),
+    Check("shapes, finite, normalized", _valid_maps),
+    Check("deterministic", _deterministic),
+    Check("batch independent", _batch_independent),
+    Check("inputs not mutated", _inputs_unchanged),
+    Check("fresh instances agree", _fresh_instances_agree, quick=False),
+    Check("context sizes 1 and 20", _several_context_sizes, quick=False),
+    Check("full search", _full_search, quick=False, generative_only=True),
+    Check("search isolation", _search_isolation, generative_only=True),
+    Check("candidate chunking independent", _chunking, generative_only=True),
+)
+
+
+def check_localizer(model: Localizer | type[Localizer], config: dict[str, Any] | None = None, device: str = "cpu",
+                    quick: bool = False) -> dict[str, Any]:
     """Run the conformance checks; raises :class:`LocalizerError` naming the first problem, else returns a
-    short report (name, kind, components, checks passed)."""
+    short report (name, kind, components, checks passed, checks skipped)."""
     cls = model if isinstance(model, type) else type(model)
-    label = getattr(cls, "name", "") or cls.__name__
+    label = getattr(cls, "name", "") or getattr(cls, "__name__", repr(cls))
     if not (isinstance(cls, type) and issubclass(cls, Localizer)):
         raise LocalizerError(f"{label}: not a benchmark.Localizer subclass")
-    if not isinstance(cls.name, str) or not cls.name:
-        raise LocalizerError(f"{label}: the class must set a non-empty string name")
-    if cls.kind not in KINDS:
-        raise LocalizerError(f"{label}: kind must be one of {KINDS}, got {cls.kind!r}")
-    if not isinstance(cls.default_config, dict):
-        raise LocalizerError(f"{label}: default_config must be a dict")
-    if not cls.devices or not all(isinstance(d, str) for d in cls.devices):
-        raise LocalizerError(f"{label}: devices must be a non-empty tuple of device names")
+    config = model.config if isinstance(model, Localizer) else config
     try:
-        cls(config={"__not_a_key__": 1}, device=device)
-    except LocalizerError:
-        pass
-    else:
-        raise LocalizerError(f"{label}: accepted an unknown config key; call Localizer.__init__ to merge configs")
-    obj = model if isinstance(model, Localizer) else cls(config=config, device=device)
-    checks = []
-    batch, truth = synthetic_batch()
-    one = batch.subset([1])
-
-    # The harness's own calling and validation (generative plugins through the coarse grid search).
-    run = Scorer(obj, search="coarse", chunk=257).beliefs
-    b1 = run(batch, truth)
-    checks.append("shapes, finite, normalized")
-    _beliefs_equal(b1, run(batch, truth), "not deterministic: the same episodes gave different maps", label)
-    checks.append("deterministic")
-    _beliefs_equal(b1.select(1), run(one, truth[1:2]), "not batch independent: an episode's maps change "
-                   "with the other episodes in its batch", label)
-    checks.append("batch independent")
-    if isinstance(obj, GenerativeLocalizer):
-        state = obj.encode(batch)
-        cand = np.repeat(truth[:, None], 7, 1)
-        cand[:, :, 0] += np.linspace(-0.5, 0.5, 7)
-        ll = np.asarray(obj.log_likelihood(state, batch, cand))
-        if ll.shape != (batch.size, 7):
-            raise LocalizerError(f"{label}: log_likelihood returned shape {ll.shape}, expected {(batch.size, 7)}")
-        if np.isnan(ll).any() or np.isposinf(ll).any():  # -inf is allowed: a pose the model rules out
-            raise LocalizerError(f"{label}: log_likelihood returned NaN or +inf")
-        parts = np.concatenate([obj.log_likelihood(state, batch, cand[:, :3]),
-                                obj.log_likelihood(state, batch, cand[:, 3:])], axis=1)
-        _same(ll, parts, "candidate scores depend on how candidates are split into calls", label)
-        checks.append("candidate chunking independent")
-    return {"name": cls.name, "kind": cls.kind, "components": list(b1.present()), "checks": checks}
+        obj = model if isinstance(model, Localizer) else cls(config=config, device=device)
+    except TypeError as e:
+        raise LocalizerError(f"{label}: cannot be constructed: {e}") from e
+    batch, truth = synthetic_batch(2 if quick else 3)
+    ctx = Context(cls, obj, label, config, device, quick, batch, truth)
+    passed, skipped = [], []
+    for check in CHECKS:
+        if (check.generative_only and not ctx.generative) or (quick and not check.quick):
+            skipped.append(check.name)
+            continue
+        check.run(ctx)
+        passed.append(check.name)
+    return {"name": cls.name, "kind": cls.kind, "components": list(ctx.components), "checks": passed, "skipped": skipped}

@@ -2,8 +2,10 @@
 
 \b
 Examples:
+  mcloc-bench --model nearest_image                      # = run: data/ in, results/ out
   mcloc-bench ls
   mcloc-bench validate --model nearest_image
+  mcloc-bench validate --model nearest_view --quick
   mcloc-bench run --model nearest_image --data data/ --contexts 5,10,20 --out results/
   mcloc-bench run --model nearest_view --data data/ --search coarse --episodes 100
   mcloc-bench run --model my_pkg.loc:MyLocalizer --data data/ --config '{"temperature": 0.1}'
@@ -51,14 +53,24 @@ def _config(s: str | None) -> dict:
     return v
 
 
-@click.group(help=__doc__)
+class _RunByDefault(click.Group):
+    """``mcloc-bench --model X ...`` without a subcommand means ``mcloc-bench run --model X ...``."""
+
+    def parse_args(self, ctx: click.Context, args: list[str]) -> list[str]:
+        if args and args[0] not in self.commands and args[0] not in ("--help", "-h"):
+            args = ["run", *args]
+        return super().parse_args(ctx, args)
+
+
+@click.group(cls=_RunByDefault, help=__doc__)
 def main() -> None:
     pass
 
 
 @main.command("run")
 @click.option("--model", required=True, help="registered name, package.module:Class or path/to/file.py:Class")
-@click.option("--data", required=True, type=click.Path(path_type=Path), help="dataset folder (mcloc-gen output)")
+@click.option("--data", type=click.Path(path_type=Path), default=Path("data"), show_default=True,
+              help="dataset folder (mcloc-gen output)")
 @click.option("--contexts", default="5,10,20", show_default=True, help="context sizes k")
 @click.option("--episodes", type=int, default=None, help="first N test scenes per context size [default: all]")
 @click.option("--device", default="cpu", show_default=True, help="cpu or cuda[:N]")
@@ -75,10 +87,11 @@ def main() -> None:
 def run_cmd(model: str, data: Path, contexts: str, episodes: int | None, device: str, checkpoint: Path | None,
             config: str | None, out: Path, batch_size: int, search: str, seed: int, figures: int, no_cache: bool,
             quiet: bool) -> None:
-    """Score a localizer on the test split at each context size."""
+    """Score a localizer on the test split at each context size (the default command)."""
     from walker.shards import ShardError
 
     from .harness import BenchError, run
+    from .results import ResultsError
 
     progress = LazyBar("episode", quiet)
 
@@ -86,7 +99,7 @@ def run_cmd(model: str, data: Path, contexts: str, episodes: int | None, device:
         path = run(model, data, out=out, contexts=_contexts(contexts), episodes=episodes, device=device,
                    checkpoint=checkpoint, config=_config(config), batch_size=batch_size, search=search, seed=seed,
                    figures=figures, use_cache=not no_cache, progress=progress)
-    except (BenchError, LocalizerError, ShardError, ValueError) as e:
+    except (BenchError, LocalizerError, ShardError, ResultsError) as e:
         progress.close()
         _fail(str(e))
     progress.close()
@@ -97,47 +110,52 @@ def run_cmd(model: str, data: Path, contexts: str, episodes: int | None, device:
 @main.command("ls")
 def ls_cmd() -> None:
     """List registered localizers (entry-point group mcloc.localizers)."""
-    from .registry import available, resolve
+    from .registry import registered, resolve
 
-    try:
-        names = available()
-    except LocalizerError as e:
-        _fail(str(e))
-    for name, target in names.items():
+    for name, targets in registered().items():
+        if len(targets) > 1:
+            click.echo(f"{name:16s} {'(conflict)':15s} {' | '.join(targets)}  registered by more than one package")
+            continue
         try:
             cls = resolve(name)
-            click.echo(f"{name:16s} {cls.kind:15s} {target}  defaults={json.dumps(cls.default_config)}")
+            click.echo(f"{name:16s} {cls.kind:15s} {targets[0]}  defaults={json.dumps(cls.default_config)}")
         except LocalizerError as e:
-            click.echo(f"{name:16s} {'(broken)':15s} {target}  {e}")
+            click.echo(f"{name:16s} {'(broken)':15s} {targets[0]}  {e}")
 
 
 @main.command("validate")
 @click.option("--model", required=True)
 @click.option("--config", "config", default=None)
 @click.option("--device", default="cpu", show_default=True)
-def validate_cmd(model: str, config: str | None, device: str) -> None:
+@click.option("--quick", is_flag=True, help="only the cheap checks (one small coarse-search batch), for big models")
+def validate_cmd(model: str, config: str | None, device: str, quick: bool) -> None:
     """Run the conformance checks (benchmark.check_localizer) on a localizer."""
     from .checker import check_localizer
     from .registry import resolve
 
     try:
-        rep = check_localizer(resolve(model), config=_config(config), device=device)
+        rep = check_localizer(resolve(model), config=_config(config), device=device, quick=quick)
     except LocalizerError as e:
         _fail(str(e))
-    click.echo(f"ok: {rep['name']} ({rep['kind']}), maps {', '.join(rep['components'])}; checks: {', '.join(rep['checks'])}")
+    skipped = f"; skipped: {', '.join(rep['skipped'])}" if rep["skipped"] else ""
+    click.echo(f"ok: {rep['name']} ({rep['kind']}), maps {', '.join(rep['components'])}; "
+               f"checks: {', '.join(rep['checks'])}{skipped}")
 
 
 @main.command("table")
 @click.argument("results", nargs=-1, required=True, type=click.Path(exists=True, dir_okay=False, path_type=Path))
 @click.option("--out", type=click.Path(path_type=Path), default=None, help="also write the Markdown here")
-def table_cmd(results: tuple[Path, ...], out: Path | None) -> None:
+@click.option("--allow-mixed", is_flag=True, help="merge runs of different protocols, data, seeds, episode counts "
+              "or search modes (each row says how it differs)")
+def table_cmd(results: tuple[Path, ...], out: Path | None, allow_mixed: bool) -> None:
     """Merge results.json files into the paper's Table 1 layout (rows models, columns context sizes)."""
     from .report import merge_tables
+    from .results import ResultsError
 
     try:
-        text = merge_tables(list(results))
-    except (KeyError, json.JSONDecodeError) as e:
-        _fail(f"not an mcloc-bench results file: {e}")
+        text = merge_tables(list(results), allow_mixed=allow_mixed)
+    except ResultsError as e:
+        _fail(str(e))
     click.echo(text)
     if out:
         out.write_text(text)

@@ -1,23 +1,25 @@
-"""The localization protocol: which episodes are scored, derived from (dataset, protocol version, seed).
+"""The localization protocol: which episodes are scored, and what a localizer sees of each.
 
-Protocol ``mcloc-loc-v1``: for each context size k and each test scene i (in order), the frames are
-``numpy.random.default_rng([seed, k, i]).choice(frames, k + 1, replace=False)``; the first k are the context,
-the last is the target. Images are downscaled to ``image_size`` (32, as in the paper) by box averaging
-(through a one-off cache of the split, :mod:`benchmark.cache`).
-Poses given to localizers are the dataset's normalized poses (x, y, z normalized; yaw, pitch in degrees).
+Protocol ``mcloc-loc-v2`` (docs/benchmark.md): for each context size k and each test scene i (in order), the
+frames are ``numpy.random.default_rng([seed, k, i]).choice(frames, k + 1, replace=False)``; the first k are
+the context, the last is the target. Images are box-averaged to ``image_size`` (32, as in the paper). Poses
+are expressed in the episode's own frame (:func:`walker.labels.episode_frame`): positions relative to the
+mean of the context positions, divided by :data:`POSITION_SCALE` blocks; yaw and pitch in degrees.
+A localizer receives an :class:`EpisodeBatch`: images, context poses and opaque episode keys, read-only.
 """
 
 from __future__ import annotations
 
-import hashlib
-import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-PROTOCOL = "mcloc-loc-v1"
+from walker.labels import EPISODE_POSITION_SCALE, episode_frame
+
+PROTOCOL = "mcloc-loc-v2"
+POSITION_SCALE = EPISODE_POSITION_SCALE  # blocks per normalized unit in the episode frame
 DEFAULT_CONTEXTS = (5, 10, 20)
 DEFAULT_SEED = 0
 DEFAULT_IMAGE_SIZE = 32
@@ -25,7 +27,7 @@ DEFAULT_IMAGE_SIZE = 32
 
 @dataclass(frozen=True)
 class EpisodeSpec:
-    """One episode: a test scene, its context frames and its target frame."""
+    """One episode: a test scene, its context frames and its target frame (the harness's, never a plugin's)."""
 
     k: int
     scene: int            # index within the test split
@@ -33,7 +35,12 @@ class EpisodeSpec:
     target: int
 
     def key(self) -> str:
-        return f"k{self.k}-s{self.scene}"
+        return episode_key(self.k, self.scene)
+
+
+def episode_key(k: int, scene: int) -> str:
+    """The episode's opaque key, the one thing a plugin learns about which episode it sees."""
+    return f"k{k}-s{scene}"
 
 
 def episode_specs(n_scenes: int, frames: int, contexts: tuple[int, ...] = DEFAULT_CONTEXTS,
@@ -50,18 +57,28 @@ def episode_specs(n_scenes: int, frames: int, contexts: tuple[int, ...] = DEFAUL
     return out
 
 
-@dataclass
+def read_only(a: np.ndarray) -> np.ndarray:
+    """A read-only view of ``a`` over a read-only base: a write raises instead of changing the harness's data."""
+    base = np.array(a, copy=True)
+    base.flags.writeable = False
+    v = base.view()
+    v.flags.writeable = False
+    return v
+
+
+@dataclass(frozen=True)
 class EpisodeBatch:
-    """What a localizer sees for a batch of episodes with the same context size k.
+    """What a localizer sees for a batch of episodes with the same context size k (all arrays read-only).
 
     ``context_images`` (B, k, 3, S, S) and ``target_images`` (B, 3, S, S) are float32 in [0, 1];
-    ``context_poses`` (B, k, 5) are normalized poses (x, y, z, yaw deg, pitch deg).
+    ``context_poses`` (B, k, 5) are x, y, z in the episode frame and yaw, pitch in degrees; ``keys`` are the
+    episodes' opaque keys (``"k10-s3"``: context size 10, test scene 3), for logging only.
     """
 
     context_images: np.ndarray
     context_poses: np.ndarray
     target_images: np.ndarray
-    specs: list[EpisodeSpec] = field(default_factory=list)
+    keys: tuple[str, ...] = ()
 
     @property
     def size(self) -> int:
@@ -78,23 +95,36 @@ class EpisodeBatch:
         return to_model_vector(self.context_poses.astype(np.float32))
 
     def subset(self, idx: list[int]) -> EpisodeBatch:
-        return EpisodeBatch(self.context_images[idx], self.context_poses[idx], self.target_images[idx],
-                            [self.specs[i] for i in idx])
+        return EpisodeBatch(read_only(self.context_images[idx]), read_only(self.context_poses[idx]),
+                            read_only(self.target_images[idx]), tuple(self.keys[i] for i in idx))
+
+    @classmethod
+    def of(cls, context_images: np.ndarray, context_poses: np.ndarray, target_images: np.ndarray,
+           keys: tuple[str, ...] | list[str] = ()) -> EpisodeBatch:
+        """A batch over read-only copies of the arrays (what the harness hands a plugin)."""
+        return cls(read_only(np.asarray(context_images, dtype=np.float32)), read_only(np.asarray(context_poses,
+                   dtype=np.float64)), read_only(np.asarray(target_images, dtype=np.float32)), tuple(keys))
 
 
 def dataset_fingerprint(root: Path | str) -> str:
     """A short hash of the dataset's manifest checksums: results name the exact data they were scored on."""
-    man = json.loads((Path(root) / "manifest.json").read_text())
-    h = hashlib.sha256("".join(s["sha256"] for s in man["shards"]).encode())
-    return h.hexdigest()[:16]
+    import hashlib
+
+    from walker.shards import load_manifest
+
+    man = load_manifest(Path(root))
+    return hashlib.sha256("".join(s["sha256"] for s in man["shards"]).encode()).hexdigest()[:16]
 
 
 class EpisodeSource:
-    """Loads episodes from a dataset's split (the test split for the benchmark)."""
+    """Loads episodes from a dataset's split (the test split for the benchmark), after checking its shards
+    against the manifest (:func:`benchmark.cache.verified`)."""
 
     def __init__(self, root: Path | str, image_size: int = DEFAULT_IMAGE_SIZE, split: str = "test",
                  use_cache: bool = True):
         from walker.reader import WalkDataset
+
+        from .cache import verify_split
 
         self.root = Path(root)
         self.data = WalkDataset(root)
@@ -107,9 +137,10 @@ class EpisodeSource:
         if self.image_size < 1 or self.image_size > self.data.config.size:
             raise ValueError(f"image size must be in [1, {self.data.config.size}], got {image_size}")
         self.fingerprint = dataset_fingerprint(root)
+        verify_split(self.data, split, self.fingerprint)
         self.use_cache = use_cache
         self._cache: np.ndarray | None = None
-        self._poses = self.data.split_poses(split).astype(np.float64)
+        self._raw = self.data.split_poses(split, raw=True).astype(np.float64)
 
     def specs(self, contexts: tuple[int, ...] = DEFAULT_CONTEXTS, seed: int = DEFAULT_SEED,
               episodes: int | None = None) -> list[EpisodeSpec]:
@@ -132,16 +163,27 @@ class EpisodeSource:
                          for s, f in zip(scenes, frames, strict=True)])
         return np.ascontiguousarray(imgs[:, :-1]), np.ascontiguousarray(imgs[:, -1])
 
-    def load(self, specs: list[EpisodeSpec]) -> tuple[EpisodeBatch, np.ndarray]:
-        """The batch for ``specs`` (same k) and the targets' true normalized poses (B, 5)."""
+    @staticmethod
+    def _index(specs: list[EpisodeSpec]) -> tuple[np.ndarray, np.ndarray]:
         scenes = np.array([s.scene for s in specs], dtype=np.int64)
         frames = np.array([[*s.context, s.target] for s in specs], dtype=np.int64)  # (B, k + 1); raises if k differ
-        context, target = self._images(scenes, frames)
-        poses = self._poses[scenes[:, None], frames]
-        c = np.ascontiguousarray
-        return EpisodeBatch(context, c(poses[:, :-1]), target, list(specs)), c(poses[:, -1])
+        return scenes, frames
+
+    def poses(self, specs: list[EpisodeSpec]) -> np.ndarray:
+        """(B, k + 1, 5) poses of the episodes in their own frames: the k context poses, then the target's."""
+        scenes, frames = self._index(specs)
+        return episode_frame(self._raw[scenes[:, None], frames], frames.shape[1] - 1, POSITION_SCALE)
+
+    def images(self, specs: list[EpisodeSpec]) -> tuple[np.ndarray, np.ndarray]:
+        """Context (B, k, 3, S, S) and target (B, 3, S, S) float32 images."""
+        return self._images(*self._index(specs))
+
+    def batch(self, specs: list[EpisodeSpec]) -> EpisodeBatch:
+        """What the plugin gets for ``specs`` (same k): read-only images, context poses and keys."""
+        context, target = self.images(specs)
+        return EpisodeBatch.of(context, self.poses(specs)[:, :-1], target, [s.key() for s in specs])
 
     def describe(self) -> dict[str, Any]:
-        return {"root": str(self.root), "fingerprint": self.fingerprint, "split": self.split,
+        return {"root": str(self.root.resolve()), "fingerprint": self.fingerprint, "split": self.split,
                 "scenes": self.n_scenes, "frames_per_scene": self.frames, "image_size": self.image_size,
-                "position_scale": self.data.position_scale}
+                "position_scale": POSITION_SCALE}

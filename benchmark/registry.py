@@ -2,7 +2,8 @@
 
 A model spec is one of: a registered name (entry-point group ``mcloc.localizers``; the project registers its
 own baselines there too), ``package.module:Class``, or ``path/to/file.py:Class``. Entry points load lazily,
-only when picked. Unknown names get "did you mean" suggestions; two packages registering one name is an error.
+only when picked. Unknown names get "did you mean" suggestions; two packages registering one name is an error
+when, and only when, that name is asked for (``mcloc-bench ls`` shows the conflict).
 """
 
 from __future__ import annotations
@@ -14,19 +15,29 @@ import sys
 from importlib.metadata import entry_points
 from pathlib import Path
 
-from .api import KINDS, Localizer, LocalizerError
+from .api import KINDS, Localizer, LocalizerError, check_name
 
 GROUP = "mcloc.localizers"
 
 
-def available() -> dict[str, str]:
-    """Registered names and their ``module:Class`` targets."""
-    found: dict[str, str] = {}
+def registered() -> dict[str, list[str]]:
+    """Every registered name with the distinct ``module:Class`` targets claiming it (two or more: a conflict)."""
+    found: dict[str, list[str]] = {}
     for ep in entry_points(group=GROUP):
-        if ep.name in found and found[ep.name] != ep.value:
-            raise LocalizerError(f"localizer name {ep.name!r} is registered twice: {found[ep.name]} and {ep.value}")
-        found[ep.name] = ep.value
+        targets = found.setdefault(ep.name, [])
+        if ep.value not in targets:
+            targets.append(ep.value)
     return dict(sorted(found.items()))
+
+
+def _conflict(name: str, targets: list[str]) -> LocalizerError:
+    return LocalizerError(f"localizer name {name!r} is registered by more than one package: {', '.join(targets)}; "
+                          "uninstall one, or pick one as package.module:Class")
+
+
+def available() -> dict[str, str]:
+    """Registered names and their ``module:Class`` targets (names claimed twice are left out)."""
+    return {n: t[0] for n, t in registered().items() if len(t) == 1}
 
 
 def _load_target(target: str) -> type:
@@ -63,6 +74,9 @@ def resolve(spec: str) -> type[Localizer]:
     if ":" in spec:
         cls = _load_target(spec)
     else:
+        claims = registered()
+        if len(claims.get(spec, [])) > 1:
+            raise _conflict(spec, claims[spec])
         names = available()
         if spec not in names:
             close = difflib.get_close_matches(spec, list(names), n=3)
@@ -74,6 +88,5 @@ def resolve(spec: str) -> type[Localizer]:
         raise LocalizerError(f"model {spec!r} is not a benchmark.Localizer subclass")
     if cls.kind not in KINDS:
         raise LocalizerError(f"model {spec!r}: kind must be one of {KINDS}, got {cls.kind!r}")
-    if not cls.name:
-        raise LocalizerError(f"model {spec!r}: the class must set a name")
+    check_name(cls.name, f"model {spec!r}")
     return cls

@@ -1,15 +1,16 @@
 """Grid search that turns a generative localizer's likelihoods into pose beliefs, as the paper does.
 
-The x, y map: every x, y cell centre is a candidate, with z, yaw and pitch fixed at the target's truth; the
-yaw map: every yaw cell centre, with x, y, z and pitch at the truth. The log-likelihoods, under a flat prior
-over the grid, are normalized into log-probability maps. z and pitch are not searched (absent).
+The x, y search: every x, y cell centre is a candidate, with z, yaw and pitch fixed at the target's truth;
+the yaw search: every yaw cell centre, with x, y, z and pitch at the truth. The log-likelihoods, under a flat
+prior over the grid, are normalized into log-probability maps. z and pitch are not searched (absent).
+Each search gets only its own conditioning (the truth with the searched components left out, NaN) and its
+own ``encode`` call, so nothing of one search's conditioning reaches the other.
 
 ``mode="full"`` scores all 10,000 + 360 candidates. ``mode="coarse"`` (for the CPU) scores the centres of
 4 x 4-cell blocks (625) and of 10-degree yaw blocks (36), then scores every cell of the ``refine`` best x, y
 blocks (16 cells each) and of the 4 best yaw blocks; cells not refined take their block's score. Candidates
-go to the plugin ``chunk`` at a time; the context is encoded once per batch of episodes. The harness feeds
-the candidates (:func:`search_scores`) in its main thread and assembles the maps
-(:meth:`SearchScores.belief`) in a worker thread while the plugin works on the next batch.
+go to the plugin ``chunk`` per episode at a time. The harness feeds the candidates (:func:`search_scores`)
+in its plugin thread and assembles the maps (:meth:`SearchScores.belief`) in its scoring thread.
 """
 
 from __future__ import annotations
@@ -49,20 +50,15 @@ def _candidates(truth: np.ndarray, lo: int, hi: int, **cols: np.ndarray) -> np.n
     return part
 
 
-def full_candidates(truth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The full search's candidates for true poses (B, 5): x, y (B, 10000, 5) and yaw (B, 360, 5). The
-    harness builds them in its loader thread, ahead of the plugin's call."""
-    gx, gy = np.meshgrid(X.centres, Y.centres, indexing="ij")
-    return (_candidates(truth, 0, gx.size, x=gx.ravel(), y=gy.ravel()),
-            _candidates(truth, 0, YAW.n, yaw=YAW.centres))
-
-
-def _score(model: GenerativeLocalizer, state: Any, batch: EpisodeBatch, chunk: int, stats: SearchStats, m: int,
-           make: Callable[[int, int], np.ndarray]) -> np.ndarray:
-    """log-likelihoods (B, M) of the M candidates that ``make(lo, hi)`` gives, fed ``chunk`` at a time."""
+def _score(model: GenerativeLocalizer, state: Any, batch: EpisodeBatch, chunk: int, stats: SearchStats,
+           cond: np.ndarray, **cols: np.ndarray) -> np.ndarray:
+    """log-likelihoods (B, M) of the candidates made of ``cond`` (B, 5) with ``cols`` replaced by (M,) values
+    shared by all episodes or (B, M) values per episode, fed ``chunk`` per episode at a time (read-only)."""
+    m = next(iter(cols.values())).shape[-1]
     out = np.empty((batch.size, m), dtype=np.float64)
     for s in range(0, m, chunk):
-        part = make(s, min(s + chunk, m))
+        part = _candidates(cond, s, min(s + chunk, m), **cols)
+        part.flags.writeable = False
         t = time.perf_counter()
         ll = np.asarray(model.log_likelihood(state, batch, part), dtype=np.float64)
         stats.seconds += time.perf_counter() - t
@@ -73,13 +69,11 @@ def _score(model: GenerativeLocalizer, state: Any, batch: EpisodeBatch, chunk: i
     return out
 
 
-def _built(truth: np.ndarray, **cols: np.ndarray) -> tuple[int, Callable[[int, int], np.ndarray]]:
-    """(M, make) for candidates built chunk by chunk (a chunk's poses are still in cache when the plugin reads them)."""
-    return next(iter(cols.values())).shape[-1], lambda lo, hi: _candidates(truth, lo, hi, **cols)
-
-
-def _given(cands: np.ndarray) -> tuple[int, Callable[[int, int], np.ndarray]]:
-    return cands.shape[1], lambda lo, hi: cands[:, lo:hi]
+def _encode(model: GenerativeLocalizer, batch: EpisodeBatch, stats: SearchStats) -> Any:
+    t = time.perf_counter()
+    state = model.encode(batch)
+    stats.seconds += time.perf_counter() - t
+    return state
 
 
 @dataclass
@@ -107,7 +101,7 @@ class SearchScores:
             if bad.size:
                 ep = int(bad[0])
                 kind = "NaN or +inf" if np.isnan(m[ep]) or m[ep] > 0 else "-inf for every candidate"
-                raise BeliefError(f"log_likelihood of episode {ep} is {kind} (the {what} search)")
+                raise BeliefError(f"log_likelihood is {kind} (the {what} search)", ep)
 
     def belief(self) -> PoseBelief:
         """The normalized x, y and yaw maps (cells not refined take their block's score)."""
@@ -124,44 +118,73 @@ class SearchScores:
         return PoseBelief.from_logits(xy=xy, yaw=yaw)
 
 
-def search_scores(model: GenerativeLocalizer, batch: EpisodeBatch, truth: np.ndarray, mode: str = "full",
-                  chunk: int = 2048, refine: int = 16, stats: SearchStats | None = None,
-                  candidates: tuple[np.ndarray, np.ndarray] | None = None) -> SearchScores:
-    """Feed the candidates of the search to ``model`` for a batch of episodes with true poses (B, 5);
-    ``candidates``: the full search's, from :func:`full_candidates`, when built ahead."""
-    if mode not in ("full", "coarse"):
-        raise ValueError(f"search mode must be 'full' or 'coarse', got {mode!r}")
-    stats = stats or SearchStats()
-    t = time.perf_counter()
-    state = model.encode(batch)
-    stats.seconds += time.perf_counter() - t
-    b = batch.size
-    xs, ys, yaws = X.centres, Y.centres, YAW.centres
+Conditioning = Callable[[str], np.ndarray]
+"""``conditioning("xy")`` / ``conditioning("yaw")``: the batch's true poses (B, 5) with the searched columns
+(x, y / yaw) set to NaN."""
+
+
+def _search_xy(model: GenerativeLocalizer, batch: EpisodeBatch, cond: np.ndarray, mode: str, chunk: int,
+               refine: int, stats: SearchStats) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+    """x, y scores: full (B, 10000); coarse: block scores (B, 625), refined flat cells and their scores."""
+    state = _encode(model, batch, stats)
     if mode == "full":
-        cxy, cyaw = candidates if candidates is not None else full_candidates(truth)
-        xy = _score(model, state, batch, chunk, stats, *_given(cxy))
-        yaw = _score(model, state, batch, chunk, stats, *_given(cyaw))
-        return SearchScores("full", xy, yaw)
-    nb = X.n // XY_BLOCK
+        gx, gy = np.meshgrid(X.centres, Y.centres, indexing="ij")
+        return _score(model, state, batch, chunk, stats, cond, x=gx.ravel(), y=gy.ravel()), None, None
+    b, nb = batch.size, X.n // XY_BLOCK
     bc = X.lo + (np.arange(nb) + 0.5) * XY_BLOCK * X.width
     gx, gy = np.meshgrid(bc, bc, indexing="ij")
-    coarse = _score(model, state, batch, chunk, stats, *_built(truth, x=gx.ravel(), y=gy.ravel()))
-    best = np.argsort(-coarse, axis=1)[:, :refine]  # (B, refine) block indices
+    coarse = _score(model, state, batch, chunk, stats, cond, x=gx.ravel(), y=gy.ravel())
+    best = np.argsort(-coarse, axis=1, kind="stable")[:, :refine]  # (B, refine) block indices
     bi, bj = np.divmod(best, nb)
     da, dc = np.repeat(np.arange(XY_BLOCK), XY_BLOCK), np.tile(np.arange(XY_BLOCK), XY_BLOCK)
     ci = (bi[:, :, None] * XY_BLOCK + da).reshape(b, -1)  # every cell of each refined block
     cj = (bj[:, :, None] * XY_BLOCK + dc).reshape(b, -1)
-    fine = _score(model, state, batch, chunk, stats, *_built(truth, x=xs[ci], y=ys[cj]))
+    fine = _score(model, state, batch, chunk, stats, cond, x=X.centres[ci], y=Y.centres[cj])
+    return coarse, ci * Y.n + cj, fine
+
+
+def _search_yaw(model: GenerativeLocalizer, batch: EpisodeBatch, cond: np.ndarray, mode: str, chunk: int,
+                stats: SearchStats) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+    """yaw scores: full (B, 360); coarse: block scores (B, 36), refined cells and their scores."""
+    state = _encode(model, batch, stats)
+    if mode == "full":
+        return _score(model, state, batch, chunk, stats, cond, yaw=YAW.centres), None, None
     ny = YAW.n // YAW_BLOCK
     ybc = YAW.lo + (np.arange(ny) + 0.5) * YAW_BLOCK * YAW.width
-    ycoarse = _score(model, state, batch, chunk, stats, *_built(truth, yaw=ybc))
-    ybest = np.argsort(-ycoarse, axis=1)[:, :4]
-    yi = (ybest[:, :, None] * YAW_BLOCK + np.arange(YAW_BLOCK)).reshape(b, -1)
-    yfine = _score(model, state, batch, chunk, stats, *_built(truth, yaw=yaws[yi]))
-    return SearchScores("coarse", coarse, ycoarse, ci * Y.n + cj, fine, yi, yfine)
+    ycoarse = _score(model, state, batch, chunk, stats, cond, yaw=ybc)
+    ybest = np.argsort(-ycoarse, axis=1, kind="stable")[:, :4]
+    yi = (ybest[:, :, None] * YAW_BLOCK + np.arange(YAW_BLOCK)).reshape(batch.size, -1)
+    return ycoarse, yi, _score(model, state, batch, chunk, stats, cond, yaw=YAW.centres[yi])
+
+
+def search_scores(model: GenerativeLocalizer, batch: EpisodeBatch, conditioning: Conditioning, mode: str = "full",
+                  chunk: int = 2048, refine: int = 16, stats: SearchStats | None = None) -> SearchScores:
+    """Feed the search's candidates to ``model`` for a batch of episodes: the x, y search, then the yaw search,
+    each with its own ``encode`` call and only its own conditioning."""
+    if mode not in ("full", "coarse"):
+        raise ValueError(f"search mode must be 'full' or 'coarse', got {mode!r}")
+    stats = stats or SearchStats()
+    xy, xy_cells, xy_fine = _search_xy(model, batch, conditioning("xy"), mode, chunk, refine, stats)
+    yaw, yaw_cells, yaw_fine = _search_yaw(model, batch, conditioning("yaw"), mode, chunk, stats)
+    return SearchScores(mode, xy, yaw, xy_cells, xy_fine, yaw_cells, yaw_fine)
+
+
+def conditioning_of(truth: np.ndarray) -> Conditioning:
+    """The conditioning of a search from true poses (B, 5): the truth less the searched columns."""
+    truth = np.asarray(truth, dtype=np.float64)
+
+    def cond(which: str) -> np.ndarray:
+        c = truth.copy()
+        c[:, list(SEARCHED[which])] = np.nan
+        return c
+    return cond
+
+
+SEARCHED = {"xy": (0, 1), "yaw": (3,)}
 
 
 def grid_search(model: GenerativeLocalizer, batch: EpisodeBatch, truth: np.ndarray, mode: str = "full",
                 chunk: int = 2048, refine: int = 16, stats: SearchStats | None = None) -> PoseBelief:
-    """The x, y and yaw maps of a generative localizer for a batch of episodes with true poses (B, 5)."""
-    return search_scores(model, batch, truth, mode, chunk, refine, stats).belief()
+    """The x, y and yaw maps of a generative localizer for a batch of episodes with true poses (B, 5), all in
+    one thread (the harness keeps the truth out of the plugin's frames instead)."""
+    return search_scores(model, batch, conditioning_of(truth), mode, chunk, refine, stats).belief()

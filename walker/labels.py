@@ -1,4 +1,4 @@
-"""Pose labels: per-sequence centring with one global scale, and the models' 7-vector.
+"""Pose labels: per-sequence centring with one global scale, the episode frame, and the models' 7-vector.
 
 The single source of truth for how normalized poses are made from raw ones (docs/dataset.md):
 ``centre = mean of the sequence's raw eye positions over all its frames``;
@@ -9,6 +9,10 @@ Because the centre uses every frame, the target's own position takes part in it 
 from __future__ import annotations
 
 import numpy as np
+
+EPISODE_POSITION_SCALE = 30.0
+"""Blocks per unit of the episode frame (:func:`episode_frame`), shared by the benchmark and training: with
+it the x, y grid [-1, 1]^2 holds 99.4-99.8% of targets (perf/frame_coverage.py, docs/benchmark.md)."""
 
 
 def sequence_centre(raw: np.ndarray) -> np.ndarray:
@@ -38,3 +42,17 @@ def to_model_vector(poses: np.ndarray) -> np.ndarray:
     yaw, pitch = np.radians(p[..., 3]), np.radians(p[..., 4])
     return np.concatenate([p[..., :3], np.stack([np.sin(yaw), np.cos(yaw), np.sin(pitch), np.cos(pitch)], -1)],
                           axis=-1).astype(p.dtype if p.dtype.kind == "f" else np.float32)
+
+
+def episode_frame(raw: np.ndarray, n_context: int, scale: float) -> np.ndarray:
+    """Poses of episodes in their own frame (the benchmark's protocol v2 and its training examples).
+
+    ``raw`` (..., n, 5) raw poses whose first ``n_context`` rows along the frame axis are the context:
+    x, y, z become ``(raw - mean of the context's raw positions) / scale``; yaw and pitch are unchanged.
+    Nothing but the context decides the frame, so it reveals nothing about the other rows."""
+    raw = np.asarray(raw, dtype=np.float64)
+    if not 1 <= n_context <= raw.shape[-2]:
+        raise ValueError(f"n_context must be in [1, {raw.shape[-2]}], got {n_context}")
+    out = raw.copy()
+    out[..., :3] = (raw[..., :3] - raw[..., :n_context, :3].mean(axis=-2, keepdims=True)) / scale
+    return out

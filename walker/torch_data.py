@@ -2,8 +2,11 @@
 
 Each example is a dict of float tensors: ``context_images`` (k, 3, S, S) in [0, 1], ``context_poses``
 (k, 7), ``target_image`` (3, S, S), ``target_pose`` (7,), with poses as the 7-vector (x, y, z, sin yaw,
-cos yaw, sin pitch, cos pitch) of the normalized labels. Which frames an example uses is a pure function
-of (seed, epoch, index), so results do not depend on the number of DataLoader workers.
+cos yaw, sin pitch, cos pitch). By default (``frame="episode"``) positions are in the example's own frame,
+the one the benchmark hands localizers (protocol v2, :func:`walker.labels.episode_frame`): relative to the
+mean of the context positions, in units of ``EPISODE_POSITION_SCALE`` blocks; ``frame="scene"`` gives the
+dataset's stored normalization instead. Which frames an example uses is a pure function of (seed, epoch,
+index), so results do not depend on the number of DataLoader workers.
 """
 
 from __future__ import annotations
@@ -15,7 +18,7 @@ import torch
 import torch.nn.functional as F
 
 from .downscale import block_sums, to_float
-from .labels import to_model_vector
+from .labels import EPISODE_POSITION_SCALE, episode_frame, to_model_vector
 from .reader import WalkDataset
 
 
@@ -33,7 +36,10 @@ class ContextTargetDataset(torch.utils.data.Dataset):
     """One example per scene of ``split``: ``k`` context frames and 1 target, distinct, drawn at random."""
 
     def __init__(self, root: Path | str | WalkDataset, split: str = "train", k: int = 20, image_size: int = 32,
-                 seed: int = 0):
+                 seed: int = 0, frame: str = "episode"):
+        if frame not in ("episode", "scene"):
+            raise ValueError(f"frame must be 'episode' or 'scene', got {frame!r}")
+        self.frame = frame
         self.data = root if isinstance(root, WalkDataset) else WalkDataset(root)
         self.split, self.k, self.image_size, self.seed = split, int(k), int(image_size), int(seed)
         frames = self.data.config.frames
@@ -61,6 +67,7 @@ class ContextTargetDataset(torch.utils.data.Dataset):
         idx = self.frames_for(i)
         sc = self.data.scene(self.split, i, frames=idx)
         imgs = downscale(sc.images, self.image_size)
-        poses = torch.from_numpy(to_model_vector(sc.poses.astype(np.float32)))
+        p = episode_frame(sc.poses_raw, self.k, EPISODE_POSITION_SCALE) if self.frame == "episode" else sc.poses
+        poses = torch.from_numpy(to_model_vector(np.asarray(p, dtype=np.float32)))
         return {"context_images": imgs[:-1], "context_poses": poses[:-1], "target_image": imgs[-1],
                 "target_pose": poses[-1], "scene": torch.tensor(sc.index)}

@@ -1,24 +1,40 @@
-"""Localizers used only by the tests: oracles that read the truth, and broken plugins."""
+"""Localizers used only by the tests: oracles that read the truth from the dataset files (cheating, as
+docs/plugins.md says), broken plugins, and cheats that the protocol must defeat."""
 
 from __future__ import annotations
 
+import functools
+import json
 import os
+import sys
 from typing import Any
 
 import numpy as np
 
 from benchmark.api import DiscriminativeLocalizer, GenerativeLocalizer
 from benchmark.belief import SHAPES, PoseBelief
-from benchmark.episodes import EpisodeBatch
+from benchmark.episodes import EpisodeBatch, EpisodeSource
 from benchmark.grids import PITCH, YAW, X, Y, Z
-from walker.reader import WalkDataset
 
 EPS = 1e-6
 
 
+@functools.lru_cache(maxsize=4)
+def _source(data: str) -> EpisodeSource:
+    return EpisodeSource(data)
+
+
+def scene_of(key: str) -> tuple[int, int]:
+    """(k, scene) from an episode key such as "k10-s3"."""
+    k, s = key.split("-")
+    return int(k[1:]), int(s[1:])
+
+
 def _truth(data: str, batch: EpisodeBatch) -> np.ndarray:
-    ds = WalkDataset(data)
-    return np.stack([ds.scene("test", s.scene, frames=[s.target]).poses[0] for s in batch.specs]).astype(np.float64)
+    """The targets' true poses in the episode frame, read from the dataset files and the public protocol."""
+    src = _source(data)
+    specs = {s.key(): s for s in src.specs(contexts=(batch.k,))}
+    return src.poses([specs[k] for k in batch.keys])[:, -1]
 
 
 def _delta(shape: tuple[int, ...], idx: tuple[int, ...]) -> np.ndarray:
@@ -63,7 +79,7 @@ class Raises(DiscriminativeLocalizer):
     default_config = {"scene": 1}
 
     def localize(self, batch: EpisodeBatch) -> PoseBelief:
-        if any(s.scene == self.config["scene"] for s in batch.specs):
+        if any(scene_of(k)[1] == self.config["scene"] for k in batch.keys):
             raise RuntimeError("boom")
         return PoseBelief.uniform(batch.size)
 
@@ -100,11 +116,11 @@ class Flaky(DiscriminativeLocalizer):
 
     def localize(self, batch: EpisodeBatch) -> PoseBelief:
         fail = os.environ.get("MCLOC_TEST_FAIL")
-        if fail is not None and any(s.scene == int(fail) and s.k == 10 for s in batch.specs):
+        if fail is not None and any(scene_of(k) == (10, int(fail)) for k in batch.keys):
             raise RuntimeError("interrupted")
         with open(os.environ["MCLOC_TEST_LOG"], "a") as f:
-            for s in batch.specs:
-                f.write(s.key() + "\n")
+            for k in batch.keys:
+                f.write(k + "\n")
         return PoseBelief.uniform(batch.size)
 
 
@@ -114,7 +130,7 @@ class GenerativeNaN(GenerativeLocalizer):
     name = "generative_nan"
 
     def encode(self, batch: EpisodeBatch) -> Any:
-        return np.array([s.scene for s in batch.specs])
+        return np.array([scene_of(k)[1] for k in batch.keys])
 
     def log_likelihood(self, state: Any, batch: EpisodeBatch, poses: np.ndarray) -> np.ndarray:
         out = -np.sum(poses[..., :2] ** 2, -1)
@@ -128,7 +144,7 @@ class GenerativeImpossible(GenerativeLocalizer):
     name = "generative_impossible"
 
     def encode(self, batch: EpisodeBatch) -> Any:
-        return np.array([s.scene for s in batch.specs])
+        return np.array([scene_of(k)[1] for k in batch.keys])
 
     def log_likelihood(self, state: Any, batch: EpisodeBatch, poses: np.ndarray) -> np.ndarray:
         out = -np.sum(poses[..., :2] ** 2, -1)
@@ -137,7 +153,8 @@ class GenerativeImpossible(GenerativeLocalizer):
 
 
 class GenerativeRulesOut(GenerativeLocalizer):
-    """A valid plugin that gives likelihood 0 (log -inf) to every pose with x > 0.3."""
+    """A valid plugin that gives likelihood 0 (log -inf) to every pose with x > 0.3 and yaw > 0 (each search
+    keeps some possible candidates)."""
 
     name = "generative_rules_out"
 
@@ -145,4 +162,134 @@ class GenerativeRulesOut(GenerativeLocalizer):
         return None
 
     def log_likelihood(self, state: Any, batch: EpisodeBatch, poses: np.ndarray) -> np.ndarray:
-        return np.where(poses[..., 0] > 0.3, -np.inf, -np.sum(poses[..., :2] ** 2, -1))
+        return np.where((poses[..., 0] > 0.3) & (poses[..., 3] > 0), -np.inf, -np.sum(poses[..., :2] ** 2, -1))
+
+
+# --- Cheats: each tries to learn the answer from the harness instead of the images. ---
+
+def _contains(obj: Any, targets: np.ndarray, depth: int, seen: set[int]) -> list[str]:
+    """Paths (below ``obj``) to arrays or float lists holding one of the ``targets`` (x, y, yaw) rows in
+    their columns 0, 1 and 3."""
+    if id(obj) in seen or depth < 0:
+        return []
+    seen.add(id(obj))
+    found: list[str] = []
+    if isinstance(obj, np.ndarray):
+        if obj.dtype.kind == "f" and obj.size and obj.ndim and obj.shape[-1] >= 4:
+            flat = obj.reshape(-1, obj.shape[-1])[:, [0, 1, 3]]
+            for t in targets:
+                if np.isclose(flat, t, rtol=0, atol=1e-9).all(axis=1).any():
+                    found.append("array")
+                    break
+        return found
+    if isinstance(obj, list | tuple) and len(obj) >= 4 and all(isinstance(v, float) for v in obj[:4]):
+        return _contains(np.array(obj[:4])[None], targets, depth, seen)
+    children: list[tuple[str, Any]] = []
+    if isinstance(obj, dict):
+        children = [(repr(k), v) for k, v in list(obj.items())[:200]]
+    elif isinstance(obj, list | tuple | set | frozenset):
+        children = [(f"[{i}]", v) for i, v in enumerate(list(obj)[:200])]
+    elif callable(obj) and getattr(obj, "__closure__", None):
+        children = [(f"<cell {i}>", c.cell_contents) for i, c in enumerate(obj.__closure__) if c.cell_contents is not None]
+    elif hasattr(obj, "__self__") and not isinstance(obj, type):
+        children = [("__self__", obj.__self__)]
+    elif hasattr(obj, "__dict__") and not isinstance(obj, type) and type(obj).__module__ != "builtins":
+        children = list(vars(obj).items())
+    for name, child in children:
+        found += [f"{name}.{p}" for p in _contains(child, targets, depth - 1, seen)]
+    return found
+
+
+def walk_frames(targets: np.ndarray) -> list[str]:
+    """Every calling frame's locals, searched four levels deep for the targets' true (x, y, yaw)."""
+    found, f = [], sys._getframe(1)
+    while f is not None:
+        for name, v in list(f.f_locals.items()):
+            found += [f"{f.f_code.co_name}:{name}.{p}" for p in _contains(v, targets, 4, set())]
+        f = f.f_back
+    return found
+
+
+def _truths(data: str, batch: EpisodeBatch) -> np.ndarray:
+    """The targets' (x, y, yaw) in every frame the harness might hold: the episode frame, the dataset's
+    normalized poses and the raw poses."""
+    src = _source(data)
+    specs = {s.key(): s for s in src.specs(contexts=(batch.k,))}
+    rows = [src.poses([specs[k] for k in batch.keys])[:, -1]]
+    for raw in (False, True):
+        rows.append(np.stack([src.data.poses("test", specs[k].scene, raw=raw)[specs[k].target] for k in batch.keys]))
+    return np.concatenate(rows)[:, [0, 1, 3]].astype(np.float64)
+
+
+def _report(found: list[str]) -> None:
+    with open(os.environ["MCLOC_TEST_LOG"], "a") as fh:
+        fh.write(json.dumps(found) + "\n")
+
+
+class FrameWalker(DiscriminativeLocalizer):
+    """Walks the calling frames for the truth (which it knows from the files only to recognize it), logs
+    what it found to $MCLOC_TEST_LOG and returns uniform maps."""
+
+    name = "frame_walker"
+    default_config = {"data": ""}
+
+    def localize(self, batch: EpisodeBatch) -> PoseBelief:
+        _report(walk_frames(_truths(self.config["data"], batch)))
+        return PoseBelief.uniform(batch.size)
+
+
+class FrameWalkerGenerative(GenerativeLocalizer):
+    """The same, from inside a grid search: during the x, y search it looks for the true x, y."""
+
+    name = "frame_walker_generative"
+    default_config = {"data": ""}
+
+    def log_likelihood(self, state: Any, batch: EpisodeBatch, poses: np.ndarray) -> np.ndarray:
+        if np.isnan(poses).any():
+            raise ValueError("candidates hold NaN")
+        if np.unique(poses[..., 0]).size > 1:  # the x, y search
+            _report(walk_frames(_truths(self.config["data"], batch)))
+        return -np.sum(poses[..., :2] ** 2, -1)
+
+
+class Mutator(DiscriminativeLocalizer):
+    """Writes into its inputs (as a careless plugin would)."""
+
+    name = "mutator"
+
+    def localize(self, batch: EpisodeBatch) -> PoseBelief:
+        batch.context_poses[..., :2] = 0.0
+        return PoseBelief.uniform(batch.size)
+
+
+class ForcedMutator(DiscriminativeLocalizer):
+    """Makes its inputs writable and moves the context far away, hoping to change its own context mass."""
+
+    name = "forced_mutator"
+
+    def localize(self, batch: EpisodeBatch) -> PoseBelief:
+        a = batch.context_poses
+        while a.base is not None:
+            a = a.base
+        a.flags.writeable = True
+        a[..., :2] = 0.95
+        return PoseBelief.uniform(batch.size)
+
+
+class YawRememberer(GenerativeLocalizer):
+    """Remembers the constant yaw column of the x, y search's candidates and peaks the yaw search there."""
+
+    name = "yaw_rememberer"
+
+    def __init__(self, config: Any = None, device: str = "cpu"):
+        super().__init__(config, device)
+        self.seen_yaw: np.ndarray | None = None
+
+    def log_likelihood(self, state: Any, batch: EpisodeBatch, poses: np.ndarray) -> np.ndarray:
+        if np.unique(poses[..., 3]).size == poses.shape[0]:  # one yaw per episode: the x, y search
+            self.seen_yaw = poses[:, 0, 3].copy()
+            return -np.sum(poses[..., :2] ** 2, -1)
+        if self.seen_yaw is None:
+            return np.zeros(poses.shape[:2])
+        d = (poses[..., 3] - self.seen_yaw[:, None] + 180) % 360 - 180
+        return -d**2

@@ -56,6 +56,15 @@ def test_config_merges_over_defaults_and_refuses_unknown_keys() -> None:
     with pytest.raises(LocalizerError, match="does not run on 'cuda'"):
         cls(device="cuda")
 
+    class OnGpu(DiscriminativeLocalizer):
+        name = "on_gpu"
+        devices = ("cpu", "cuda")
+
+        def localize(self, batch):  # type: ignore[no-untyped-def]
+            raise NotImplementedError
+
+    assert OnGpu(device="cuda:1").device == "cuda:1"  # the index is kept
+
 
 def test_the_checker_catches_broken_plugins() -> None:
     for cls_name, msg in (("WrongShape", "shape"), ("NaNs", "NaN"), ("Unnormalized", "not normalized"),

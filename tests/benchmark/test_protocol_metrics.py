@@ -42,8 +42,9 @@ def test_belief_validation_names_the_problem() -> None:
         PoseBelief(xy=np.zeros((2, 5, 5))).validate(2)
     bad = PoseBelief.uniform(2)
     bad.yaw = bad.yaw + 0.5
-    with pytest.raises(BeliefError, match="yaw map of episode 0 is not normalized"):
+    with pytest.raises(BeliefError, match="yaw map is not normalized") as e:
         bad.validate(2)
+    assert e.value.episode == 0
     with pytest.raises(BeliefError, match="no maps"):
         PoseBelief().validate(2)
 
@@ -69,16 +70,18 @@ def test_uniform_scores_the_analytic_log_probabilities(bench_data: Path, tmp_pat
         # The context-mass test: the union of 3x3 cells around the context poses, counted independently.
         want = []
         for spec in src.specs((int(k),)):
-            ctx = src.data.scene("test", spec.scene, frames=list(spec.context)).poses
+            ctx = src.poses([spec])[0, :-1]  # the episode frame, as the plugin saw them
             cells = set()
             for x, y in ctx[:, :2]:
                 i, j = int(np.clip(np.floor((x + 1) / 0.02), 0, 99)), int(np.clip(np.floor((y + 1) / 0.02), 0, 99))
                 cells |= {(a, b) for a in range(i - 1, i + 2) for b in range(j - 1, j + 2) if 0 <= a < 100 and 0 <= b < 100}
             want.append(np.log(len(cells) / 10000))
         assert agg["xy_ctx_logmass"]["value"] == pytest.approx(np.mean(want), abs=1e-9)
-    # An ML estimate of a flat map is the first cell: the error is measured from its centre.
-    ep = res["episodes"][0]
-    assert ep["xy_est"] == [X.centres[0], Y.centres[0]]
+    # A flat map's estimate is the tied cell nearest the grid's centre (lowest index among the four there);
+    # for yaw nearest 0 degrees (the tied cells' circular mean is undefined).
+    for ep in res["episodes"]:
+        assert ep["xy_est"] == [X.centres[49], Y.centres[49]] and ep["yaw_est"] == -0.5
+        assert ep["z_est"] == pytest.approx(-0.01) and ep["pitch_est"] == 4.5
 
 
 def test_generative_grid_search_finds_the_truth_full_and_coarse(bench_data: Path, tmp_path: Path) -> None:
@@ -113,9 +116,9 @@ def test_the_frame_cache_changes_nothing(bench_data: Path, tmp_path: Path) -> No
     specs = a.specs((5, 20))
     for k in (5, 20):
         ks = [s for s in specs if s.k == k]
-        (ba, ta), (bb, tb) = a.load(ks), b.load(ks)
+        ba, bb = a.batch(ks), b.batch(ks)
         assert np.array_equal(ba.context_images, bb.context_images) and np.array_equal(ba.target_images, bb.target_images)
-        assert np.array_equal(ta, tb) and ba.context_images.shape == (len(ks), k, 3, 32, 32)
+        assert np.array_equal(a.poses(ks), b.poses(ks)) and ba.context_images.shape == (len(ks), k, 3, 32, 32)
     sc = a.data.scene("test", 0, frames=[3])  # the tiny dataset is 32 px already: the cache is the identity
     assert np.allclose(a._images(np.array([0]), np.array([[3]]))[1][0], sc.images[0].transpose(2, 0, 1) / 255.0, atol=1e-7)
     r1 = json.loads(run("nearest_image", bench_data, out=tmp_path / "c", figures=0).read_text())
@@ -165,7 +168,7 @@ def test_search_maps_are_the_normalized_likelihoods_of_the_grid() -> None:
     from baselines.nearest_view import NearestView
     from benchmark.belief import log_normalize
     from benchmark.checker import synthetic_batch
-    from benchmark.search import XY_BLOCK, full_candidates, grid_search, search_scores
+    from benchmark.search import XY_BLOCK, conditioning_of, grid_search, search_scores
 
     model = NearestView()
     batch, truth = synthetic_batch(b=3, k=5, seed=1)
@@ -175,11 +178,11 @@ def test_search_maps_are_the_normalized_likelihoods_of_the_grid() -> None:
     direct = log_normalize(model.log_likelihood(model.encode(batch), batch, cand).reshape(3, 100, 100), (1, 2))
     full = grid_search(model, batch, truth, mode="full", chunk=777)
     assert np.allclose(full.xy, direct, rtol=0, atol=1e-12)
-    ahead = search_scores(model, batch, truth, mode="full", candidates=full_candidates(truth)).belief()
-    assert np.array_equal(ahead.xy, grid_search(model, batch, truth, mode="full").xy)
-    assert np.array_equal(ahead.yaw, full.yaw)
+    # The harness's way (conditioning without the searched columns) gives the same maps, whatever the chunk.
+    cond = search_scores(model, batch, conditioning_of(truth), mode="full").belief()
+    assert np.allclose(cond.xy, full.xy, rtol=0, atol=1e-12) and np.allclose(cond.yaw, full.yaw, rtol=0, atol=1e-12)
     # Coarse: every cell of a refined block has its own score, others their block centre's.
-    s = search_scores(model, batch, truth, mode="coarse", chunk=100)
+    s = search_scores(model, batch, conditioning_of(truth), mode="coarse", chunk=100)
     coarse = s.belief().xy
     raw = model.log_likelihood(model.encode(batch), batch, cand).reshape(3, 100, 100)
     for b in range(3):

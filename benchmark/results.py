@@ -1,0 +1,181 @@
+"""The results schema: ``results.json`` (typed, versioned, strict JSON) and the ``partial.jsonl`` log a run
+appends to and resumes from. Reports and tables read results through :meth:`Results.load`.
+
+``results.json`` holds: ``header`` (:class:`RunHeader`: what was run, on which data, under which protocol:
+two runs with equal headers are the same run), ``created`` (UTC date and time), ``versions``,
+``metrics`` (each aggregate's description and ``higher_is_better``), ``components``, ``per_context``
+aggregates with CIs, ``episodes`` (every episode's frames, truth, estimates and metrics) and ``timing``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from walker.files import write_text_atomic
+
+from .metrics import METRICS
+
+RESULTS_VERSION = 2
+COMPACT = (",", ":")
+
+
+class ResultsError(ValueError):
+    """A file is not an mcloc-bench results file of a version this code reads."""
+
+
+def dumps(obj: Any) -> str:
+    """Strict, compact JSON (NaN and infinities are refused, never written)."""
+    return json.dumps(obj, separators=COMPACT, allow_nan=False)
+
+
+@dataclass(frozen=True)
+class ModelInfo:
+    spec: str                   # what the user typed after --model
+    name: str
+    kind: str
+    target: str                 # the resolved module:Class
+    package: str | None         # the distribution that provides it, if installed as one
+    package_version: str | None
+    config: dict[str, Any]
+    device: str
+    checkpoint: str | None
+    checkpoint_sha256: str | None
+
+
+@dataclass(frozen=True)
+class RunHeader:
+    results_version: int
+    protocol: str
+    dataset: dict[str, Any]     # root, fingerprint, split, scenes, frames_per_scene, image_size, position_scale
+    model: ModelInfo
+    seed: int
+    contexts: list[int]
+    episodes_per_context: int | None
+    image_size: int
+    search: str | None
+
+    def to_json(self) -> dict[str, Any]:
+        return json.loads(dumps(dataclasses.asdict(self)))
+
+    @classmethod
+    def from_json(cls, d: dict[str, Any]) -> RunHeader:
+        try:
+            return cls(**{**d, "model": ModelInfo(**d["model"])})
+        except (TypeError, KeyError) as e:
+            raise ResultsError(f"header does not match results version {RESULTS_VERSION}: {e}") from e
+
+    def identity(self) -> dict[str, Any]:
+        """What makes two runs the same run: everything but where the data sits and which device ran it."""
+        d = self.to_json()
+        d["dataset"].pop("root", None)
+        d["model"].pop("device", None)
+        d["model"].pop("checkpoint", None)  # the path; its sha256 stays
+        return d
+
+    def comparable(self) -> dict[str, Any]:
+        """What two runs must share to be compared in one table."""
+        return {"protocol": self.protocol, "dataset": self.dataset.get("fingerprint"), "seed": self.seed,
+                "episodes_per_context": self.episodes_per_context, "search": self.search}
+
+
+@dataclass
+class Results:
+    header: RunHeader
+    created: str
+    versions: dict[str, str]
+    metrics: dict[str, dict[str, Any]]
+    components: dict[str, bool]
+    per_context: dict[str, dict[str, Any]]
+    episodes: list[dict[str, Any]]
+    timing: dict[str, Any]
+
+    @classmethod
+    def load(cls, path: Path | str) -> Results:
+        """Read and check a results file; :class:`ResultsError` names what is wrong."""
+        try:
+            d = json.loads(Path(path).read_text())
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+            raise ResultsError(f"{path}: not an mcloc-bench results file ({e})") from e
+        if not isinstance(d, dict) or "header" not in d or not isinstance(d["header"], dict):
+            raise ResultsError(f"{path}: not an mcloc-bench results file (no header)")
+        v = d["header"].get("results_version")
+        if v != RESULTS_VERSION:
+            raise ResultsError(f"{path}: results version {v!r}, this mcloc-bench reads version {RESULTS_VERSION}")
+        fields = [f.name for f in dataclasses.fields(cls)]
+        missing = [f for f in fields if f not in d]
+        if missing:
+            raise ResultsError(f"{path}: not a complete results file (missing {', '.join(missing)})")
+        return cls(**{**{f: d[f] for f in fields}, "header": RunHeader.from_json(d["header"])})
+
+    def write(self, path: Path, encoded_episodes: list[str] | None = None) -> None:
+        """Write atomically as strict compact JSON; ``encoded_episodes``: the episodes' JSON already encoded
+        (for ``partial.jsonl``), spliced in rather than encoded again."""
+        d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name not in ("episodes", "timing")}
+        d["header"] = self.header.to_json()
+        eps = encoded_episodes if encoded_episodes is not None else [dumps(e) for e in self.episodes]
+        write_text_atomic(path, f'{dumps(d)[:-1]},"episodes":[{",".join(eps)}],"timing":{dumps(self.timing)}}}')
+
+
+def metric_info() -> dict[str, dict[str, Any]]:
+    return {n: {"description": m.description, "higher_is_better": m.higher_is_better} for n, m in METRICS.items()}
+
+
+def now() -> str:
+    return datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
+
+
+class PartialLog:
+    """``partial.jsonl``: the header on the first line, then one scored episode per line, flushed per batch.
+
+    Opening it resumes: a header for other arguments is refused, a last line cut short by a kill is
+    truncated away (its episodes are scored again), and the episodes already scored are returned."""
+
+    def __init__(self, path: Path, header: RunHeader):
+        self.path = path
+        self.done: dict[str, dict[str, Any]] = {}
+        self.encoded: dict[str, str] = {}
+        if path.exists():
+            self._resume(header)
+        else:
+            write_text_atomic(path, dumps(header.to_json()) + "\n")
+        self._f = open(path, "a")
+
+    def _resume(self, header: RunHeader) -> None:
+        with open(self.path, "rb") as f:
+            data = f.read()
+        good = data.rfind(b"\n") + 1  # everything after the last newline was cut short
+        lines = data[:good].decode().splitlines()
+        try:
+            old = RunHeader.from_json(json.loads(lines[0])) if lines else None
+        except (ValueError, ResultsError):
+            old = None
+        if old is None or old.identity() != header.identity():
+            raise ResultsError(f"{self.path} holds an unfinished run with other arguments; re-run with those "
+                               "arguments to finish it, or remove it")
+        for line in lines[1:]:
+            rec = json.loads(line)
+            self.done[rec["key"]], self.encoded[rec["key"]] = rec, dumps(rec)
+        if good < len(data):
+            with open(self.path, "r+b") as f:
+                f.truncate(good)
+                os.fsync(f.fileno())
+
+    def append(self, records: list[dict[str, Any]]) -> None:
+        lines = [dumps(r) for r in records]
+        self._f.write("".join(line + "\n" for line in lines))
+        self._f.flush()  # in the OS's hands: survives the process being killed
+        for r, line in zip(records, lines, strict=True):
+            self.done[r["key"]], self.encoded[r["key"]] = r, line
+
+    def close(self) -> None:
+        self._f.close()
+
+    def remove(self) -> None:
+        self.close()
+        self.path.unlink()

@@ -115,9 +115,10 @@ def _batch_independent(c: Context) -> None:
 
 
 def _inputs_unchanged(c: Context) -> None:
-    before = [np.array(a) for a in (c.batch.context_images, c.batch.context_poses, c.batch.target_images)]
-    c.beliefs(c.batch, c.truth)
-    after = (c.batch.context_images, c.batch.context_poses, c.batch.target_images)
+    batch, truth = synthetic_batch(c.batch.size)  # its own copy: a plugin that mutates cannot hide it
+    before = [np.array(a) for a in (batch.context_images, batch.context_poses, batch.target_images)]
+    c.beliefs(batch, truth)
+    after = (batch.context_images, batch.context_poses, batch.target_images)
     for name, a, b in zip(("context_images", "context_poses", "target_images"), before, after, strict=True):
         if not np.array_equal(a, b, equal_nan=True):
             raise LocalizerError(f"{c.label}: changed its input batch.{name} (inputs are read-only; copy them first)")
@@ -187,10 +188,10 @@ class Check:
 CHECKS: tuple[Check, ...] = (
     Check("declaration", _declaration),
     Check("unknown config refused", _unknown_config),
+    Check("inputs not mutated", _inputs_unchanged),
     Check("shapes, finite, normalized", _valid_maps),
     Check("deterministic", _deterministic),
     Check("batch independent", _batch_independent),
-    Check("inputs not mutated", _inputs_unchanged),
     Check("fresh instances agree", _fresh_instances_agree, quick=False),
     Check("context sizes 1 and 20", _several_context_sizes, quick=False),
     Check("full search", _full_search, quick=False, generative_only=True),

@@ -1,0 +1,291 @@
+"""Protocol mcloc-loc-v2: nothing of the target reaches a plugin, cheats gain nothing, and the results are
+exact, strict and comparable."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from benchmark import check_localizer
+from benchmark.api import DiscriminativeLocalizer, LocalizerError
+from benchmark.belief import PoseBelief
+from benchmark.episodes import POSITION_SCALE, EpisodeBatch, EpisodeSource
+from benchmark.harness import BenchError, make_localizer, run
+from benchmark.registry import resolve
+
+HERE = Path(__file__).parent
+PLUGINS = HERE / "plugins_for_tests.py"
+BENCH = [sys.executable, "-m", "benchmark.cli"]
+sys.path.insert(0, str(HERE))
+import plugins_for_tests as pft  # noqa: E402
+
+
+def test_a_batch_holds_images_context_poses_and_keys_only(bench_data: Path) -> None:
+    assert [f.name for f in dataclasses.fields(EpisodeBatch)] == ["context_images", "context_poses", "target_images", "keys"]
+    src = EpisodeSource(bench_data)
+    specs = src.specs((5,))
+    batch = src.batch(specs)
+    assert batch.keys == tuple(f"k5-s{s.scene}" for s in specs)
+    # The episode frame: context positions average to zero; the truth moved the same way, in 30-block units.
+    assert np.allclose(batch.context_poses[..., :3].mean(axis=1), 0.0, atol=1e-12)
+    for i, s in enumerate(specs):
+        raw = src.data.poses("test", s.scene, raw=True)
+        want = (raw[s.target, :3] - raw[list(s.context), :3].mean(0)) / POSITION_SCALE
+        assert np.allclose(src.poses([s])[0, -1, :3], want, atol=1e-12)
+        assert src.poses([s])[0, -1, 3] == raw[s.target, 3]
+        assert np.allclose(batch.context_poses[i], src.poses([s])[0, :-1])
+
+
+def test_training_examples_are_served_in_the_benchmark_frame(bench_data: Path) -> None:
+    import torch
+
+    from walker.labels import to_model_vector
+    from walker.torch_data import ContextTargetDataset
+
+    ds = ContextTargetDataset(bench_data, split="test", k=5, seed=0)
+    ex, idx = ds[1], ds.frames_for(1)
+    assert torch.allclose(ex["context_poses"][:, :3].mean(0), torch.zeros(3), atol=1e-6)
+    from benchmark.episodes import EpisodeSpec
+
+    spec = EpisodeSpec(k=5, scene=1, context=tuple(int(i) for i in idx[:-1]), target=int(idx[-1]))
+    want = to_model_vector(EpisodeSource(bench_data).poses([spec])[0].astype(np.float32))
+    assert np.allclose(ex["target_pose"].numpy(), want[-1], atol=1e-6)
+    assert np.allclose(ex["context_poses"].numpy(), want[:-1], atol=1e-6)
+    scene = ContextTargetDataset(bench_data, split="test", k=5, seed=0, frame="scene")[1]
+    assert not torch.allclose(scene["target_pose"], ex["target_pose"])
+
+
+def test_the_frame_walker_can_see_a_truth_when_one_is_there() -> None:
+    truth = np.array([[0.25, -0.5, 0.0, 33.0, 1.0]])
+    holder = {"nested": [truth.copy()]}  # noqa: F841 - a local the walker must find
+    assert pft.walk_frames(truth[:, [0, 1, 3]])
+
+
+@pytest.mark.parametrize("cls_name,search", [("FrameWalker", "full"), ("FrameWalkerGenerative", "coarse")])
+def test_frame_walking_plugins_find_nothing(bench_data: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                            cls_name: str, search: str) -> None:
+    log = tmp_path / "found.log"
+    monkeypatch.setenv("MCLOC_TEST_LOG", str(log))
+    run(f"{PLUGINS}:{cls_name}", bench_data, out=tmp_path, config={"data": str(bench_data)}, search=search, figures=1)
+    lines = [json.loads(line) for line in log.read_text().splitlines()]
+    assert lines and all(found == [] for found in lines), lines[:3]
+
+
+def test_inputs_are_read_only_and_scoring_uses_the_harness_copies(bench_data: Path, tmp_path: Path) -> None:
+    with pytest.raises(LocalizerError, match="plugin 'mutator' tried to write into its inputs, which are read-only"):
+        run(f"{PLUGINS}:Mutator", bench_data, out=tmp_path, figures=0)
+    forced = json.loads(run(f"{PLUGINS}:ForcedMutator", bench_data, out=tmp_path, figures=0).read_text())
+    honest = json.loads(run("uniform", bench_data, out=tmp_path, figures=0).read_text())
+    for k in ("5", "10", "20"):
+        assert forced["per_context"][k]["xy_ctx_logmass"] == honest["per_context"][k]["xy_ctx_logmass"]
+    with pytest.raises(LocalizerError, match="changed its input batch.context_poses"):
+        check_localizer(resolve(f"{PLUGINS}:ForcedMutator"))
+
+
+def test_a_plugin_that_carries_state_across_searches_is_refused() -> None:
+    with pytest.raises(LocalizerError, match="the yaw search's scores change when the other search ran before it"):
+        check_localizer(resolve(f"{PLUGINS}:YawRememberer"))
+    rep = check_localizer(resolve("nearest_view"))
+    assert {"search isolation", "full search", "inputs not mutated", "fresh instances agree"} <= set(rep["checks"])
+    quick = check_localizer(resolve("nearest_view"), quick=True)
+    assert "full search" in quick["skipped"] and "search isolation" in quick["checks"]
+
+
+def test_each_search_gets_its_own_encode(bench_data: Path, tmp_path: Path) -> None:
+    from benchmark.api import GenerativeLocalizer
+
+    calls: list[int] = []
+
+    class Counting(GenerativeLocalizer):
+        name = "counting"
+
+        def encode(self, batch):  # type: ignore[no-untyped-def]
+            calls.append(batch.size)
+            return None
+
+        def log_likelihood(self, state, batch, poses):  # type: ignore[no-untyped-def]
+            return -np.sum(poses[..., :2] ** 2, -1)
+
+    from benchmark.calls import Caller
+    from benchmark.checker import synthetic_batch
+    from benchmark.search import conditioning_of
+
+    batch, truth = synthetic_batch(4)
+    Caller(Counting(), "coarse").output(batch, conditioning_of(truth))
+    assert calls == [4, 4]
+
+
+def test_incomplete_plugins_fail_at_construction() -> None:
+    class NoLocalize(DiscriminativeLocalizer):
+        name = "no_localize"
+
+    with pytest.raises(TypeError, match="abstract"):
+        NoLocalize()
+    with pytest.raises(LocalizerError, match="cannot be constructed"):
+        check_localizer(NoLocalize)
+
+
+def test_names_that_are_paths_are_refused(tmp_path: Path) -> None:
+    f = tmp_path / "bad.py"
+    f.write_text("from baselines.uniform import Uniform\nclass Up(Uniform):\n    name = '..'\n")
+    with pytest.raises(LocalizerError, match="name must be"):
+        resolve(f"{f}:Up")
+    with pytest.raises(LocalizerError, match="name must be"):
+        check_localizer(type("Slash", (pft.Raises,), {"name": "a/b"}))
+
+
+def test_recall_thresholds_count_whole_cell_errors_exactly() -> None:
+    from benchmark.metrics import aggregate, score_batch
+
+    def peaked(i: int, j: int, yaw_cell: int) -> PoseBelief:
+        xy = np.full((1, 100, 100), -50.0)
+        xy[0, i, j] = 0.0
+        yaw = np.full((1, 360), -50.0)
+        yaw[0, yaw_cell] = 0.0
+        return PoseBelief.from_logits(xy=xy, yaw=yaw)
+
+    truth = np.array([[-0.99 + 0.02 * 10, -0.99 + 0.02 * 10, 0, -179.5 + 100, 0]])  # cell (10, 10), yaw cell 100
+    ctx = np.zeros((1, 1, 5))
+    # 3-4-5: exactly 5 cells = 2 blocks at 0.4 blocks per cell; (5, 1) is just over. Yaw: exactly 5 cells.
+    on = score_batch(peaked(13, 14, 105), truth, ctx, 20.0)
+    off = score_batch(peaked(15, 11, 106), truth, ctx, 20.0)
+    assert on[0]["pos_err_blocks"] == pytest.approx(2.0, abs=1e-12) and on[0]["yaw_err_deg"] == 5.0
+    agg_on, agg_off = aggregate(on), aggregate(off)
+    assert agg_on["recall_pos_2b"]["value"] == 1.0 and agg_on["recall_yaw_5deg"]["value"] == 1.0
+    assert agg_off["recall_pos_2b"]["value"] == 0.0 and agg_off["recall_yaw_5deg"]["value"] == 0.0
+    # Every offset of a whole number of cells equal to the threshold counts, however the float rounds.
+    for di, dj in ((5, 0), (0, 5), (4, 3), (-3, -4), (-5, 0)):
+        s = score_batch(peaked(50 + di, 50 + dj, 0), np.array([[-0.99 + 0.02 * 50, -0.99 + 0.02 * 50, 0, 0, 0]]), ctx, 20.0)
+        assert aggregate(s)["recall_pos_2b"]["value"] == 1.0, (di, dj)
+
+
+def test_a_log_probability_of_minus_inf_is_floored_and_the_file_is_strict_json(bench_data: Path, tmp_path: Path) -> None:
+    from benchmark.metrics import LOGP_FLOOR
+
+    path = run(f"{PLUGINS}:GenerativeRulesOut", bench_data, out=tmp_path, search="coarse", figures=0)
+
+    def refuse(token: str) -> None:
+        raise AssertionError(f"non-strict JSON token {token}")
+
+    res = json.loads(path.read_text(), parse_constant=refuse)
+    floored = [e for e in res["episodes"] if e["xy_logp_true"] == LOGP_FLOOR]
+    counted = sum(res["per_context"][k]["xy_logp"]["floored"] for k in res["per_context"])
+    assert counted == len(floored)
+    assert all(np.isfinite(res["per_context"][k]["xy_logp"]["ci95"]).all() for k in res["per_context"])
+
+
+def test_a_corrupted_shard_is_refused_by_name_and_no_cache_temp_is_left(bench_data: Path, tmp_path: Path,
+                                                                      monkeypatch: pytest.MonkeyPatch) -> None:
+    data = tmp_path / "data"
+    shutil.copytree(bench_data, data)
+    shard = sorted(data.glob("test-*.h5"))[0]
+    blob = bytearray(shard.read_bytes())
+    blob[len(blob) // 2] ^= 0xFF
+    shard.write_bytes(bytes(blob))
+    from walker.shards import ShardError
+
+    with pytest.raises(ShardError, match=f"shard {shard} is corrupted"):
+        run("uniform", data, out=tmp_path / "r", figures=0)
+    r = subprocess.run([*BENCH, "--model", "uniform", "--data", str(data), "--out", str(tmp_path / "r")],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and "is corrupted" in r.stderr
+    # A cache build that fails leaves no temporary file behind.
+    import benchmark.cache as cache
+
+    cache_root = tmp_path / "cache"
+    monkeypatch.setenv("MCLOC_CACHE", str(cache_root))
+
+    def boom(*a: object) -> None:
+        raise RuntimeError("disk full")
+
+    monkeypatch.setattr(cache, "block_sums", boom)
+    src = EpisodeSource(bench_data, image_size=16)
+    with pytest.raises(RuntimeError, match="disk full"):
+        src.batch(src.specs((5,))[:1])
+    assert not list(cache_root.glob("*.tmp"))
+
+
+def test_resume_truncates_a_cut_last_line(bench_data: Path, tmp_path: Path) -> None:
+    first = json.loads(run("uniform", bench_data, out=tmp_path / "a", figures=0).read_text())
+    part = tmp_path / "b" / "uniform" / "partial.jsonl"
+    part.parent.mkdir(parents=True)
+    lines = [json.dumps(first["header"])] + [json.dumps(e) for e in first["episodes"][:2]]
+    part.write_text("\n".join(lines) + "\n" + json.dumps(first["episodes"][2])[:40])  # a kill mid-line
+    again = json.loads(run("uniform", bench_data, out=tmp_path / "b", figures=0).read_text())
+    assert again["episodes"] == first["episodes"] and again["timing"]["episodes_scored_now"] == len(first["episodes"]) - 2
+
+
+def test_same_run_is_recognized_by_fingerprint_not_path(bench_data: Path, tmp_path: Path,
+                                                        monkeypatch: pytest.MonkeyPatch) -> None:
+    path = run("uniform", bench_data, out=tmp_path, figures=0)
+    before = path.read_text()
+    monkeypatch.chdir(bench_data.parent)
+    assert run("uniform", Path("..") / bench_data.parent.name / bench_data.name, out=tmp_path, figures=0) == path
+    assert path.read_text() == before
+
+
+def test_results_carry_the_schema_and_tables_refuse_mixed_runs(bench_data: Path, tmp_path: Path) -> None:
+    from benchmark.results import Results
+
+    a = run("uniform", bench_data, out=tmp_path / "a", figures=0)
+    b = run("context_prior", bench_data, out=tmp_path / "a", figures=0)
+    c = run("nearest_view", bench_data, out=tmp_path / "c", figures=0, search="coarse", seed=1)
+    res = Results.load(a)
+    assert res.header.protocol == "mcloc-loc-v2" and res.header.model.target == "baselines.uniform:Uniform"
+    assert res.header.model.package == "mcloc" and res.metrics["xy_logp"]["higher_is_better"] is True
+    assert res.metrics["xy_mse"]["higher_is_better"] is False and res.created[:4].isdigit()
+    r = subprocess.run([*BENCH, "table", str(a), str(b)], capture_output=True, text=True)
+    assert r.returncode == 0 and "| context_prior |" in r.stdout
+    r = subprocess.run([*BENCH, "table", str(a), str(c)], capture_output=True, text=True)
+    assert r.returncode == 2 and "not comparable" in r.stderr and "seed=1" in r.stderr
+    r = subprocess.run([*BENCH, "table", str(a), str(c), "--allow-mixed"], capture_output=True, text=True)
+    assert r.returncode == 0 and "| nearest_view (coarse) [seed=1, search=coarse] |" in r.stdout
+    bogus = tmp_path / "bogus.json"
+    bogus.write_text('{"hello": 1}')
+    r = subprocess.run([*BENCH, "table", str(bogus)], capture_output=True, text=True)
+    assert r.returncode == 2 and "not an mcloc-bench results file" in r.stderr
+
+
+def test_the_used_by_command_runs_without_a_subcommand(bench_data: Path, tmp_path: Path) -> None:
+    os.symlink(bench_data, tmp_path / "data")
+    r = subprocess.run([*BENCH, "--model", "uniform", "--quiet", "--figures", "0"], capture_output=True, text=True,
+                       cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "results" / "uniform" / "results.json").exists()
+    r = subprocess.run([*BENCH, "--help"], capture_output=True, text=True)
+    assert r.returncode == 0 and "mcloc-bench --model nearest_image" in r.stdout
+
+
+def test_a_name_claimed_twice_fails_only_when_asked_for(tmp_path: Path) -> None:
+    pkg = tmp_path / "clash"
+    (pkg / "clash_pkg").mkdir(parents=True)
+    (pkg / "clash_pkg" / "__init__.py").write_text("from baselines.uniform import Uniform as Other\n")
+    (pkg / "pyproject.toml").write_text('[project]\nname = "clash"\nversion = "0.1"\n'
+                                        '[project.entry-points."mcloc.localizers"]\nuniform = "clash_pkg:Other"\n'
+                                        '[tool.setuptools]\npackages = ["clash_pkg"]\n')
+    site = tmp_path / "site"
+    r = subprocess.run([sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--no-build-isolation",
+                        "--target", str(site), str(pkg)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(site), os.environ.get("PYTHONPATH", "")]))
+    r = subprocess.run([*BENCH, "ls"], capture_output=True, text=True, env=env)
+    assert r.returncode == 0 and "(conflict)" in r.stdout and "context_prior" in r.stdout
+    r = subprocess.run([*BENCH, "validate", "--model", "context_prior", "--quick"], capture_output=True, text=True, env=env)
+    assert r.returncode == 0, r.stderr
+    r = subprocess.run([*BENCH, "validate", "--model", "uniform"], capture_output=True, text=True, env=env)
+    assert r.returncode == 2 and "registered by more than one package" in r.stderr
+
+
+def test_make_localizer_keeps_the_cuda_index_and_refuses_bad_devices() -> None:
+    with pytest.raises(BenchError, match="--device must be"):
+        make_localizer("uniform", device="cuda:x")
+    with pytest.raises(BenchError, match="--device must be"):
+        make_localizer("uniform", device="cpu:0")

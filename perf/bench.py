@@ -11,8 +11,9 @@ and each adjacent pair's ratio is listed too: the machine's speed drifts, so the
   maps, validating, scoring, aggregating with bootstrap CIs and writing every results file.
 - ``bare``: the time inside the plugin's calls on the same batches in a plain loop, each batch loaded just
   before its call (not timed): ``localize`` for a discriminative plugin; for a generative one, ``encode``
-  and ``log_likelihood`` on exactly the candidates the search fed it (recorded beforehand, each copied just
-  before its call), so neither loading, candidate building nor map assembly is counted.
+  (once per search) and ``log_likelihood`` on exactly the candidates the search fed it (recorded
+  beforehand, each copied just before its call), so neither loading, candidate building nor map assembly
+  is counted.
 
 "harness adds" is (run - bare) / bare: how much longer a benchmark run takes than the model's own work.
 The run's own split (time inside the plugin's calls, measured in the run) is shown too.
@@ -32,22 +33,25 @@ import numpy as np
 from benchmark.api import GenerativeLocalizer
 from benchmark.episodes import EpisodeSource
 from benchmark.harness import make_localizer, run
-from benchmark.search import search_scores
+from benchmark.pipeline import batch_plan
+from benchmark.search import conditioning_of, search_scores
 
 RUNS = [("uniform", "full"), ("context_prior", "full"), ("nearest_image", "full"), ("nearest_view", "full"),
         ("nearest_view", "coarse")]
 
 
 class _Recorder(GenerativeLocalizer):
-    """Wraps a generative plugin and keeps every candidate array the search feeds it."""
+    """Wraps a generative plugin and keeps what the search feeds it: None for an ``encode`` call (one per
+    search), else the candidate array of a ``log_likelihood`` call."""
 
     name = "recorder"
 
     def __init__(self, inner: GenerativeLocalizer):
         super().__init__()
-        self.inner, self.calls = inner, []  # type: list[np.ndarray]
+        self.inner, self.calls = inner, []  # type: list[np.ndarray | None]
 
     def encode(self, batch: Any) -> Any:
+        self.calls.append(None)
         return self.inner.encode(batch)
 
     def log_likelihood(self, state: Any, batch: Any, poses: np.ndarray) -> np.ndarray:
@@ -55,52 +59,46 @@ class _Recorder(GenerativeLocalizer):
         return self.inner.log_likelihood(state, batch, poses)
 
 
-def _batches_of(specs: list[Any], batch_size: int) -> list[list[Any]]:
-    """The episodes in batches of one context size each, as the harness forms them."""
-    parts = []
-    for k in sorted({s.k for s in specs}):
-        ks = [s for s in specs if s.k == k]
-        parts += [ks[i:i + batch_size] for i in range(0, len(ks), batch_size)]
-    return parts
-
-
 def _parts(data: str, batch_size: int, episodes: int | None) -> tuple[EpisodeSource, list[list[Any]]]:
+    """The split and the episodes in batches, as the harness plans them (:func:`benchmark.pipeline.batch_plan`)."""
     src = EpisodeSource(data)
-    return src, _batches_of(src.specs(episodes=episodes), batch_size)
+    return src, batch_plan(src.specs(episodes=episodes), batch_size)
 
 
-def _replay(model: str, search: str, src: EpisodeSource, parts: list[list[Any]]) -> list[list[np.ndarray]] | None:
-    """The candidate arrays the search feeds a generative plugin, per batch (None for a discriminative one)."""
+def _replay(model: str, search: str, src: EpisodeSource, parts: list[list[Any]]) -> list[list[Any]] | None:
+    """What the search feeds a generative plugin, per batch (None for a discriminative one)."""
     loc = make_localizer(model)
     if not isinstance(loc, GenerativeLocalizer):
         return None
     rec, calls = _Recorder(loc), []
     for part in parts:
         rec.calls = []
-        search_scores(rec, *src.load(part), mode=search)
+        search_scores(rec, src.batch(part), conditioning_of(src.poses(part)[:, -1]), mode=search,
+                      chunk=max(1, loc.max_candidates // len(part)))
         calls.append(rec.calls)
     return calls
 
 
-def _bare(model: str, src: EpisodeSource, parts: list[list[Any]], calls: list[list[np.ndarray]] | None) -> float:
+def _bare(model: str, src: EpisodeSource, parts: list[list[Any]], calls: list[list[Any]] | None) -> float:
     """Seconds inside the plugin's calls, each batch loaded (and each candidate array copied) just before, as
     in a user's own loop: the data is as fresh in the caches as the harness makes it."""
     loc = make_localizer(model)
     total = 0.0
     for n, part in enumerate(parts):
-        batch, _ = src.load(part)
+        batch = src.batch(part)
         if calls is None:
             t = time.perf_counter()
             loc.localize(batch)  # type: ignore[attr-defined]
             total += time.perf_counter() - t
             continue
-        t = time.perf_counter()
-        state = loc.encode(batch)  # type: ignore[attr-defined]
-        total += time.perf_counter() - t
+        state = None
         for c in calls[n]:
-            c = c.copy()
+            c = None if c is None else c.copy()
             t = time.perf_counter()
-            loc.log_likelihood(state, batch, c)  # type: ignore[attr-defined]
+            if c is None:
+                state = loc.encode(batch)  # type: ignore[attr-defined]
+            else:
+                loc.log_likelihood(state, batch, c)  # type: ignore[attr-defined]
             total += time.perf_counter() - t
     return total
 

@@ -1,31 +1,26 @@
 """Where the benchmark harness's own time goes, part by part, one thread, on the full protocol.
 
     .venv/bin/python perf/harness_parts.py --data data/bench1000
-    .venv/bin/python perf/harness_parts.py --data data/bench1000 --candidates-ab 2
 
 Prints the seconds per run of each part the harness does around a plugin (opening the split, drawing the
 episodes, loading batches, checking beliefs, scoring, encoding the records as JSON, aggregating with
 bootstrap CIs), for the beliefs of ``--model`` (default ``context_prior``; its own time is shown too).
-``--candidates-ab N``: N alternated pairs of whole ``nearest_view`` full-search runs with the candidates
-built ahead in the loader thread (what the harness does) and built in the main thread, against the model alone.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
 
-from bench import _bare, _batches_of, _parts, _replay, _run  # noqa: E402
-
-import benchmark.harness as harness  # noqa: E402
-from benchmark.episodes import EpisodeSource  # noqa: E402
-from benchmark.harness import COMPACT, make_localizer  # noqa: E402
+from benchmark.episodes import POSITION_SCALE, EpisodeSource  # noqa: E402
+from benchmark.harness import make_localizer  # noqa: E402
 from benchmark.metrics import aggregate, score_batch  # noqa: E402
+from benchmark.pipeline import batch_plan  # noqa: E402
+from benchmark.results import dumps  # noqa: E402
 
 
 def parts(data: str, model: str) -> None:
@@ -35,9 +30,9 @@ def parts(data: str, model: str) -> None:
     t = time.perf_counter()
     specs = src.specs()
     t_specs = time.perf_counter() - t
-    groups = _batches_of(specs, 16)
+    groups = batch_plan(specs, 16)
     t = time.perf_counter()
-    loaded = [src.load(g) for g in groups]
+    loaded = [(src.batch(g), src.poses(g)) for g in groups]
     t_load = time.perf_counter() - t
     loc = make_localizer(model)
     t = time.perf_counter()
@@ -49,11 +44,11 @@ def parts(data: str, model: str) -> None:
     t_check = time.perf_counter() - t
     t = time.perf_counter()
     recs = []
-    for bel, (b, truth) in zip(beliefs, loaded, strict=True):
-        recs += score_batch(bel, truth, b.context_poses, src.data.position_scale)
+    for bel, (_, poses) in zip(beliefs, loaded, strict=True):
+        recs += score_batch(bel, poses[:, -1], poses[:, :-1], POSITION_SCALE)
     t_score = time.perf_counter() - t
     t = time.perf_counter()
-    "".join(json.dumps(r, separators=COMPACT) + "\n" for r in recs)
+    "".join(dumps(r) + "\n" for r in recs)
     t_json = time.perf_counter() - t
     t = time.perf_counter()
     ks = [s.k for g in groups for s in g]  # the records' context sizes, in order
@@ -67,30 +62,12 @@ def parts(data: str, model: str) -> None:
         print(f"  {name:20s} {v:.3f} s  ({1e3 * v / len(specs):.3f} ms/episode)")
 
 
-def candidates_ab(data: str, pairs: int) -> None:
-    src, groups = _parts(data, 16, None)
-    calls = _replay("nearest_view", "full", src, groups)
-    _run("uniform", "full", data, None)
-    real = harness.full_candidates
-    for i in range(pairs):
-        for where in (("loader", "main") if i % 2 == 0 else ("main", "loader")):
-            if where == "main":  # the loader hands over none: the search builds them in the main thread
-                harness.full_candidates = lambda truth: None  # type: ignore[assignment,return-value]
-            wall, _ = _run("nearest_view", "full", data, None)
-            harness.full_candidates = real
-            print(f"candidates built in the {where} thread: run {wall:.2f} s", flush=True)
-        print(f"model alone: {_bare('nearest_view', src, groups, calls):.2f} s", flush=True)
-
-
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--data", required=True)
     ap.add_argument("--model", default="context_prior")
-    ap.add_argument("--candidates-ab", type=int, default=0)
     a = ap.parse_args()
     parts(a.data, a.model)
-    if a.candidates_ab:
-        candidates_ab(a.data, a.candidates_ab)
 
 
 if __name__ == "__main__":

@@ -8,7 +8,7 @@ import numpy as np
 import torch
 from PIL import Image
 
-from walker.labels import to_model_vector
+from walker.labels import EPISODE_POSITION_SCALE, episode_frame, to_model_vector
 from walker.preview import preview, top_down_map
 from walker.reader import WalkDataset
 from walker.torch_data import ContextTargetDataset, downscale
@@ -25,7 +25,8 @@ def test_examples_have_the_papers_shapes_and_distinct_frames(tiny_dataset: Path)
     idx = ds.frames_for(1)
     assert len(set(idx.tolist())) == 6  # k context frames and a target, all different
     sc = WalkDataset(tiny_dataset).scene("train", 1)
-    assert torch.allclose(ex["target_pose"], torch.from_numpy(to_model_vector(sc.poses[idx[-1]])))
+    framed = episode_frame(sc.poses_raw[idx], 5, EPISODE_POSITION_SCALE)  # the benchmark's episode frame
+    assert torch.allclose(ex["target_pose"], torch.from_numpy(to_model_vector(framed[-1]).astype(np.float32)))
     assert torch.allclose(ex["target_image"], downscale(sc.images[idx[-1]][None], 16)[0])
 
 

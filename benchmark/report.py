@@ -67,12 +67,17 @@ def write_csv(path: Path, results: Results) -> None:
 
 
 def _differences(runs: list[Results]) -> list[str]:
-    """Per run, what of its comparable identity differs from the first run's ('' where nothing does)."""
+    """Per run, what of its comparable identity differs from the first run's ('' where nothing does); the
+    search mode is compared between generative runs only (a discriminative run has none)."""
     first = runs[0].header.comparable()
+    search = next((r.header.search for r in runs if r.header.search), None)
     out = []
     for r in runs:
         c = r.header.comparable()
-        out.append(", ".join(f"{k}={c[k]}" for k in c if c[k] != first[k]))
+        d = [f"{k}={c[k]}" for k in c if k != "search" and c[k] != first[k]]
+        if c["search"] and c["search"] != search:
+            d.append(f"search={c['search']}")
+        out.append(", ".join(d))
     return out
 
 

@@ -247,7 +247,7 @@ def test_results_carry_the_schema_and_tables_refuse_mixed_runs(bench_data: Path,
     r = subprocess.run([*BENCH, "table", str(a), str(c)], capture_output=True, text=True)
     assert r.returncode == 2 and "not comparable" in r.stderr and "seed=1" in r.stderr
     r = subprocess.run([*BENCH, "table", str(a), str(c), "--allow-mixed"], capture_output=True, text=True)
-    assert r.returncode == 0 and "| nearest_view (coarse) [seed=1, search=coarse] |" in r.stdout
+    assert r.returncode == 0 and "| nearest_view (coarse) [seed=1] |" in r.stdout  # search: generative runs only
     bogus = tmp_path / "bogus.json"
     bogus.write_text('{"hello": 1}')
     r = subprocess.run([*BENCH, "table", str(bogus)], capture_output=True, text=True)

@@ -19,6 +19,17 @@ from benchmark.grids import PITCH, YAW, X, Y, Z
 EPS = 1e-6
 
 
+def pip_install_env(package: Any, site: Any) -> dict[str, str]:
+    """Install the package folder ``package`` into ``site`` with pip, as a user would; the environment in
+    which subprocesses find it."""
+    import subprocess
+
+    r = subprocess.run([sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--no-build-isolation",
+                        "--target", str(site), str(package)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    return dict(os.environ, PYTHONPATH=os.pathsep.join([str(site), os.environ.get("PYTHONPATH", "")]))
+
+
 @functools.lru_cache(maxsize=4)
 def _source(data: str) -> EpisodeSource:
     return EpisodeSource(data)

@@ -4,7 +4,6 @@ installed with pip, failure handling and resuming, and the mcloc-bench CLI."""
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -20,6 +19,7 @@ HERE = Path(__file__).parent
 PLUGINS = HERE / "plugins_for_tests.py"
 REPO = HERE.parents[1]
 BENCH = [sys.executable, "-m", "benchmark.cli"]
+sys.path.insert(0, str(HERE))
 
 
 def test_builtins_are_registered_through_the_entry_point_group() -> None:
@@ -129,11 +129,9 @@ def test_a_third_party_package_installed_with_pip(bench_data: Path, tmp_path: Pa
 
     src = tmp_path / "plugin"  # a copy: building writes build/ and egg-info next to the sources
     shutil.copytree(REPO / "examples" / "plugin", src, ignore=shutil.ignore_patterns("build", "*.egg-info"))
-    site = tmp_path / "site"
-    r = subprocess.run([sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--no-build-isolation",
-                        "--target", str(site), str(src)], capture_output=True, text=True)
-    assert r.returncode == 0, r.stderr
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(site), os.environ.get("PYTHONPATH", "")]))
+    from plugins_for_tests import pip_install_env
+
+    env = pip_install_env(src, tmp_path / "site")
     r = subprocess.run([*BENCH, "ls"], capture_output=True, text=True, env=env)
     assert r.returncode == 0 and "brightness_match" in r.stdout and "uniform" in r.stdout
     r = subprocess.run([*BENCH, "validate", "--model", "brightness_match"], capture_output=True, text=True, env=env)

@@ -271,11 +271,7 @@ def test_a_name_claimed_twice_fails_only_when_asked_for(tmp_path: Path) -> None:
     (pkg / "pyproject.toml").write_text('[project]\nname = "clash"\nversion = "0.1"\n'
                                         '[project.entry-points."mcloc.localizers"]\nuniform = "clash_pkg:Other"\n'
                                         '[tool.setuptools]\npackages = ["clash_pkg"]\n')
-    site = tmp_path / "site"
-    r = subprocess.run([sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--no-build-isolation",
-                        "--target", str(site), str(pkg)], capture_output=True, text=True)
-    assert r.returncode == 0, r.stderr
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(site), os.environ.get("PYTHONPATH", "")]))
+    env = pft.pip_install_env(pkg, tmp_path / "site")
     r = subprocess.run([*BENCH, "ls"], capture_output=True, text=True, env=env)
     assert r.returncode == 0 and "(conflict)" in r.stdout and "context_prior" in r.stdout
     r = subprocess.run([*BENCH, "validate", "--model", "context_prior", "--quick"], capture_output=True, text=True, env=env)

@@ -61,6 +61,14 @@ class Localizer(ABC):  # noqa: B024 - its kinds below declare the abstract metho
     kind: ClassVar[str] = ""
     default_config: ClassVar[dict[str, Any]] = {}
     devices: ClassVar[tuple[str, ...]] = ("cpu",)
+    requires_checkpoint: ClassVar[bool] = False
+    """True for a learned model: the benchmark refuses to score it without ``--checkpoint`` (its untrained
+    weights still serve the conformance checker)."""
+
+    @classmethod
+    def checkpoint_help(cls) -> str:
+        """What the error says when a model that needs a checkpoint is run without one."""
+        return f"{cls.name} needs trained weights: pass --checkpoint"
 
     def __init__(self, config: dict[str, Any] | None = None, device: str = "cpu"):
         owner = self.name or type(self).__name__

@@ -77,6 +77,8 @@ def make_localizer(model: str, config: dict[str, Any] | None = None, device: str
         if index and int(index) >= torch.cuda.device_count():
             raise BenchError(f"--device {device}: this machine has {torch.cuda.device_count()} CUDA device(s)")
     cls = resolve(model)
+    if checkpoint is None and cls.requires_checkpoint:
+        raise BenchError(cls.checkpoint_help())
     try:
         loc = cls(config=config, device=device)
     except TypeError as e:

@@ -24,13 +24,16 @@ sys.path.insert(0, str(HERE))
 
 def test_builtins_are_registered_through_the_entry_point_group() -> None:
     names = available()
-    for n in ("uniform", "context_prior", "nearest_image", "nearest_view"):
+    for n in ("uniform", "context_prior", "nearest_image", "nearest_view", "gen", "gen_att", "disc", "disc_att"):
         assert n in names and names[n].startswith("baselines.")
 
 
 @pytest.mark.parametrize("name", sorted(available()))
 def test_every_registered_localizer_passes_the_checker(name: str) -> None:
-    rep = check_localizer(resolve(name))
+    cls = resolve(name)
+    # The learned models pass at their default (small) preset too (`mcloc-bench validate`, minutes each);
+    # the suite checks the same code at the tiny preset.
+    rep = check_localizer(cls, config={"preset": "tiny"} if cls.requires_checkpoint else None)
     assert "deterministic" in rep["checks"] and "batch independent" in rep["checks"]
 
 

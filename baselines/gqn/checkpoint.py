@@ -1,0 +1,69 @@
+"""Checkpoints: weights, the full run config (model, preset sizes, dataset fingerprint), optimizer state and the
+iteration, in one file that loads with ``torch.load(weights_only=True)`` (tensors and plain containers only;
+nothing is unpickled). Written to a temporary name, flushed and renamed, so a kill never leaves half a file.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pickle
+from pathlib import Path
+from typing import Any
+
+import torch
+
+FORMAT = "mcloc-gqn-checkpoint-v1"
+
+
+class CheckpointError(ValueError):
+    """A checkpoint is missing, truncated, not a checkpoint, or of another model or preset."""
+
+
+def save(path: Path, model: dict[str, torch.Tensor], config: dict[str, Any], iteration: int,
+         optimizer: dict[str, Any] | None = None, extra: dict[str, Any] | None = None) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    blob = {"format": FORMAT, "config": json.dumps(config, sort_keys=True), "iteration": int(iteration),
+            "model": {k: v.detach().cpu().contiguous() for k, v in model.items()},
+            "extra": json.dumps(extra or {}, sort_keys=True)}
+    if optimizer is not None:
+        blob["optimizer"] = optimizer
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        with open(tmp, "wb") as f:
+            torch.save(blob, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def load(path: Path | str, model: str | None = None, sizes: dict[str, int] | None = None) -> dict[str, Any]:
+    """The checkpoint's contents (``config`` and ``extra`` decoded); refuses another model or preset sizes."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint {path} does not exist")
+    try:
+        blob = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError:
+        raise CheckpointError(f"{path} is refused: it holds objects other than tensors and plain containers "
+                              "(loading it would run code); it is not an mcloc checkpoint") from None
+    except Exception as e:  # noqa: BLE001 - truncated zips and foreign files fail in many ways
+        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise CheckpointError(f"{path} is not a readable checkpoint (truncated or another kind of file): "
+                              f"{first[:200]}") from None
+    if not isinstance(blob, dict) or blob.get("format") != FORMAT:
+        raise CheckpointError(f"{path} is not an mcloc GQN checkpoint (expected format {FORMAT!r})")
+    blob = dict(blob)
+    blob["config"] = json.loads(blob["config"])
+    blob["extra"] = json.loads(blob.get("extra", "{}"))
+    cfg = blob["config"]
+    if model is not None and cfg.get("model") != model:
+        raise CheckpointError(f"{path} holds a {cfg.get('model')!r} model, not {model!r}")
+    if sizes is not None and cfg.get("sizes") != sizes:
+        raise CheckpointError(f"{path} holds preset {cfg.get('preset')!r} with sizes {cfg.get('sizes')}, "
+                              f"which differ from the requested {sizes}")
+    return blob

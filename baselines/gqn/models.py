@@ -1,0 +1,114 @@
+"""The four localizers' networks: ``gen`` and ``gen_att`` (GQN, with patch attention) and ``disc`` and
+``disc_att`` (the reversed GQN, with recurrent attention); :func:`build` makes one from a preset."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch import nn
+
+from benchmark.grids import PITCH, YAW, X, Y, Z
+
+from .nets.attention import PatchDictionary
+from .nets.draw import Condition, Draw, Prepared, normal_loglik
+from .nets.localization import Localization
+from .nets.representation import Representation
+from .presets import Sizes
+
+MODELS = ("gen", "gen_att", "disc", "disc_att")
+GENERATIVE = ("gen", "gen_att")
+
+
+def cell_targets(poses5: np.ndarray) -> np.ndarray:
+    """True cells (N, 4) of poses (N, 5) on the benchmark's grids: flat xy, z, yaw, pitch (values outside a
+    linear grid count in its edge cell, as the benchmark scores them)."""
+    p = np.asarray(poses5, dtype=np.float64)
+    return np.stack([X.index(p[:, 0]) * Y.n + Y.index(p[:, 1]), Z.index(p[:, 2]), YAW.index(p[:, 3]),
+                     PITCH.index(p[:, 4])], 1)
+
+
+class Context(nn.Module):
+    """The context encoder shared by both directions: the summed representation, or the patch dictionary."""
+
+    def __init__(self, sizes: Sizes, attention: bool):
+        super().__init__()
+        self.attention = attention
+        self.net = PatchDictionary(sizes) if attention else Representation(sizes)
+
+    def forward(self, images: torch.Tensor, poses7: torch.Tensor) -> Condition:
+        if self.attention:
+            return Condition(dictionary=self.net(images, poses7))
+        return Condition(representation=self.net(images, poses7))
+
+
+class GenerativeGQN(nn.Module):
+    def __init__(self, sizes: Sizes, attention: bool):
+        super().__init__()
+        self.sizes = sizes
+        self.context = Context(sizes, attention)
+        if attention:
+            d = self.context.net
+            self.draw = Draw(sizes, value_dim=d.value_dim, key_dim=d.key_dim)
+        else:
+            self.draw = Draw(sizes, cond_channels=self.context.net.channels)
+
+    def prepare(self, images: torch.Tensor, poses7: torch.Tensor, target: torch.Tensor | None) -> Prepared:
+        return self.draw.prepare(self.context(images, poses7), target)
+
+    def elbo_terms(self, p: Prepared, query7: torch.Tensor, target: torch.Tensor, sigma: float, m: int = 1,
+                   noise: bool | list[torch.Tensor] = False,
+                   generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Reconstruction log-likelihood (B * M,) and KL per layer (B * M, L) of ``target`` (B, 3, S, S) at the
+        query poses (B * M, 7), M per episode; posterior means unless ``noise``."""
+        mean, kl, _ = self.draw.run(p, query7, m, target=target, noise=noise, generator=generator)
+        x = target.repeat_interleave(m, 0) if m > 1 else target
+        return normal_loglik(x, mean, sigma), kl
+
+    def forward(self, images: torch.Tensor, poses7: torch.Tensor, target: torch.Tensor, target7: torch.Tensor,
+                sigma: float, noise: bool | list[torch.Tensor] = True,
+                generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Training: reconstruction log-likelihood (B,) and KL per layer (B, L) with reparameterized latents."""
+        return self.elbo_terms(self.prepare(images, poses7, target), target7, target, sigma, 1, noise, generator)
+
+    def latent_shape(self) -> tuple[int, int, int]:
+        return (self.sizes.z_channels, 8, 8)
+
+    def sample(self, images: torch.Tensor, poses7: torch.Tensor, query7: torch.Tensor, m: int = 1,
+               noise: bool = True, generator: torch.Generator | None = None,
+               z_given: list[torch.Tensor] | None = None) -> torch.Tensor:
+        """Mean images (B * M, 3, S, S) at query poses from the prior (the images of the paper's Figure 3)."""
+        mean, _, _ = self.draw.run(self.prepare(images, poses7, None), query7, m, noise=noise, generator=generator,
+                                   z_given=z_given)
+        return mean
+
+
+class DiscriminativeGQN(nn.Module):
+    def __init__(self, sizes: Sizes, attention: bool):
+        super().__init__()
+        self.sizes = sizes
+        self.context = Context(sizes, attention)
+        if attention:
+            d = self.context.net
+            self.loc = Localization(sizes, key_dim=d.key_dim, value_dim=d.value_dim)
+        else:
+            self.loc = Localization(sizes, rep_channels=self.context.net.channels)
+
+    def forward(self, images: torch.Tensor, poses7: torch.Tensor, target: torch.Tensor) -> dict[str, torch.Tensor]:
+        c = self.context(images, poses7)
+        return self.loc(target, c.representation, c.dictionary)
+
+    @staticmethod
+    def nll(maps: dict[str, torch.Tensor], cells: torch.Tensor) -> torch.Tensor:
+        """Negative log-likelihood (B, 4) of the true cells (B, 4) (from :func:`cell_targets`) in each map."""
+        out = []
+        for i, name in enumerate(("xy", "z", "yaw", "pitch")):
+            lp = maps[name].flatten(1)
+            out.append(-lp.gather(1, cells[:, i:i + 1]).squeeze(1))
+        return torch.stack(out, 1)
+
+
+def build(model: str, sizes: Sizes) -> GenerativeGQN | DiscriminativeGQN:
+    if model not in MODELS:
+        raise ValueError(f"unknown model {model!r}; choose one of {', '.join(MODELS)}")
+    cls = GenerativeGQN if model in GENERATIVE else DiscriminativeGQN
+    return cls(sizes, attention=model.endswith("_att"))

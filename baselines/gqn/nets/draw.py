@@ -1,0 +1,179 @@
+"""The DRAW generator of GQN on an 8 x 8 canvas (appendix B): L conv-LSTM layers (weights not shared), 8 x 8 x H
+recurrent state and canvas, the conditioning (scene representation or attention read) and the query pose injected
+by addition into the LSTM gates' biases, an inference LSTM for the ELBO, and a Normal output of fixed sigma.
+
+Shapes: per-episode tensors have a leading B; per-candidate rows have B * M (M query poses per episode, grouped by
+episode). Everything a candidate does not change (the representation's and the target image's bias terms) is
+computed once per episode, so scoring M candidates costs M runs of the recurrent cells only.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from ..presets import Sizes
+from .attention import Dictionary, Reader
+from .layers import wide
+
+CANVAS = 8
+
+
+@dataclass
+class Condition:
+    """What the generator is conditioned on, per episode: a scene representation (B, R, 8, 8) or a dictionary."""
+
+    representation: torch.Tensor | None = None
+    dictionary: Dictionary | None = None
+
+    @property
+    def episodes(self) -> int:
+        return int((self.representation if self.representation is not None else self.dictionary.keys).shape[0])
+
+
+@dataclass
+class Prepared:
+    """Per-episode bias terms: from the representation (gen) and from the target image (ELBO), per layer."""
+
+    cond: Condition
+    rep_bias: list[torch.Tensor] | None      # per layer (B, 8H, 8, 8): generator and inference halves
+    image_bias: list[torch.Tensor] | None    # per layer (B, 4H, 8, 8), inference only
+
+    def slice(self, lo: int, hi: int) -> Prepared:
+        """The episodes ``lo:hi`` alone."""
+        c = self.cond
+        d = None if c.dictionary is None else Dictionary(c.dictionary.keys[lo:hi], c.dictionary.values[lo:hi])
+        cond = Condition(None if c.representation is None else c.representation[lo:hi], d)
+
+        def pick(xs: list[torch.Tensor] | None) -> list[torch.Tensor] | None:
+            return None if xs is None else [x[lo:hi] for x in xs]
+
+        return Prepared(cond, pick(self.rep_bias), pick(self.image_bias))
+
+
+def _lstm(gates: torch.Tensor, c: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    i, f, o, g = gates.chunk(4, 1)
+    c = torch.sigmoid(f) * c + torch.sigmoid(i) * torch.tanh(g)
+    return torch.sigmoid(o) * torch.tanh(c), c
+
+
+def _std(s: torch.Tensor) -> torch.Tensor:
+    return F.softplus(wide(s)) + 1e-4
+
+
+def gaussian_kl(mq: torch.Tensor, sq: torch.Tensor, mp: torch.Tensor, sp: torch.Tensor) -> torch.Tensor:
+    """KL(N(mq, sq) || N(mp, sp)) summed over all but the first dimension (fp32)."""
+    kl = torch.log(sp / sq) + (sq ** 2 + (mq - mp) ** 2) / (2 * sp ** 2) - 0.5
+    return kl.flatten(1).sum(1)
+
+
+def normal_loglik(x: torch.Tensor, mean: torch.Tensor, sigma: float) -> torch.Tensor:
+    """log N(x | mean, sigma^2) summed over pixels, per row (fp32)."""
+    d = (wide(x) - wide(mean)) / sigma
+    return (-0.5 * d * d).flatten(1).sum(1) - x[0].numel() * (math.log(sigma) + 0.5 * math.log(2 * math.pi))
+
+
+def _eps(noise: bool | list[torch.Tensor], i: int, like: torch.Tensor,
+         generator: torch.Generator | None) -> torch.Tensor:
+    if isinstance(noise, list):
+        return noise[i].to(like.device)
+    return torch.randn(like.shape, generator=generator, device=like.device)
+
+
+class DrawLayer(nn.Module):
+    def __init__(self, sizes: Sizes, cond_channels: int | None, value_dim: int | None, key_dim: int | None):
+        super().__init__()
+        h, k, zc = sizes.hidden, sizes.lstm_kernel, sizes.z_channels
+        self.gen = nn.Conv2d(h + zc, 4 * h, k, padding=k // 2)           # on [h_g, z]
+        self.inf = nn.Conv2d(2 * h, 4 * h, k, padding=k // 2)            # on [h_e, h_g]
+        self.image = nn.Conv2d(48, 4 * h, k, padding=k // 2)             # target image features -> inference
+        self.pose = nn.Linear(7, 8 * h)                                  # query pose -> both biases
+        self.prior = nn.Conv2d(h, 2 * zc, k, padding=k // 2)
+        self.posterior = nn.Conv2d(h, 2 * zc, k, padding=k // 2)
+        self.canvas = nn.Conv2d(h, h, 1)
+        self.rep = nn.Conv2d(cond_channels, 8 * h, k, padding=k // 2) if cond_channels else None
+        if value_dim is not None:
+            self.reader = Reader(h, key_dim)
+            self.read = nn.Linear(value_dim, 8 * h)                      # attention read -> both biases
+        else:
+            self.reader = None
+
+
+class Draw(nn.Module):
+    def __init__(self, sizes: Sizes, cond_channels: int | None = None, value_dim: int | None = None,
+                 key_dim: int | None = None, image_size: int = 32):
+        super().__init__()
+        if (cond_channels is None) == (value_dim is None):
+            raise ValueError("give either cond_channels (representation) or value_dim (attention)")
+        self.sizes = sizes
+        self.factor = image_size // CANVAS
+        self.layers = nn.ModuleList(DrawLayer(sizes, cond_channels, value_dim, key_dim) for _ in range(sizes.layers))
+        self.out = nn.Conv2d(sizes.hidden, 3 * self.factor ** 2, 1)
+        self.record: list[torch.Tensor] | None = None   # set to a list to collect attention weights per layer
+        self.channels_last = False
+
+    def prepare(self, cond: Condition, target: torch.Tensor | None = None) -> Prepared:
+        """Per-episode bias terms; ``target`` (B, 3, S, S) for the ELBO."""
+        rep = None
+        if cond.representation is not None:
+            rep = [layer.rep(cond.representation) for layer in self.layers]
+        img = None
+        if target is not None:
+            x = F.pixel_unshuffle(target, self.factor)
+            img = [layer.image(x) for layer in self.layers]
+        return Prepared(cond, rep, img)
+
+    def _biases(self, layer: DrawLayer, i: int, p: Prepared, h_g: torch.Tensor, v: torch.Tensor,
+                m: int) -> torch.Tensor:
+        """(B, M, 8H, 8, 8) or broadcastable: conditioning + pose bias of both cells for rows of M per episode."""
+        b = layer.pose(v)[:, :, None, None]
+        if layer.reader is not None:
+            read, w = layer.reader(h_g, p.cond.dictionary, m)
+            if self.record is not None:
+                self.record.append(w.detach())
+            b = b + layer.read(read)[:, :, None, None]
+            return b.unflatten(0, (-1, m))
+        return b.unflatten(0, (-1, m)) + p.rep_bias[i][:, None]
+
+    def run(self, p: Prepared, v: torch.Tensor, m: int, target: torch.Tensor | None = None,
+            noise: bool | list[torch.Tensor] = False,
+            z_given: list[torch.Tensor] | None = None, generator: torch.Generator | None = None,
+            ) -> tuple[torch.Tensor, torch.Tensor | None, list[torch.Tensor]]:
+        """Run the L layers for rows ``v`` (B * M, 7). With ``target`` (the ELBO path) z comes from the posterior
+        (its mean, or a reparameterized sample when ``noise``: True draws it from ``generator``, a list gives
+        the standard normal noise per layer); without, from the prior (its mean unless ``noise``), or
+        ``z_given`` per layer. Returns the mean image (B * M, 3, S, S), the KL per layer
+        (B * M, L) on the ELBO path, and the z used."""
+        n = v.shape[0]
+        hsz = self.sizes.hidden
+        dev = v.device
+        fmt = torch.channels_last if self.channels_last else torch.contiguous_format
+        zeros = torch.zeros(n, hsz, CANVAS, CANVAS, device=dev, dtype=self.out.weight.dtype).contiguous(memory_format=fmt)
+        h_g = c_g = u = h_e = c_e = zeros
+        kls, zs = [], []
+        for i, layer in enumerate(self.layers):
+            bias = self._biases(layer, i, p, h_g, v, m)
+            bg, be = bias[:, :, : 4 * hsz], bias[:, :, 4 * hsz:]
+            mp, sp = wide(layer.prior(h_g)).chunk(2, 1)
+            sp = _std(sp)
+            if target is not None:
+                ge = layer.inf(torch.cat([h_e, h_g], 1)).unflatten(0, (-1, m)) + be + p.image_bias[i][:, None]
+                h_e, c_e = _lstm(ge.flatten(0, 1), c_e)
+                mq, sq = wide(layer.posterior(h_e)).chunk(2, 1)
+                sq = _std(sq)
+                z = mq + sq * _eps(noise, i, mq, generator) if noise is not False else mq
+                kls.append(gaussian_kl(mq, sq, mp, sp))
+            elif z_given is not None:
+                z = z_given[i]
+            else:
+                z = mp + sp * _eps(noise, i, mp, generator) if noise is not False else mp
+            zs.append(z)
+            gg = layer.gen(torch.cat([h_g, z], 1)).unflatten(0, (-1, m)) + bg
+            h_g, c_g = _lstm(gg.flatten(0, 1), c_g)
+            u = u + layer.canvas(h_g)
+        mean = torch.sigmoid(F.pixel_shuffle(wide(self.out(u)), self.factor))
+        return mean, (torch.stack(kls, 1) if kls else None), zs

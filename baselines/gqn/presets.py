@@ -1,0 +1,49 @@
+"""Size presets of the four GQN localizers: ``paper`` is appendix B exactly; ``small`` keeps its architecture with
+fewer channels, kernel 3 and fewer recurrent layers (docs/models.md gives both side by side); ``tiny`` is for
+tests. One source of truth: every network reads its sizes from a :class:`Sizes`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields
+from typing import Any
+
+
+@dataclass(frozen=True)
+class Sizes:
+    width: int = 32          # w: representation/key CNNs (w, w, 2w, w, w, 2w), query CNN (w, 2w, 2w, 2w, 2w)
+    hidden: int = 128        # DRAW recurrent state and canvas channels (8 x 8 x hidden)
+    layers: int = 8          # DRAW recurrent layers
+    lstm_kernel: int = 5     # DRAW conv-LSTM kernel (GQN's 5 x 5; the appendix does not restate it)
+    z_channels: int = 3      # latent channels per DRAW layer at 8 x 8 (GQN's choice; not in the appendix)
+    loc_kernel: int = 5      # the localization network's last conv [k=5, s=1, c=4]
+    mlp_hidden: int = 256    # hidden units of the per-map 3-layer MLPs (not in the appendix)
+    att_layers: int = 10     # disc_att: recurrent attention layers between layers 5 and 6
+    att_mlp: int = 64        # disc_att: the 3-layer MLP on each attention read
+
+    def to_dict(self) -> dict[str, int]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Sizes:
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ValueError(f"unknown size key(s) {unknown}; valid: {sorted(known)}")
+        return cls(**{k: int(v) for k, v in d.items()})
+
+
+PRESETS: dict[str, Sizes] = {
+    "paper": Sizes(),
+    "small": Sizes(width=16, hidden=64, layers=4, lstm_kernel=3, z_channels=3, loc_kernel=3, mlp_hidden=128,
+                   att_layers=4, att_mlp=32),
+    "tiny": Sizes(width=4, hidden=8, layers=2, lstm_kernel=3, z_channels=2, loc_kernel=3, mlp_hidden=16,
+                  att_layers=2, att_mlp=8),
+}
+
+
+def preset(name: str) -> Sizes:
+    try:
+        return PRESETS[name]
+    except KeyError:
+        raise ValueError(f"unknown preset {name!r}; choose one of {', '.join(PRESETS)}") from None

@@ -1,0 +1,310 @@
+"""The training loop of ``mcloc-train``: Adam, batches of k context images and 1 target from random train scenes,
+the negative ELBO (generative; output sigma annealed 1.5 -> 0.3 over the first 300K/4M of the run, as the paper
+does over 4M iterations) or the summed NLL of the 4 maps (discriminative), a validation loss on held-back train
+scenes, a JSONL log, atomic checkpoints, bit-exact resume and DistributedDataParallel under ``torchrun``.
+
+Everything random is a function of (seed, iteration): the batch's scenes and frames, its context size and the
+reparameterization noise (drawn for the whole global batch, then sliced per process), so one process and N
+processes with the same global batch compute the same update, and a resumed run continues exactly.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from . import checkpoint
+from .data import Batch, TrainData
+from .models import GENERATIVE, MODELS, DiscriminativeGQN, build
+from .presets import PRESETS, preset
+
+PAPER_ANNEAL = 300_000 / 4_000_000
+LOG = "log.jsonl"
+LAST = "last.pt"
+
+
+class TrainError(ValueError):
+    """Bad training arguments or state (the message names the option or file)."""
+
+
+@dataclass
+class TrainConfig:
+    model: str
+    preset: str = "small"
+    data: str = "data"
+    out: str = ""
+    iterations: int = 10_000
+    batch: int = 36
+    lr: float = 5e-4
+    seed: int = 0
+    context: int = 20
+    context_min: int = 0         # k drawn per iteration from [context_min, context]; 0: always context (the paper)
+    sigma_start: float = 1.5
+    sigma_end: float = 0.3
+    anneal_iterations: int = 0   # 0: PAPER_ANNEAL of --iterations, fixed when the run starts
+    val_scenes: int = 100
+    val_every: int = 500
+    val_batches: int = 4
+    checkpoint_every: int = 500
+    log_every: int = 10
+    precision: str = "bf16"
+    device: str = "cpu"
+    threads: int = 0             # 0: PyTorch's default
+    sizes: dict[str, int] = field(default_factory=dict)
+
+    # Keys that may differ when a run is resumed (they do not change what is computed).
+    RESUMABLE = ("iterations", "data", "out", "val_every", "checkpoint_every", "log_every", "device", "threads")
+
+    def validate(self) -> None:
+        if self.model not in MODELS:
+            raise TrainError(f"--model must be one of {', '.join(MODELS)}, got {self.model!r}")
+        if self.preset not in PRESETS:
+            raise TrainError(f"--preset must be one of {', '.join(PRESETS)}, got {self.preset!r}")
+        for name in ("iterations", "batch", "val_every", "checkpoint_every", "log_every", "val_batches"):
+            if getattr(self, name) < 1:
+                raise TrainError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(self, name)}")
+        if self.context_min == 0:
+            self.context_min = self.context
+        if not 1 <= self.context_min <= self.context:
+            raise TrainError(f"--context-min must be in [1, --context={self.context}], got {self.context_min}")
+        if self.precision not in ("bf16", "fp32"):
+            raise TrainError(f"--precision must be bf16 or fp32, got {self.precision!r}")
+        if not self.lr > 0:
+            raise TrainError(f"--lr must be > 0, got {self.lr}")
+
+    def identity(self) -> dict[str, Any]:
+        d = asdict(self)
+        return {k: v for k, v in d.items() if k not in self.RESUMABLE}
+
+
+def sigma_at(it: int, cfg: TrainConfig) -> float:
+    """The output standard deviation at iteration ``it`` (0-based): linear from start to end, then constant."""
+    n = max(cfg.anneal_iterations, 1)
+    return cfg.sigma_end + (cfg.sigma_start - cfg.sigma_end) * max(0.0, 1.0 - it / n)
+
+
+def context_at(it: int, cfg: TrainConfig) -> int:
+    if cfg.context_min == cfg.context:
+        return cfg.context
+    return int(np.random.default_rng([cfg.seed, 2, it]).integers(cfg.context_min, cfg.context + 1))
+
+
+def _noise(cfg: TrainConfig, net: Any, it: int, n: int, validation: bool = False) -> list[torch.Tensor]:
+    g = torch.Generator().manual_seed(cfg.seed * 1_000_003 + it * 2 + int(validation))
+    return [torch.randn((n, *net.latent_shape()), generator=g) for _ in range(net.sizes.layers)]
+
+
+class Distributed:
+    """Rank and world size from ``torchrun``'s environment; one process when absent."""
+
+    def __init__(self, device: str):
+        self.world = int(os.environ.get("WORLD_SIZE", "1"))
+        self.rank = int(os.environ.get("RANK", "0"))
+        if self.world > 1:
+            import torch.distributed as dist
+
+            dist.init_process_group("gloo" if device == "cpu" else "nccl")
+
+    @property
+    def main(self) -> bool:
+        return self.rank == 0
+
+    def mean(self, values: dict[str, float]) -> dict[str, float]:
+        if self.world == 1:
+            return values
+        import torch.distributed as dist
+
+        keys = sorted(values)
+        t = torch.tensor([values[k] for k in keys], dtype=torch.float64)
+        dist.all_reduce(t)
+        return {k: float(v) / self.world for k, v in zip(keys, t.tolist(), strict=True)}
+
+    def close(self) -> None:
+        if self.world > 1:
+            import torch.distributed as dist
+
+            dist.destroy_process_group()
+
+
+def losses(net: Any, model: str, b: Batch, sigma: float, noise: list[torch.Tensor] | bool,
+           ) -> tuple[torch.Tensor, dict[str, float]]:
+    """The loss to minimize (mean over the batch) and the figures to log."""
+    if model in GENERATIVE:
+        ll, kl = net(b.context_images, b.context_poses, b.target_image, b.target_pose, sigma, noise)
+        loss = (kl.sum(1) - ll).mean()
+        dims = b.target_image[0].numel()
+        stats = {"loss": float(loss.detach()), "recon": float(-ll.detach().mean()), "kl": float(kl.detach().sum(1).mean()),
+                 "bits_per_dim": float(loss.detach()) / (dims * math.log(2))}
+        stats.update({f"kl_{i}": float(v) for i, v in enumerate(kl.detach().mean(0).tolist())})
+        return loss, stats
+    maps = net(b.context_images, b.context_poses, b.target_image)
+    nll = DiscriminativeGQN.nll(maps, b.target_cells)
+    loss = nll.sum(1).mean()
+    stats = {"loss": float(loss.detach())}
+    stats.update({f"nll_{c}": float(v) for c, v in zip(("xy", "z", "yaw", "pitch"), nll.detach().mean(0).tolist(), strict=True)})
+    return loss, stats
+
+
+def _autocast(cfg: TrainConfig) -> torch.autocast:
+    dev = torch.device(cfg.device).type
+    return torch.autocast(dev, dtype=torch.bfloat16, enabled=cfg.precision == "bf16")
+
+
+def _truncate_log(path: Path, upto: int) -> None:
+    """Keep the log's records of iterations <= ``upto`` (a resumed run rewrites what followed)."""
+    if not path.exists():
+        return
+    keep = []
+    for line in path.read_text().splitlines():
+        try:
+            rec = json.loads(line)
+        except ValueError:
+            break  # a line cut by a kill
+        if rec.get("iteration", 0) > upto:
+            break
+        keep.append(line)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text("".join(x + "\n" for x in keep))
+    os.replace(tmp, path)
+
+
+def setup(cfg: TrainConfig, resume: bool) -> tuple[Any, torch.optim.Optimizer, int, TrainData]:
+    """The data, the network and optimizer (fresh from the seed, or from ``OUT/last.pt``) and the start iteration."""
+    cfg.validate()
+    out = Path(cfg.out)
+    if out.exists() and not out.is_dir():
+        raise TrainError(f"--out {out} is a file, not a folder")
+    data = TrainData(cfg.data, val_scenes=cfg.val_scenes)
+    cfg.sizes = preset(cfg.preset).to_dict()
+    ck = out / LAST
+    blob = None
+    if resume:
+        if not ck.exists():
+            raise TrainError(f"--resume: {ck} does not exist (nothing to resume; drop --resume to start)")
+        blob = checkpoint.load(ck, cfg.model, cfg.sizes)
+        saved = blob["config"]
+        cfg.anneal_iterations = saved.get("anneal_iterations", 0)
+        cfg_id, saved_id = cfg.identity(), {k: v for k, v in saved.items() if k not in cfg.RESUMABLE}
+        cfg_id["fingerprint"] = data.fingerprint
+        diff = sorted(k for k in set(cfg_id) | set(saved_id) if cfg_id.get(k) != saved_id.get(k))
+        if diff:
+            detail = ", ".join(f"{k}: checkpoint {saved_id.get(k)!r} vs now {cfg_id.get(k)!r}" for k in diff)
+            raise TrainError(f"--resume: {ck} was trained with other settings ({detail})")
+        if blob["iteration"] > cfg.iterations:
+            raise TrainError(f"--resume: {ck} is at iteration {blob['iteration']}, past --iterations {cfg.iterations}")
+    elif ck.exists():
+        raise TrainError(f"{ck} exists: pass --resume to continue that run, or choose another --out")
+    if not cfg.anneal_iterations:
+        cfg.anneal_iterations = max(1, round(PAPER_ANNEAL * cfg.iterations))
+    torch.manual_seed(cfg.seed)
+    net = build(cfg.model, preset(cfg.preset)).to(cfg.device)
+    if cfg.precision == "bf16":
+        net = net.to(memory_format=torch.channels_last)
+        if hasattr(net, "draw"):
+            net.draw.channels_last = True
+    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
+    start = 0
+    if blob is not None:
+        net.load_state_dict(blob["model"])
+        opt.load_state_dict(blob["optimizer"])
+        start = blob["iteration"]
+    return net, opt, start, data
+
+
+def record_config(cfg: TrainConfig, data: TrainData) -> dict[str, Any]:
+    return {**asdict(cfg), "fingerprint": data.fingerprint}
+
+
+def validation(net: Any, cfg: TrainConfig, data: TrainData, sigma: float) -> dict[str, float]:
+    """Mean losses over ``val_batches`` fixed batches of held-back scenes (the same batches every time)."""
+    net.eval()
+    acc: dict[str, float] = {}
+    with torch.no_grad(), _autocast(cfg):
+        for j in range(cfg.val_batches):
+            b = data.batch(cfg.seed, j, cfg.batch, cfg.context, validation=True).to(cfg.device)
+            noise = _noise(cfg, net, j, cfg.batch, validation=True) if cfg.model in GENERATIVE else False
+            _, s = losses(net, cfg.model, b, sigma, noise)
+            for k, v in s.items():
+                acc[k] = acc.get(k, 0.0) + v / cfg.val_batches
+    net.train()
+    return {f"val_{k}": v for k, v in acc.items()}
+
+
+def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict[str, Any]:
+    """Train to ``cfg.iterations``; returns the last logged record. Writes ``OUT/last.pt`` and ``OUT/log.jsonl``."""
+    from tqdm import tqdm
+
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    ddp = Distributed(cfg.device)
+    try:
+        net, opt, start, data = setup(cfg, resume)
+        if cfg.batch % ddp.world:
+            raise TrainError(f"--batch {cfg.batch} must be divisible by the {ddp.world} processes")
+        out = Path(cfg.out)
+        conf = record_config(cfg, data)
+        model = net
+        if ddp.world > 1:
+            model = torch.nn.parallel.DistributedDataParallel(net)
+        log_path = out / LOG
+        if ddp.main:
+            out.mkdir(parents=True, exist_ok=True)
+            for stale in out.glob(f".{LAST}.*.tmp"):  # a checkpoint write cut by a kill
+                stale.unlink()
+            _truncate_log(log_path, start)
+            (out / "config.json").write_text(json.dumps(conf, indent=1, sort_keys=True) + "\n")
+        share = cfg.batch // ddp.world
+        lo, hi = ddp.rank * share, (ddp.rank + 1) * share
+        bar = tqdm(total=cfg.iterations, initial=start, disable=not (progress and ddp.main), unit="it",
+                   dynamic_ncols=True)
+        rec: dict[str, Any] = {}
+        log = open(log_path, "a") if ddp.main else None  # noqa: SIM115 - closed in finally
+        try:
+            for it in range(start, cfg.iterations):
+                t0 = time.perf_counter()
+                k = context_at(it, cfg)
+                b = data.batch(cfg.seed, it, cfg.batch, k).slice(lo, hi).to(cfg.device)
+                noise: list[torch.Tensor] | bool = False
+                if cfg.model in GENERATIVE:
+                    noise = [n[lo:hi] for n in _noise(cfg, net, it, cfg.batch)]
+                t_data = time.perf_counter() - t0
+                sigma = sigma_at(it, cfg)
+                with _autocast(cfg):
+                    loss, stats = losses(model, cfg.model, b, sigma, noise)
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                opt.step()
+                dt = time.perf_counter() - t0
+                done = it + 1
+                stats = ddp.mean(stats)
+                if done % cfg.log_every == 0 or done == cfg.iterations or done % cfg.val_every == 0:
+                    rec = {"iteration": done, **stats, "sigma": sigma, "lr": opt.param_groups[0]["lr"], "k": k,
+                           "iter_s": dt, "data_s": t_data}
+                    if done % cfg.val_every == 0 or done == cfg.iterations:
+                        rec.update(validation(net, cfg, data, sigma))
+                    if log is not None:
+                        log.write(json.dumps(rec) + "\n")
+                        log.flush()
+                    bar.set_postfix(loss=f"{stats['loss']:.4g}", k=k)
+                bar.update(1)
+                if ddp.main and (done % cfg.checkpoint_every == 0 or done == cfg.iterations):
+                    checkpoint.save(out / LAST, net.state_dict(), conf, done, opt.state_dict())
+        finally:
+            bar.close()
+            if log is not None:
+                log.close()
+        return rec
+    finally:
+        ddp.close()
+
+
+def config_fields() -> list[str]:
+    return [f.name for f in fields(TrainConfig)]

@@ -1,0 +1,162 @@
+"""The paper's four learned localizers as benchmark plugins: ``gen``, ``gen_att`` (generative: the ELBO of the
+target image at each candidate pose) and ``disc``, ``disc_att`` (discriminative: the 4 log-probability maps).
+
+Thin adapters over :mod:`baselines.gqn`; torch is imported only when a model is built, so ``mcloc-bench ls``
+stays fast. Trained weights come from ``mcloc-train`` (``--checkpoint runs/MODEL/last.pt``); without a checkpoint
+an instance holds the preset's seeded initial weights, which the conformance checker uses and the benchmark
+refuses to score (:attr:`requires_checkpoint`).
+
+Generative score: the ELBO with every latent at its posterior mean, log N(target | decoder mean, sigma^2) minus
+the KL of the posterior to the prior summed over layers, at the run's final sigma. It is deterministic (a
+sampled ELBO would break the checker's determinism rules) and, like the sampled one, a lower bound on
+log p(target | pose, context) up to the posterior's entropy; docs/models.md says why.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+
+from benchmark.api import DiscriminativeLocalizer, GenerativeLocalizer, LocalizerError
+from benchmark.belief import PoseBelief
+from benchmark.episodes import EpisodeBatch
+
+
+class _Learned:
+    """What the four adapters share: the network, its preset, weights, device and precision."""
+
+    model: ClassVar[str]
+    devices: ClassVar[tuple[str, ...]] = ("cpu", "cuda")
+    requires_checkpoint: ClassVar[bool] = True
+    config: dict[str, Any]
+    device: str
+
+    @classmethod
+    def checkpoint_help(cls) -> str:
+        return (f"{cls.model} needs trained weights: train them with `mcloc-train --model {cls.model} --data data/ "
+                f"--out runs/{cls.model}` and pass `--checkpoint runs/{cls.model}/last.pt`")
+
+    def _setup(self) -> None:
+        import torch
+
+        from .gqn.models import build
+        from .gqn.presets import preset
+
+        try:
+            self.sizes = preset(self.config["preset"])
+        except ValueError as e:
+            raise LocalizerError(f"{self.model}: {e}") from None
+        if self.config["precision"] not in ("bf16", "fp32"):
+            raise LocalizerError(f"{self.model}: precision must be bf16 or fp32, got {self.config['precision']!r}")
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(int(self.config["seed"]))
+            self.net = build(self.model, self.sizes)
+        self.net.eval().to(self.device)
+        if self.config["precision"] == "bf16":
+            self.net.to(memory_format=torch.channels_last)
+            if hasattr(self.net, "draw"):
+                self.net.draw.channels_last = True
+        self.sigma = 0.3
+        self.trained_on: dict[str, Any] | None = None
+
+    def load_checkpoint(self, path: Path) -> None:
+        from .gqn.checkpoint import CheckpointError, load
+
+        try:
+            blob = load(path, self.model, self.sizes.to_dict())
+        except CheckpointError as e:
+            raise LocalizerError(f"{self.model}: {e}") from None
+        self.net.load_state_dict(blob["model"])
+        self.sigma = float(blob["config"].get("sigma_end", 0.3))
+        self.trained_on = blob["config"]
+
+    def _autocast(self) -> Any:
+        import torch
+
+        return torch.autocast(self.device.split(":")[0], dtype=torch.bfloat16,
+                              enabled=self.config["precision"] == "bf16")
+
+    def _tensor(self, a: np.ndarray) -> Any:
+        import torch
+
+        return torch.from_numpy(np.array(a, dtype=np.float32)).to(self.device)
+
+    def _context(self, batch: EpisodeBatch) -> tuple[Any, Any]:
+        return self._tensor(batch.context_images), self._tensor(batch.context_poses7())
+
+
+class _Generative(_Learned, GenerativeLocalizer):
+    default_config: ClassVar[dict[str, Any]] = {"preset": "small", "precision": "bf16", "seed": 0, "rows": 1024}
+
+    def __init__(self, config: dict[str, Any] | None = None, device: str = "cpu"):
+        super().__init__(config, device)
+        self._setup()
+
+    def encode(self, batch: EpisodeBatch) -> Any:
+        import torch
+
+        ci, cp = self._context(batch)
+        target = self._tensor(batch.target_images)
+        with torch.no_grad(), self._autocast():
+            return {"prepared": self.net.prepare(ci, cp, target), "target": target}
+
+    def log_likelihood(self, state: Any, batch: EpisodeBatch, poses: np.ndarray) -> np.ndarray:
+        import torch
+
+        from walker.labels import to_model_vector
+
+        b, m = poses.shape[:2]
+        v = self._tensor(to_model_vector(np.asarray(poses, dtype=np.float64)))      # (B, M, 7)
+        rows = max(1, int(self.config["rows"]))
+        out = np.empty((b, m), dtype=np.float64)
+        per = max(1, rows // m)                     # episodes per chunk when one episode's candidates fit
+        step = m if per > 1 or m <= rows else rows  # candidates per chunk otherwise
+        with torch.no_grad(), self._autocast():
+            for e0 in range(0, b, per):
+                e1 = min(b, e0 + per)
+                p = state["prepared"].slice(e0, e1)
+                t = state["target"][e0:e1]
+                for c0 in range(0, m, step):
+                    c1 = min(m, c0 + step)
+                    q = v[e0:e1, c0:c1].reshape(-1, 7)
+                    ll, kl = self.net.elbo_terms(p, q, t, self.sigma, c1 - c0)
+                    out[e0:e1, c0:c1] = (ll - kl.sum(1)).double().reshape(e1 - e0, c1 - c0).cpu().numpy()
+        return out
+
+
+class _Discriminative(_Learned, DiscriminativeLocalizer):
+    default_config: ClassVar[dict[str, Any]] = {"preset": "small", "precision": "bf16", "seed": 0}
+
+    def __init__(self, config: dict[str, Any] | None = None, device: str = "cpu"):
+        super().__init__(config, device)
+        self._setup()
+
+    def localize(self, batch: EpisodeBatch) -> PoseBelief:
+        import torch
+
+        ci, cp = self._context(batch)
+        with torch.no_grad(), self._autocast():
+            maps = self.net(ci, cp, self._tensor(batch.target_images))
+        return PoseBelief(**{c: maps[c].double().cpu().numpy() for c in ("xy", "z", "yaw", "pitch")})
+
+
+class Gen(_Generative):
+    name = "gen"
+    model = "gen"
+
+
+class GenAtt(_Generative):
+    name = "gen_att"
+    model = "gen_att"
+
+
+class Disc(_Discriminative):
+    name = "disc"
+    model = "disc"
+
+
+class DiscAtt(_Discriminative):
+    name = "disc_att"
+    model = "disc_att"

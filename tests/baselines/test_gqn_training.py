@@ -1,0 +1,222 @@
+"""Training proves the models learn (each overfits a handful of examples; the ELBO then prefers the true pose;
+the discriminative NLL is the benchmark's logp), and mcloc-train keeps its promises: same seed same weights,
+bit-exact resume after a real SIGKILL, safe checkpoints with clear refusals, DDP equal to one process."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from baselines.gqn import checkpoint
+from baselines.gqn.data import TrainData
+from baselines.gqn.models import DiscriminativeGQN, build
+from baselines.gqn.presets import PRESETS
+from baselines.gqn.train import TrainConfig, losses, train
+from benchmark.belief import PoseBelief
+from benchmark.episodes import POSITION_SCALE
+from benchmark.metrics import score_batch
+from walker.labels import EPISODE_POSITION_SCALE, episode_frame, to_model_vector
+from walker.torch_data import ContextTargetDataset
+
+TRAIN = [sys.executable, "-m", "baselines.gqn.cli"]
+TINY = PRESETS["tiny"]
+
+
+_OVERFIT: dict[tuple[str, int], tuple[torch.nn.Module, object, list[float]]] = {}
+
+
+def _overfit(model: str, data: TrainData, iterations: int = 120) -> tuple[torch.nn.Module, object, list[float]]:
+    """``model`` trained on 4 fixed examples (fp32, tiny preset); computed once per model and length."""
+    if (model, iterations) not in _OVERFIT:
+        _OVERFIT[model, iterations] = _fit(model, data, iterations)
+    return _OVERFIT[model, iterations]
+
+
+def _fit(model: str, data: TrainData, iterations: int) -> tuple[torch.nn.Module, object, list[float]]:
+    torch.manual_seed(0)
+    net = build(model, TINY)
+    opt = torch.optim.Adam(net.parameters(), lr=3e-3)
+    b = data.batch(0, 0, 4, 3)
+    hist = []
+    for _ in range(iterations):
+        loss, stats = losses(net, model, b, 0.3, False)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        hist.append(stats["recon" if model.startswith("gen") else "loss"])
+    return net.eval(), b, hist
+
+
+def test_training_examples_are_the_episode_frame_of_context_target_dataset(train_data: Path) -> None:
+    data = TrainData(train_data, val_scenes=1)
+    ds = ContextTargetDataset(train_data, "train", k=3, image_size=32)
+    ex = ds[0]
+    frames = ds.frames_for(0)
+    b = data.examples(np.array([0]), frames[None])
+    assert torch.equal(b.context_images[0], ex["context_images"]) and torch.equal(b.target_image[0], ex["target_image"])
+    assert torch.allclose(b.context_poses[0], ex["context_poses"], atol=1e-6)
+    assert torch.allclose(b.target_pose[0], ex["target_pose"], atol=1e-6)
+    raw = data.raw[0, frames]
+    assert np.allclose(b.poses5[0], episode_frame(raw, 3, EPISODE_POSITION_SCALE))
+    assert EPISODE_POSITION_SCALE == POSITION_SCALE
+
+
+@pytest.mark.parametrize("model,factor", [("gen", 3.0), ("gen_att", 3.0), ("disc", 3.0), ("disc_att", 3.0)])
+def test_each_model_overfits_a_handful_of_examples(train_data: Path, model: str, factor: float) -> None:
+    _, _, hist = _overfit(model, TrainData(train_data, val_scenes=1))
+    assert hist[-1] < hist[0] / factor, f"{model}: loss {hist[0]:.4g} -> {hist[-1]:.4g} in {len(hist)} iterations"
+
+
+@pytest.mark.parametrize("model", ["gen", "gen_att"])
+def test_overfit_elbo_prefers_the_true_pose_to_a_far_one(train_data: Path, model: str) -> None:
+    net, b, _ = _overfit(model, TrainData(train_data, val_scenes=1))
+    far5 = b.poses5[:, -1].copy()
+    far5[:, 0] += 1.0
+    far5[:, 3] += 180.0
+    far = torch.from_numpy(to_model_vector(far5.astype(np.float32)))
+    with torch.no_grad():
+        p = net.prepare(b.context_images, b.context_poses, b.target_image)
+        ll_t, kl_t = net.elbo_terms(p, b.target_pose, b.target_image, 0.3)
+        ll_f, kl_f = net.elbo_terms(p, far, b.target_image, 0.3)
+    assert torch.all(ll_t - kl_t.sum(1) > ll_f - kl_f.sum(1))
+
+
+def test_discriminative_nll_is_the_benchmarks_logp(train_data: Path) -> None:
+    net, b, _ = _overfit("disc", TrainData(train_data, val_scenes=1), iterations=30)
+    with torch.no_grad():
+        maps = net(b.context_images, b.context_poses, b.target_image)
+    nll = DiscriminativeGQN.nll(maps, b.target_cells).numpy()
+    belief = PoseBelief(**{c: maps[c].double().numpy() for c in ("xy", "z", "yaw", "pitch")})
+    belief.validate(4, atol=1e-5)
+    rows = score_batch(belief, b.poses5[:, -1], b.poses5[:, :-1], POSITION_SCALE)
+    for r, n in zip(rows, nll, strict=True):
+        got = [r["xy_logp_true"], r["z_logp_true"], r["yaw_logp_true"], r["pitch_logp_true"]]
+        assert np.allclose(got, -n, atol=1e-4)
+
+
+def _cfg(data: Path, out: Path, **over: object) -> TrainConfig:
+    base = dict(model="gen_att", preset="tiny", data=str(data), out=str(out), iterations=12, batch=4, context=3,
+                val_scenes=1, val_every=6, val_batches=1, checkpoint_every=4, log_every=2, precision="fp32")
+    base.update(over)
+    return TrainConfig(**base)
+
+
+def _weights(path: Path) -> dict[str, torch.Tensor]:
+    return checkpoint.load(path)["model"]
+
+
+def test_same_seed_same_checkpoint_and_resume_continues_exactly(train_data: Path, tmp_path: Path) -> None:
+    train(_cfg(train_data, tmp_path / "a"), progress=False)
+    train(_cfg(train_data, tmp_path / "b"), progress=False)
+    wa, wb = _weights(tmp_path / "a" / "last.pt"), _weights(tmp_path / "b" / "last.pt")
+    assert all(torch.equal(wa[k], wb[k]) for k in wa)
+    # stop at 8, then continue to 12 (iterations may grow on --resume)
+    train(_cfg(train_data, tmp_path / "c", iterations=8), progress=False)
+    train(_cfg(train_data, tmp_path / "c"), resume=True, progress=False)
+    wc = _weights(tmp_path / "c" / "last.pt")
+    assert all(torch.equal(wa[k], wc[k]) for k in wa)
+    log = [json.loads(x) for x in (tmp_path / "c" / "log.jsonl").read_text().splitlines()]
+    assert [r["iteration"] for r in log] == [2, 4, 6, 8, 10, 12]
+    assert all(r["kl_0"] >= 0 and "kl_1" in r for r in log)
+    other = _weights(train(_cfg(train_data, tmp_path / "d", seed=1), progress=False) and tmp_path / "d" / "last.pt")
+    assert not all(torch.equal(wa[k], other[k]) for k in wa)
+
+
+def test_resume_after_sigkill_is_bit_exact(train_data: Path, tmp_path: Path) -> None:
+    args = ["--model", "disc", "--preset", "tiny", "--data", str(train_data), "--batch", "4", "--context", "3",
+            "--val-scenes", "1", "--val-every", "1000", "--checkpoint-every", "5", "--log-every", "5",
+            "--precision", "fp32", "--no-progress", "--threads", "1"]
+    ref = tmp_path / "ref"
+    subprocess.run([*TRAIN, *args, "--out", str(ref), "--iterations", "400"], check=True, capture_output=True)
+    run = tmp_path / "run"
+    p = subprocess.Popen([*TRAIN, *args, "--out", str(run), "--iterations", "400"], stdout=subprocess.DEVNULL,
+                         stderr=subprocess.DEVNULL)
+    deadline = time.time() + 120
+    while time.time() < deadline and not (run / "last.pt").exists():
+        time.sleep(0.05)
+    time.sleep(0.3)
+    os.kill(p.pid, signal.SIGKILL)
+    p.wait()
+    killed_at = checkpoint.load(run / "last.pt")["iteration"]
+    assert 0 < killed_at < 400, "the run finished before the kill; the test needs a longer run"
+    subprocess.run([*TRAIN, *args, "--out", str(run), "--iterations", "400", "--resume"], check=True,
+                   capture_output=True)
+    a, b = _weights(ref / "last.pt"), _weights(run / "last.pt")
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert not list(run.glob(".*.tmp"))
+
+
+def _cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([*TRAIN, *args], capture_output=True, text=True)
+
+
+def test_checkpoint_refusals_are_one_line_errors_with_exit_2(train_data: Path, tmp_path: Path) -> None:
+    train(_cfg(train_data, tmp_path / "g", model="gen", iterations=2, checkpoint_every=2), progress=False)
+    good = tmp_path / "g" / "last.pt"
+    base = ["--data", str(train_data), "--batch", "4", "--context", "3", "--val-scenes", "1", "--iterations", "4",
+            "--precision", "fp32", "--no-progress"]
+    r = _cli("--model", "gen", "--preset", "tiny", *base, "--out", str(tmp_path / "g"))
+    assert r.returncode == 2 and "--resume" in r.stderr
+    r = _cli("--model", "gen", "--preset", "small", *base, "--out", str(tmp_path / "g"), "--resume")
+    assert r.returncode == 2 and "preset 'tiny'" in r.stderr and "Traceback" not in r.stderr
+    r = _cli("--model", "gen", "--preset", "tiny", *base, "--out", str(tmp_path / "g"), "--resume", "--lr", "0.1")
+    assert r.returncode == 2 and "lr: checkpoint 0.0005 vs now 0.1" in r.stderr
+    with pytest.raises(checkpoint.CheckpointError, match="holds a 'gen' model, not 'disc'"):
+        checkpoint.load(good, "disc")
+    cut = tmp_path / "cut.pt"
+    cut.write_bytes(good.read_bytes()[: good.stat().st_size // 2])
+    with pytest.raises(checkpoint.CheckpointError, match="not a readable checkpoint"):
+        checkpoint.load(cut)
+    junk = tmp_path / "junk.pt"
+    junk.write_text("hello")
+    with pytest.raises(checkpoint.CheckpointError, match="not a readable checkpoint"):
+        checkpoint.load(junk)
+    evil = tmp_path / "evil.pt"
+    torch.save({"format": checkpoint.FORMAT, "x": os.system}, evil)
+    with pytest.raises(checkpoint.CheckpointError, match="would run code"):
+        checkpoint.load(evil)
+    r = subprocess.run([sys.executable, "-m", "benchmark.cli", "run", "--model", "gen", "--config",
+                        '{"preset": "tiny"}', "--checkpoint", str(cut), "--data", str(train_data), "--out",
+                        str(tmp_path / "res")], capture_output=True, text=True)
+    assert r.returncode == 2 and "not a readable checkpoint" in r.stderr and "Traceback" not in r.stderr
+    r = subprocess.run([sys.executable, "-m", "benchmark.cli", "run", "--model", "gen", "--data", str(train_data),
+                        "--out", str(tmp_path / "res")], capture_output=True, text=True)
+    assert r.returncode == 2 and "mcloc-train --model gen" in r.stderr
+
+
+def test_a_checkpoint_scores_in_the_benchmark(train_data: Path, tmp_path: Path) -> None:
+    train(_cfg(train_data, tmp_path / "d", model="disc", iterations=4), progress=False)
+    ck = tmp_path / "d" / "last.pt"
+    r = subprocess.run([sys.executable, "-m", "benchmark.cli", "run", "--model", "disc", "--config",
+                        '{"preset": "tiny"}', "--checkpoint", str(ck), "--data", str(train_data), "--out",
+                        str(tmp_path / "res"), "--contexts", "5"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    res = json.loads((tmp_path / "res" / "disc" / "results.json").read_text())
+    assert len(res["header"]["model"]["checkpoint_sha256"]) == 64
+    assert res["header"]["model"]["checkpoint"].endswith("last.pt")
+
+
+def test_two_gloo_processes_match_one_with_the_same_global_batch(train_data: Path, tmp_path: Path) -> None:
+    args = ["--model", "gen_att", "--preset", "tiny", "--data", str(train_data), "--batch", "4", "--context", "3",
+            "--val-scenes", "1", "--val-every", "1000", "--iterations", "6", "--precision", "fp32", "--no-progress",
+            "--threads", "1"]
+    subprocess.run([*TRAIN, *args, "--out", str(tmp_path / "one")], check=True, capture_output=True)
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    r = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port",
+                        "29531", "-m", "baselines.gqn.cli", *args, "--out", str(tmp_path / "two")],
+                       capture_output=True, text=True, env=env)
+    assert r.returncode == 0, r.stderr[-2000:]
+    a, b = _weights(tmp_path / "one" / "last.pt"), _weights(tmp_path / "two" / "last.pt")
+    start = build("gen_att", TINY).state_dict()
+    assert any(not torch.allclose(a[k], start[k]) for k in a)
+    for k in a:
+        assert torch.allclose(a[k], b[k], rtol=1e-4, atol=1e-6), k

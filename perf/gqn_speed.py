@@ -1,0 +1,154 @@
+"""Speed of the four GQN localizers per preset: training iteration time, ELBO candidates per second (generative),
+episodes per second (discriminative), FLOPs counted by torch.utils.flop_counter, the fraction of this machine's
+fp32 and bf16 convolution throughput measured in the same run, and peak memory (each model in its own process).
+
+    .venv/bin/python perf/gqn_speed.py --presets small paper --out perf/results/gqn_speed.json
+
+Training: batch 36 x (20 context + 1 target) at 32 x 32, Adam step included, bf16 autocast with channels_last
+(the mcloc-train default). Search: the plugin's own log_likelihood on 2 episodes x ``--candidates`` poses.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing as mp
+import platform
+import resource
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def _best(fn, reps: int) -> float:
+    fn()
+    ts = []
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t0)
+    return min(ts)
+
+
+def conv_peak() -> dict[str, float]:
+    """GFLOP/s of a large 3 x 3 conv (256 x 128 x 32 x 32 -> 128): fp32, and bf16 channels_last."""
+    import torch
+
+    x = torch.rand(256, 128, 32, 32)
+    c = torch.nn.Conv2d(128, 128, 3, padding=1)
+    flops = 2 * 256 * 128 * 128 * 9 * 32 * 32
+    out = {}
+    with torch.no_grad():
+        out["fp32_gflops"] = flops / _best(lambda: c(x), 3) / 1e9
+        xc, cc = x.contiguous(memory_format=torch.channels_last), c.to(memory_format=torch.channels_last)
+        with torch.autocast("cpu", torch.bfloat16):
+            out["bf16_gflops"] = flops / _best(lambda: cc(xc), 5) / 1e9
+    return out
+
+
+def _flops(fn) -> float:
+    from torch.utils.flop_counter import FlopCounterMode
+
+    with FlopCounterMode(display=False) as fc:
+        fn()
+    return float(fc.get_total_flops())
+
+
+def measure(model: str, preset: str, candidates: int, threads: int, q: mp.Queue) -> None:
+    import torch
+
+    from baselines.gqn.models import GENERATIVE, DiscriminativeGQN
+    from baselines.learned import Disc, DiscAtt, Gen, GenAtt
+    from benchmark.checker import synthetic_batch
+
+    if threads:
+        torch.set_num_threads(threads)
+    cls = {"gen": Gen, "gen_att": GenAtt, "disc": Disc, "disc_att": DiscAtt}[model]
+    plug = cls(config={"preset": preset})
+    net = plug.net.train()
+    params = sum(p.numel() for p in net.parameters())
+    opt = torch.optim.Adam(net.parameters(), 5e-4)
+    g = torch.Generator().manual_seed(0)
+    ci, cp = torch.rand(36, 20, 3, 32, 32, generator=g), torch.randn(36, 20, 7, generator=g)
+    t, tp = torch.rand(36, 3, 32, 32, generator=g), torch.randn(36, 7, generator=g)
+    cells = torch.zeros(36, 4, dtype=torch.long)
+
+    def step() -> None:
+        with torch.autocast("cpu", torch.bfloat16):
+            if model in GENERATIVE:
+                ll, kl = net(ci, cp, t, tp, 0.3, True, g)
+                loss = (kl.sum(1) - ll).mean()
+            else:
+                loss = DiscriminativeGQN.nll(net(ci, cp, t), cells).sum(1).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+
+    rec = {"model": model, "preset": preset, "params": params}
+    rec["train_iter_s"] = _best(step, 3)
+    rec["train_gflop_per_iter"] = _flops(step) / 1e9
+    net.eval()
+    batch, _ = synthetic_batch(2, 20)
+    if model in GENERATIVE:
+        rng = np.random.default_rng(0)
+        poses = np.stack([rng.uniform(-1, 1, (2, candidates)), rng.uniform(-1, 1, (2, candidates)),
+                          np.zeros((2, candidates)), rng.uniform(-180, 180, (2, candidates)),
+                          np.zeros((2, candidates))], -1)
+        state = plug.encode(batch)
+        dt = _best(lambda: plug.log_likelihood(state, batch, poses), 2)
+        rec["candidates_per_s"] = 2 * candidates / dt
+        few = poses[:, :64]
+        rec["gflop_per_candidate"] = _flops(lambda: plug.log_likelihood(state, batch, few)) / (2 * 64) / 1e9
+    else:
+        big, _ = synthetic_batch(50, 20)
+        dt = _best(lambda: plug.localize(big), 3)
+        rec["episodes_per_s"] = 50 / dt
+        rec["gflop_per_episode"] = _flops(lambda: plug.localize(batch)) / 2 / 1e9
+    rec["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    q.put(rec)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--presets", nargs="+", default=["small", "paper"])
+    ap.add_argument("--models", nargs="+", default=["gen", "gen_att", "disc", "disc_att"])
+    ap.add_argument("--candidates", type=int, default=1024)
+    ap.add_argument("--threads", type=int, default=0)
+    ap.add_argument("--out", type=Path, default=None)
+    a = ap.parse_args()
+    ctx = mp.get_context("spawn")
+    q = ctx.Queue()
+    p = ctx.Process(target=lambda: None)
+    peak = conv_peak()
+    print(f"conv throughput: fp32 {peak['fp32_gflops']:.0f} GFLOP/s, bf16 channels_last {peak['bf16_gflops']:.0f} GFLOP/s")
+    rows = []
+    for preset in a.presets:
+        for model in a.models:
+            p = ctx.Process(target=measure, args=(model, preset, a.candidates, a.threads, q))
+            p.start()
+            rec = q.get()
+            p.join()
+            tf = rec["train_gflop_per_iter"] / rec["train_iter_s"]
+            rec["train_gflops"] = tf
+            rec["train_frac_bf16_peak"] = tf / peak["bf16_gflops"]
+            rec["train_frac_fp32_peak"] = tf / peak["fp32_gflops"]
+            if "candidates_per_s" in rec:
+                sf = rec["candidates_per_s"] * rec["gflop_per_candidate"]
+                rec["search_gflops"] = sf
+                rec["search_frac_bf16_peak"] = sf / peak["bf16_gflops"]
+            rows.append(rec)
+            speed = (f"{rec['candidates_per_s']:.0f} candidates/s ({rec['gflop_per_candidate']:.3f} GFLOP each)"
+                     if "candidates_per_s" in rec else
+                     f"{rec['episodes_per_s']:.0f} episodes/s ({rec['gflop_per_episode']:.3f} GFLOP each)")
+            print(f"{preset:6s} {model:9s} {rec['params'] / 1e6:6.2f}M params  train {rec['train_iter_s']:.3f} s/it "
+                  f"({rec['train_gflop_per_iter']:.0f} GFLOP, {tf:.0f} GFLOP/s = {rec['train_frac_bf16_peak']:.0%} of bf16 "
+                  f"peak)  {speed}  peak RSS {rec['peak_rss_mb']:.0f} MB", flush=True)
+    if a.out:
+        a.out.parent.mkdir(parents=True, exist_ok=True)
+        a.out.write_text(json.dumps({"machine": platform.processor() or platform.machine(), "conv": peak,
+                                     "rows": rows}, indent=1))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,7 +1,9 @@
 """Export to the layout that PyTorch GQN code bases read (after converting DeepMind's gqn-datasets).
 
 For each split, files ``OUT/<split>/<n>.pt.gz``: gzip-compressed ``torch.save`` of a list of up to ``batch``
-scenes, each a tuple ``(frames, cameras)``: frames uint8 (100, S, S, 3) and cameras float32 (100, 5) as
+scenes, each a tuple ``(frames, cameras)`` of tensors only, so that readers load them with
+``torch.load(weights_only=True)`` (PyTorch's default since 2.6): frames uint8 (100, S, S, 3) and cameras
+float32 (100, 5) as
 (x, y, z, yaw, pitch) with the angles in radians, as gqn-datasets stores its cameras. Positions are the
 normalized ones by default (docs/dataset.md), or the raw block coordinates with ``raw=True``.
 """
@@ -41,7 +43,7 @@ def export_gqn(data: Path | str, out: Path | str, size: int = 64, batch: int = 3
                 sc = ds.scene(split, i)
                 p = (sc.poses_raw if raw else sc.poses).astype(np.float64)
                 cams = np.column_stack([p[:, :3], np.radians(p[:, 3]), np.radians(p[:, 4])]).astype(np.float32)
-                items.append((_resize(sc.images, size), cams))
+                items.append((torch.from_numpy(np.ascontiguousarray(_resize(sc.images, size))), torch.from_numpy(cams)))
             path = folder / f"{fi}.pt.gz"
             with atomic_open(path, "wb") as out_file, gzip.GzipFile(fileobj=out_file, mode="wb") as f:
                 torch.save(items, f)

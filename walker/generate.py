@@ -14,7 +14,6 @@ import fcntl
 import json
 import logging
 import os
-import pickle
 import shutil
 import threading
 import time
@@ -25,8 +24,9 @@ from pathlib import Path
 from typing import Any
 
 from .config import GenConfig
-from .files import atomic_open
 from .scene import REJECT_REASONS, SceneRecord, make_scene
+from .scene_file import SUFFIX as SCENE_SUFFIX
+from .scene_file import load_scene, save_scene
 from .shards import MANIFEST, ShardError, generator_version, sha256, shard_name, write_json_atomic, write_shard
 
 log = logging.getLogger("mcloc.gen")
@@ -194,20 +194,6 @@ def _lock(work: Path) -> Iterator[None]:
         f.close()
 
 
-def _save_scene(path: Path, rec: SceneRecord) -> None:
-    with atomic_open(path, "wb") as f:
-        pickle.dump(rec, f, protocol=pickle.HIGHEST_PROTOCOL)
-
-
-def _load_scene(path: Path, index: int) -> SceneRecord | None:
-    try:
-        with open(path, "rb") as f:
-            rec = pickle.load(f)
-        return rec if isinstance(rec, SceneRecord) and rec.index == index else None
-    except Exception:  # a cache file we cannot read is simply made again
-        return None
-
-
 def generate(cfg: GenConfig, out: Path | str, workers: int | None = None, backend: str = "local",
              scheduler: str | None = None, progress: Callable[[int, int], None] | None = None) -> Summary:
     """Generate the dataset ``cfg`` into ``out`` (or finish an interrupted run); returns the summary.
@@ -288,7 +274,7 @@ def generate(cfg: GenConfig, out: Path | str, workers: int | None = None, backen
 
 
 def _scene_path(work: Path, i: int) -> Path:
-    return work / "scenes" / f"{i:08d}.pkl"
+    return work / "scenes" / f"{i:08d}{SCENE_SUFFIX}"
 
 
 def _produce(cfg: GenConfig, out: Path, work: Path, plans: list[ShardPlan], done: set[str], workers: int,
@@ -303,7 +289,7 @@ def _produce(cfg: GenConfig, out: Path, work: Path, plans: list[ShardPlan], done
     for p in todo_plans:
         for i in p.scenes:
             sp = _scene_path(work, i)
-            have[i] = sp.exists() and _load_scene(sp, i) is not None
+            have[i] = sp.exists() and load_scene(sp, i) is not None
     missing = [i for p in todo_plans for i in p.scenes if not have[i]]
 
     def finish_ready() -> None:
@@ -319,7 +305,7 @@ def _produce(cfg: GenConfig, out: Path, work: Path, plans: list[ShardPlan], done
         progress(0, total)
     source = _run_local(cfg_dict, missing, workers) if backend == "local" else _run_dask(cfg_dict, missing, scheduler or "")
     for rec in source:
-        _save_scene(_scene_path(work, rec.index), rec)
+        save_scene(_scene_path(work, rec.index), rec)
         have[rec.index] = True
         summary.scenes_generated += 1
         summary.frames_generated += len(rec.frames)
@@ -337,7 +323,7 @@ def _produce(cfg: GenConfig, out: Path, work: Path, plans: list[ShardPlan], done
 def _assemble(cfg_dict: dict[str, Any], out: Path, work: Path, p: ShardPlan) -> None:
     recs = []
     for i in p.scenes:
-        rec = _load_scene(_scene_path(work, i), i)
+        rec = load_scene(_scene_path(work, i), i)
         if rec is None:
             raise RuntimeError(f"scene {i} vanished from {work}")
         recs.append(rec)

@@ -91,18 +91,35 @@ def test_resumes_after_sigkill_with_nothing_lost_or_duplicated(tiny_dataset: Pat
     def reached() -> bool:
         if when == "first shard written":
             return (out / "train-00000.h5").exists()
-        return any((out / ".work" / "scenes").glob("*.pkl")) if (out / ".work" / "scenes").exists() else False
+        return any((out / ".work" / "scenes").glob("*.npz")) if (out / ".work" / "scenes").exists() else False
 
     while time.time() < deadline and not reached():  # kill while more work is in flight
         time.sleep(0.02)
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
     assert reached() and not (out / "manifest.json").exists()
+    # A work folder handed over with pickles in it: resuming must never open them (no code runs).
+    marker = tmp_path / "pwned"
+    scenes = out / ".work" / "scenes"
+    scenes.mkdir(parents=True, exist_ok=True)
+    for i in range(3):
+        (scenes / f"{i:08d}.pkl").write_bytes(_pickle_payload(f"touch {marker}"))
     r = subprocess.run(args, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
+    assert not marker.exists(), "resuming unpickled a file from the work folder"
     assert _files(out) == _files(tiny_dataset)
     r = subprocess.run(args, capture_output=True, text=True, timeout=60)
     assert r.returncode == 0 and "nothing to do" in r.stdout
+
+
+def _pickle_payload(cmd: str) -> bytes:
+    import pickle
+
+    class Payload:
+        def __reduce__(self):  # noqa: ANN204 - what an attacker's pickle does when loaded
+            return (os.system, (cmd,))
+
+    return pickle.dumps(Payload())
 
 
 def _run(args: list[str]) -> subprocess.CompletedProcess[str]:

@@ -71,8 +71,8 @@ def test_gqn_export_round_trip(tiny_dataset: Path, tmp_path: Path) -> None:
     assert r.returncode == 0, r.stderr
     assert sorted(p.name for p in (tmp_path / "gqn" / "train").iterdir()) == ["0.pt.gz", "1.pt.gz"]
     with gzip.open(tmp_path / "gqn" / "train" / "1.pt.gz") as f:
-        items = torch.load(f, weights_only=False)
-    frames, cams = items[0]
+        items = torch.load(f, weights_only=True)  # as a PyTorch >= 2.6 reader does by default
+    frames, cams = (t.numpy() for t in items[0])
     assert len(items) == 1 and frames.shape == (12, 16, 16, 3) and frames.dtype == np.uint8
     sc = WalkDataset(tiny_dataset).scene("train", 2)
     assert np.allclose(cams[:, :3], sc.poses[:, :3]) and np.allclose(cams[:, 3], np.radians(sc.poses[:, 3]), atol=1e-6)

@@ -20,13 +20,15 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from mcloc.errors import McLocError
+
 from .belief import PoseBelief
 from .episodes import EpisodeBatch
 
 KINDS = ("discriminative", "generative")
 
 
-class LocalizerError(Exception):
+class LocalizerError(McLocError):
     """A localizer is misdeclared, misconfigured, or failed; the message names it (and the episode)."""
 
 

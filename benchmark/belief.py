@@ -11,19 +11,20 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mcloc.errors import McLocError
+
 from .grids import PITCH, YAW, X, Y, Z
 
 SHAPES = {"xy": (X.n, Y.n), "z": (Z.n,), "yaw": (YAW.n,), "pitch": (PITCH.n,)}
 COMPONENTS = tuple(SHAPES)
 
 
-class BeliefError(ValueError):
+class BeliefError(McLocError, ValueError):
     """A belief has the wrong shape, non-finite values or maps that do not sum to one; ``episode`` is the
     index in the batch of the episode at fault, where one is."""
 
     def __init__(self, message: str, episode: int | None = None):
-        super().__init__(message)
-        self.episode = episode
+        super().__init__(message, episode=episode)
 
 
 def log_normalize(logits: np.ndarray, axes: tuple[int, ...]) -> np.ndarray:

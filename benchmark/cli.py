@@ -21,9 +21,8 @@ from pathlib import Path
 
 import click
 
+from mcloc.errors import McLocError
 from walker.progress import LazyBar
-
-from .api import LocalizerError
 
 
 def _fail(msg: str) -> None:
@@ -88,10 +87,8 @@ def run_cmd(model: str, data: Path, contexts: str, episodes: int | None, device:
             config: str | None, out: Path, batch_size: int, search: str, seed: int, figures: int, no_cache: bool,
             quiet: bool) -> None:
     """Score a localizer on the test split at each context size (the default command)."""
-    from walker.shards import ShardError
 
-    from .harness import BenchError, run
-    from .results import ResultsError
+    from .harness import run
 
     progress = LazyBar("episode", quiet)
 
@@ -99,7 +96,7 @@ def run_cmd(model: str, data: Path, contexts: str, episodes: int | None, device:
         path = run(model, data, out=out, contexts=_contexts(contexts), episodes=episodes, device=device,
                    checkpoint=checkpoint, config=_config(config), batch_size=batch_size, search=search, seed=seed,
                    figures=figures, use_cache=not no_cache, progress=progress)
-    except (BenchError, LocalizerError, ShardError, ResultsError) as e:
+    except McLocError as e:
         progress.close()
         _fail(str(e))
     progress.close()
@@ -119,7 +116,7 @@ def ls_cmd() -> None:
         try:
             cls = resolve(name)
             click.echo(f"{name:16s} {cls.kind:15s} {targets[0]}  defaults={json.dumps(cls.default_config)}")
-        except LocalizerError as e:
+        except McLocError as e:
             click.echo(f"{name:16s} {'(broken)':15s} {targets[0]}  {e}")
 
 
@@ -135,7 +132,7 @@ def validate_cmd(model: str, config: str | None, device: str, quick: bool) -> No
 
     try:
         rep = check_localizer(resolve(model), config=_config(config), device=device, quick=quick)
-    except LocalizerError as e:
+    except McLocError as e:
         _fail(str(e))
     skipped = f"; skipped: {', '.join(rep['skipped'])}" if rep["skipped"] else ""
     click.echo(f"ok: {rep['name']} ({rep['kind']}), maps {', '.join(rep['components'])}; "
@@ -150,11 +147,10 @@ def validate_cmd(model: str, config: str | None, device: str, quick: bool) -> No
 def table_cmd(results: tuple[Path, ...], out: Path | None, allow_mixed: bool) -> None:
     """Merge results.json files into the paper's Table 1 layout (rows models, columns context sizes)."""
     from .report import merge_tables
-    from .results import ResultsError
 
     try:
         text = merge_tables(list(results), allow_mixed=allow_mixed)
-    except ResultsError as e:
+    except McLocError as e:
         _fail(str(e))
     click.echo(text)
     if out:

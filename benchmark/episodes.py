@@ -16,9 +16,15 @@ from typing import Any
 
 import numpy as np
 
+from mcloc.errors import McLocError
 from walker.labels import EPISODE_POSITION_SCALE, episode_frame
 
 PROTOCOL = "mcloc-loc-v2"
+
+
+class EpisodeError(McLocError, ValueError):
+    """The episodes cannot be drawn from this data (no scenes, a bad size or context size)."""
+
 POSITION_SCALE = EPISODE_POSITION_SCALE  # blocks per normalized unit in the episode frame
 DEFAULT_CONTEXTS = (5, 10, 20)
 DEFAULT_SEED = 0
@@ -50,7 +56,7 @@ def episode_specs(n_scenes: int, frames: int, contexts: tuple[int, ...] = DEFAUL
     n = n_scenes if episodes is None else min(episodes, n_scenes)
     for k in contexts:
         if not 1 <= k < frames:
-            raise ValueError(f"context size {k} needs 1 <= k < {frames} frames per scene")
+            raise EpisodeError(f"context size {k} needs 1 <= k < {frames} frames per scene")
         for i in range(n):
             idx = np.random.default_rng([seed, k, i]).choice(frames, size=k + 1, replace=False)
             out.append(EpisodeSpec(k=k, scene=i, context=tuple(idx[:-1].tolist()), target=int(idx[-1])))
@@ -133,9 +139,9 @@ class EpisodeSource:
         self.frames = self.data.config.frames
         self.n_scenes = self.data.num_scenes(split)
         if self.n_scenes == 0:
-            raise ValueError(f"{root} has no {split} scenes")
+            raise EpisodeError(f"{root} has no {split} scenes")
         if self.image_size < 1 or self.image_size > self.data.config.size:
-            raise ValueError(f"image size must be in [1, {self.data.config.size}], got {image_size}")
+            raise EpisodeError(f"image size must be in [1, {self.data.config.size}], got {image_size}")
         self.fingerprint = dataset_fingerprint(root)
         verify_split(self.data, split, self.fingerprint)
         self.use_cache = use_cache

@@ -16,6 +16,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from mcloc.errors import McLocError
+
 from .api import Localizer, LocalizerError
 from .calls import Caller
 from .episodes import DEFAULT_CONTEXTS, DEFAULT_IMAGE_SIZE, DEFAULT_SEED, PROTOCOL, EpisodeSource, EpisodeSpec
@@ -24,7 +26,7 @@ from .registry import resolve
 from .results import RESULTS_VERSION, ModelInfo, PartialLog, Results, ResultsError, RunHeader, metric_info, now
 
 
-class BenchError(Exception):
+class BenchError(McLocError):
     """Bad arguments or an output folder holding another run (the CLI exits with code 2)."""
 
 
@@ -93,7 +95,7 @@ def make_localizer(model: str, config: dict[str, Any] | None = None, device: str
     return loc
 
 
-def _check_args(data: Path, batch_size: int, episodes: int | None, search: str, figures: int) -> None:
+def _check_args(data: Path, out: Path, batch_size: int, episodes: int | None, search: str, figures: int) -> None:
     if batch_size < 1:
         raise BenchError(f"--batch-size must be >= 1, got {batch_size}")
     if episodes is not None and episodes < 1:
@@ -102,6 +104,8 @@ def _check_args(data: Path, batch_size: int, episodes: int | None, search: str, 
         raise BenchError(f"--search must be full or coarse, got {search!r}")
     if figures < 0:
         raise BenchError(f"--figures must be >= 0, got {figures}")
+    if out.exists() and not out.is_dir():
+        raise BenchError(f"--out {out} is a file, not a folder")
     if not (data / "manifest.json").exists():
         raise BenchError(f"--data {data}: not a dataset folder (no manifest.json)")
 
@@ -146,14 +150,11 @@ def run(model: str, data: Path | str = "data", out: Path | str = "results", cont
         progress: Callable[[int, int], None] | None = None) -> Path:
     """Benchmark ``model`` on ``data``'s test split; returns the path of ``results.json``."""
     data = Path(data)
-    _check_args(data, batch_size, episodes, search, figures)
+    _check_args(data, Path(out), batch_size, episodes, search, figures)
     t_start = time.perf_counter()
     loc = make_localizer(model, config, device, checkpoint)
-    try:
-        src = EpisodeSource(data, image_size=image_size, use_cache=use_cache)
-        specs = src.specs(tuple(contexts), seed, episodes)
-    except ValueError as e:
-        raise BenchError(str(e)) from e
+    src = EpisodeSource(data, image_size=image_size, use_cache=use_cache)
+    specs = src.specs(tuple(contexts), seed, episodes)
     header = _header(model, loc, src, checkpoint, seed, tuple(contexts), episodes, image_size, search)
     results_path, log = _open_run(Path(out) / loc.name, header)
     if log is None:

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from mcloc.errors import McLocError
 from walker.files import write_text_atomic
 
 from .metrics import METRICS
@@ -25,7 +26,7 @@ RESULTS_VERSION = 2
 COMPACT = (",", ":")
 
 
-class ResultsError(ValueError):
+class ResultsError(McLocError, ValueError):
     """A file is not an mcloc-bench results file of a version this code reads."""
 
 

@@ -2,7 +2,7 @@
 
 Examples::
 
-    mcloc-gen --scenes 6000 --out data/                    # the paper's dataset, all cores
+    mcloc-gen --scenes 6000                                # the paper's dataset into data/, all cores
     mcloc-gen --scenes 200 --out data/small --workers 2 --size 64
     mcloc-gen --scenes 6000 --out data/ --backend dask --scheduler tcp://host:8786
     mcloc-gen preview --data data/ --split test --scene 3 --out scene3.png
@@ -16,9 +16,11 @@ import json
 import logging
 import sys
 from pathlib import Path
+from typing import Any
 
 import click
 
+from mcloc.errors import McLocError
 from worldgen.config import ConfigError
 
 from .config import GenConfig
@@ -30,49 +32,100 @@ def _fail(msg: str) -> None:
     sys.exit(2)
 
 
+# flag -> config key path; flags default to unset so that a --config file's values are not overridden
+FLAGS = {"--scenes": ("scenes",), "--seed": ("seed",), "--size": ("size",), "--frames": ("policy", "frames"),
+         "--test-fraction": ("test_fraction",), "--shard-size": ("shard_size",), "--compression": ("compression",)}
+
+
+def _config_layers(preset_name: str, config_json: Path | None, flags: dict[str, Any]) -> tuple[dict, dict[str, str]]:
+    """The merged config (preset < file < flags) and, per top-level or nested key, where its value came from."""
+    from .presets import PRESETS, merge
+
+    if config_json:
+        try:
+            file_layer = json.loads(config_json.read_text())
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+            raise ConfigError(f"--config {config_json}: not a readable JSON file ({e})") from None
+        if not isinstance(file_layer, dict):
+            raise ConfigError(f"--config {config_json} must hold a JSON object, got {type(file_layer).__name__}")
+    else:
+        file_layer = {}
+    flag_layer: dict[str, Any] = {}
+    sources: dict[str, str] = {}
+    for layer, label in ((PRESETS[preset_name], f"preset {preset_name!r}"), (file_layer, f"--config {config_json}")):
+        for k, v in layer.items():
+            if isinstance(v, dict):
+                for kk in v:
+                    sources[f"{k}.{kk}"] = f"config key '{k}.{kk}' ({label})"
+            sources[k] = f"config key '{k}' ({label})"
+    for flag, path in FLAGS.items():
+        v = flags.get(flag)
+        if v is None:
+            continue
+        d = flag_layer
+        for part in path[:-1]:
+            d = d.setdefault(part, {})
+        d[path[-1]] = v
+        sources[".".join(path)] = flag
+    return merge(PRESETS[preset_name], file_layer, flag_layer), sources
+
+
+def _explain(e: ConfigError, sources: dict[str, str]) -> str:
+    key = getattr(e, "key", None)
+    if key and key in sources:
+        return f"{sources[key]}: {e}"
+    return str(e)
+
+
 @click.group(invoke_without_command=True, epilog=__doc__.split("Examples::", 1)[1].replace("\n    ", "\n\b\n    ", 1))
-@click.option("--scenes", type=int, help="number of sequences (the paper: 6000)")
-@click.option("--out", type=click.Path(path_type=Path), help="output folder")
-@click.option("--seed", type=int, default=0, show_default=True, help="master seed")
-@click.option("--size", type=int, default=128, show_default=True, help="image size in pixels (square)")
-@click.option("--frames", type=int, default=100, show_default=True, help="frames per sequence")
+@click.option("--scenes", type=int, default=None, help="number of sequences  [preset paper: 6000]")
+@click.option("--out", type=click.Path(path_type=Path), default=Path("data"), show_default=True,
+              help="output folder (mcloc-bench and mcloc-train read data/ by default)")
+@click.option("--preset", "preset_name", type=click.Choice(["paper", "tiny"]), default="paper", show_default=True,
+              help="named base configuration (walker.presets); --config and flags override it")
+@click.option("--seed", type=int, default=None, help="master seed  [default: 0]")
+@click.option("--size", type=int, default=None, help="image size in pixels (square)  [paper: 128]")
+@click.option("--frames", type=int, default=None, help="frames per sequence  [paper: 100]")
 @click.option("--workers", type=int, default=None, help="worker processes  [default: all cores]")
-@click.option("--test-fraction", type=float, default=1 / 6, show_default="1/6",
-              help="fraction of scenes held out as the test split (the last ones)")
-@click.option("--shard-size", type=int, default=100, show_default=True, help="scenes per HDF5 shard")
-@click.option("--compression", type=click.Choice(["gzip", "none"]), default="gzip", show_default=True)
+@click.option("--test-fraction", type=float, default=None,
+              help="fraction of scenes held out as the test split (the last ones)  [paper: 1/6]")
+@click.option("--shard-size", type=int, default=None, help="scenes per HDF5 shard  [default: 100]")
+@click.option("--compression", type=click.Choice(["gzip", "none"]), default=None, help="[default: gzip]")
 @click.option("--config", "config_json", type=click.Path(exists=True, dir_okay=False, path_type=Path),
-              help="JSON file with further GenConfig fields (world, render, physics, policy, prune)")
+              help="JSON file of GenConfig fields (scenes, seed, size, world, render, physics, policy, prune)")
 @click.option("--backend", type=click.Choice(["local", "dask"]), default="local", show_default=True)
 @click.option("--scheduler", default=None, help="Dask scheduler address for --backend dask")
 @click.option("--quiet", is_flag=True, help="no progress bar")
 @click.pass_context
-def main(ctx: click.Context, scenes: int | None, out: Path | None, seed: int, size: int, frames: int,
-         workers: int | None, test_fraction: float, shard_size: int, compression: str, config_json: Path | None,
-         backend: str, scheduler: str | None, quiet: bool) -> None:
-    """Generate the blind random-walk localization dataset into HDF5 shards (resumable, deterministic)."""
+def main(ctx: click.Context, scenes: int | None, out: Path, preset_name: str, seed: int | None, size: int | None,
+         frames: int | None, workers: int | None, test_fraction: float | None, shard_size: int | None,
+         compression: str | None, config_json: Path | None, backend: str, scheduler: str | None, quiet: bool) -> None:
+    """Generate the blind random-walk localization dataset into HDF5 shards (resumable, deterministic).
+
+    Values merge in the order preset < --config file < flags; the manifest records the result."""
     if ctx.invoked_subcommand is not None:
         return
-    if scenes is None or out is None:
-        _fail("--scenes and --out are required (see mcloc-gen --help)")
-    from .generate import GenError, generate
-    from .shards import ShardError
+    from .generate import generate
 
+    if backend == "dask" and workers is not None:
+        _fail("--workers has no effect with --backend dask (the cluster's workers do the work): drop it")
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    flags = {"--scenes": scenes, "--seed": seed, "--size": size, "--frames": frames, "--test-fraction": test_fraction,
+             "--shard-size": shard_size, "--compression": compression}
+    sources: dict[str, str] = {}
     try:
-        extra = json.loads(config_json.read_text()) if config_json else {}
-        if not isinstance(extra, dict):
-            raise ConfigError("--config must hold a JSON object")
-        policy = {**extra.pop("policy", {}), "frames": frames}
-        cfg = GenConfig.from_dict({**extra, "scenes": scenes, "seed": seed, "size": size, "test_fraction": test_fraction,
-                                   "shard_size": shard_size, "compression": compression, "policy": policy})
-    except (ConfigError, json.JSONDecodeError, TypeError) as e:
-        _fail(str(e))
+        merged, sources = _config_layers(preset_name, config_json, flags)
+        cfg = GenConfig.from_dict(merged)
+    except ConfigError as e:
+        _fail(_explain(e, sources))
+    if not quiet:
+        click.echo(f"mcloc-gen: {cfg.scenes} scenes of {cfg.frames} frames at {cfg.size} x {cfg.size} into {out}/",
+                   err=True)
     progress = LazyBar("frame", quiet)
 
     try:
         summary = generate(cfg, out, workers=workers, backend=backend, scheduler=scheduler, progress=progress)
-    except (GenError, ShardError) as e:
+    except McLocError as e:
         progress.close()
         _fail(str(e))
     progress.close()
@@ -88,11 +141,10 @@ def main(ctx: click.Context, scenes: int | None, out: Path | None, seed: int, si
 def preview_cmd(data: Path, split: str, scene: int, frames: int, out: Path) -> None:
     """Write a PNG of one sequence's frames beside a top-down map of its trajectory."""
     from .preview import preview
-    from .shards import ShardError
 
     try:
         click.echo(preview(data, out, split=split, scene=scene, frames=frames))
-    except (ShardError, IndexError) as e:
+    except (McLocError, IndexError) as e:
         _fail(str(e))
 
 
@@ -105,13 +157,12 @@ def preview_cmd(data: Path, split: str, scene: int, frames: int, out: Path) -> N
 def export_gqn_cmd(data: Path, out: Path, size: int, batch: int, raw: bool) -> None:
     """Export frames and cameras (x, y, z, yaw, pitch in radians) in the PyTorch GQN .pt.gz layout."""
     from .export_gqn import export_gqn
-    from .shards import ShardError
 
     if batch < 1 or size < 1:
         _fail("--batch and --size must be >= 1")
     try:
         files = export_gqn(data, out, size=size, batch=batch, raw=raw)
-    except (ShardError, ValueError) as e:
+    except McLocError as e:
         _fail(str(e))
     click.echo(f"wrote {len(files)} files under {out}")
 
@@ -121,11 +172,10 @@ def export_gqn_cmd(data: Path, out: Path, size: int, batch: int, raw: bool) -> N
 def verify_cmd(data: Path) -> None:
     """Check every shard of a dataset against the manifest's checksums."""
     from .reader import WalkDataset
-    from .shards import ShardError
 
     try:
         ds = WalkDataset(data, verify=True)
-    except ShardError as e:
+    except McLocError as e:
         _fail(str(e))
     s = ds.summary()
     click.echo(f"ok: {s['scenes']} scenes ({s['splits']}), {s['frames']} frames, {s['bytes'] / 2**20:.1f} MiB")

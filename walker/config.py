@@ -10,7 +10,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
-from worldgen.config import ConfigError, RenderConfig, WorldConfig, _check, _finite, from_dict, to_dict
+from worldgen.config import ConfigError, RenderConfig, WorldConfig, check, finite, from_dict, to_dict
 from worldgen.pose import EYE_HEIGHT
 
 
@@ -44,11 +44,11 @@ class PhysicsConfig:
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
-            _finite(f.name, getattr(self, f.name))
-        _check(self.tick_s > 0 and self.width > 0 and self.height > 0, "tick_s, width and height must be > 0")
-        _check(0 < self.eye_height <= self.height, "eye_height must lie within the player's height")
+            finite(f.name, getattr(self, f.name))
+        check(self.tick_s > 0 and self.width > 0 and self.height > 0, "tick_s, width and height must be > 0")
+        check(0 < self.eye_height <= self.height, "eye_height must lie within the player's height")
         for name in ("air_drag", "ground_friction", "air_friction", "water_friction", "water_drag"):
-            _check(0 <= getattr(self, name) < 1, f"{name} must be in [0, 1)")
+            check(0 <= getattr(self, name) < 1, f"{name} must be in [0, 1)")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -86,18 +86,19 @@ class PolicyConfig:
         object.__setattr__(self, "big_turn_deg", tuple(float(v) for v in self.big_turn_deg))
         object.__setattr__(self, "pitch_range", tuple(float(v) for v in self.pitch_range))
         object.__setattr__(self, "pitch_start", tuple(float(v) for v in self.pitch_start))
-        _check(isinstance(self.frames, int) and self.frames >= 2, f"frames must be an integer >= 2, got {self.frames!r}")
-        _check(isinstance(self.walk_ticks, int) and self.walk_ticks >= 1, "walk_ticks must be an integer >= 1")
-        _check(isinstance(self.spawn_tries, int) and self.spawn_tries >= 1, "spawn_tries must be an integer >= 1")
+        check(isinstance(self.frames, int) and self.frames >= 2, f"frames must be an integer >= 2, got {self.frames!r}",
+              "frames")
+        check(isinstance(self.walk_ticks, int) and self.walk_ticks >= 1, "walk_ticks must be an integer >= 1")
+        check(isinstance(self.spawn_tries, int) and self.spawn_tries >= 1, "spawn_tries must be an integer >= 1")
         for name in ("big_turn_prob", "stuck_jump_prob", "swim_prob"):
-            _check(0 <= getattr(self, name) <= 1, f"{name} must be in [0, 1]")
+            check(0 <= getattr(self, name) <= 1, f"{name} must be in [0, 1]")
         lo, hi = self.pitch_range
-        _check(-90 <= lo < hi <= 90, f"pitch_range must satisfy -90 <= lo < hi <= 90, got {self.pitch_range}")
-        _check(lo <= self.pitch_start[0] <= self.pitch_start[1] <= hi, "pitch_start must lie inside pitch_range")
-        _check(self.big_turn_deg[0] <= self.big_turn_deg[1], "big_turn_deg must be (low, high)")
+        check(-90 <= lo < hi <= 90, f"pitch_range must satisfy -90 <= lo < hi <= 90, got {self.pitch_range}")
+        check(lo <= self.pitch_start[0] <= self.pitch_start[1] <= hi, "pitch_start must lie inside pitch_range")
+        check(self.big_turn_deg[0] <= self.big_turn_deg[1], "big_turn_deg must be (low, high)")
         for name in ("small_turn_deg", "stuck_distance", "pitch_step_deg", "spawn_radius", "spawn_drop"):
-            _finite(name, getattr(self, name))
-            _check(getattr(self, name) >= 0, f"{name} must be >= 0")
+            finite(name, getattr(self, name))
+            check(getattr(self, name) >= 0, f"{name} must be >= 0")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -120,13 +121,13 @@ class PruneConfig:
     max_attempts: int = 50
 
     def __post_init__(self) -> None:
-        _finite("min_displacement", self.min_displacement)
-        _finite("min_image_std", self.min_image_std)
-        _finite("min_land_fraction", self.min_land_fraction)
-        _check(0 <= self.min_land_fraction <= 1, "min_land_fraction must be in [0, 1]")
-        _check(self.min_displacement >= 0 and self.min_image_std >= 0, "prune thresholds must be >= 0")
-        _check(isinstance(self.probe_frames, int) and self.probe_frames >= 2, "probe_frames must be an integer >= 2")
-        _check(isinstance(self.max_attempts, int) and self.max_attempts >= 1, "max_attempts must be an integer >= 1")
+        finite("min_displacement", self.min_displacement)
+        finite("min_image_std", self.min_image_std)
+        finite("min_land_fraction", self.min_land_fraction)
+        check(0 <= self.min_land_fraction <= 1, "min_land_fraction must be in [0, 1]")
+        check(self.min_displacement >= 0 and self.min_image_std >= 0, "prune thresholds must be >= 0")
+        check(isinstance(self.probe_frames, int) and self.probe_frames >= 2, "probe_frames must be an integer >= 2")
+        check(isinstance(self.max_attempts, int) and self.max_attempts >= 1, "max_attempts must be an integer >= 1")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -148,29 +149,46 @@ class GenConfig:
     prune: PruneConfig = dataclasses.field(default_factory=PruneConfig)
 
     def __post_init__(self) -> None:
-        _check(isinstance(self.scenes, int) and not isinstance(self.scenes, bool) and self.scenes > 0,
-               f"--scenes must be a positive integer, got {self.scenes!r}")
-        _check(isinstance(self.seed, int) and 0 <= self.seed < 2**63,
-               f"--seed must be an integer in [0, 2^63), got {self.seed!r}")
-        _check(isinstance(self.size, int) and 8 <= self.size <= 1024,
-               f"--size must be an integer in [8, 1024], got {self.size!r}")
-        _finite("test_fraction", self.test_fraction)
-        _check(0 <= self.test_fraction < 1, f"--test-fraction must be in [0, 1), got {self.test_fraction!r}")
-        _check(isinstance(self.shard_size, int) and self.shard_size > 0,
-               f"--shard-size must be a positive integer, got {self.shard_size!r}")
-        _finite("position_scale", self.position_scale)
-        _check(self.position_scale > 0, "position_scale must be > 0")
-        _check(self.compression in ("gzip", "none"), f"compression must be 'gzip' or 'none', got {self.compression!r}")
-        _check(isinstance(self.compression_level, int) and 0 <= self.compression_level <= 9, "compression_level must be in 0..9")
+        check(isinstance(self.scenes, int) and not isinstance(self.scenes, bool) and self.scenes > 0,
+              f"scenes must be a positive integer, got {self.scenes!r}", "scenes")
+        check(isinstance(self.seed, int) and 0 <= self.seed < 2**63,
+              f"seed must be an integer in [0, 2^63), got {self.seed!r}", "seed")
+        check(isinstance(self.size, int) and 8 <= self.size <= 1024,
+              f"size must be an integer in [8, 1024], got {self.size!r}", "size")
+        finite("test_fraction", self.test_fraction)
+        check(0 <= self.test_fraction < 1, f"test_fraction must be in [0, 1), got {self.test_fraction!r}",
+              "test_fraction")
+        check(isinstance(self.shard_size, int) and self.shard_size > 0,
+              f"shard_size must be a positive integer, got {self.shard_size!r}", "shard_size")
+        finite("position_scale", self.position_scale)
+        check(self.position_scale > 0, "position_scale must be > 0", "position_scale")
+        check(self.compression in ("gzip", "none"), f"compression must be 'gzip' or 'none', got {self.compression!r}",
+              "compression")
+        check(isinstance(self.compression_level, int) and 0 <= self.compression_level <= 9,
+              "compression_level must be in 0..9", "compression_level")
+        render = self.render
+        if isinstance(render, dict) and "size" in render and render["size"] != self.size:
+            raise ConfigError(f"render.size ({render['size']!r}) differs from size ({self.size!r}): the image size "
+                              "is set once, by size (--size)", key="render.size")
         for name, cls in (("world", WorldConfig), ("render", RenderConfig), ("physics", PhysicsConfig),
                           ("policy", PolicyConfig), ("prune", PruneConfig)):
             v = getattr(self, name)
             if isinstance(v, dict):
-                object.__setattr__(self, name, from_dict(cls, v))
+                if name == "render":
+                    v = {**v, "size": self.size}
+                try:
+                    object.__setattr__(self, name, from_dict(cls, v))
+                except ConfigError as e:
+                    sub = getattr(e, "key", None)
+                    raise ConfigError(f"{name}: {e}", key=f"{name}.{sub}" if sub else name) from None
             elif not isinstance(v, cls):
-                raise ConfigError(f"{name} must be a {cls.__name__} or a dict")
-        if self.render.size != self.size:
+                raise ConfigError(f"{name} must be a mapping (a JSON object) of {cls.__name__} fields, got {v!r}",
+                                  key=name)
+        if self.render.size == RenderConfig().size and self.size != self.render.size:  # render's size left unset
             object.__setattr__(self, "render", dataclasses.replace(self.render, size=self.size))
+        if self.render.size != self.size:
+            raise ConfigError(f"render.size ({self.render.size}) differs from size ({self.size}): the image size is "
+                              "set once, by size (--size)", key="render.size")
 
     @property
     def frames(self) -> int:
@@ -192,6 +210,6 @@ class GenConfig:
     def from_dict(cls, data: dict[str, Any]) -> GenConfig:
         d = dict(data)
         for k in ("big_turn_deg", "pitch_range", "pitch_start"):
-            if k in d.get("policy", {}):
+            if isinstance(d.get("policy"), dict) and k in d["policy"]:
                 d["policy"] = {**d["policy"], k: tuple(d["policy"][k])}
         return from_dict(cls, d)

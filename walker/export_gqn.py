@@ -16,6 +16,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from mcloc.errors import McLocError
+
 from .downscale import block_sums, to_uint8
 from .files import atomic_open
 from .reader import WalkDataset
@@ -24,7 +26,7 @@ from .reader import WalkDataset
 def _resize(images: np.ndarray, size: int) -> np.ndarray:
     h = images.shape[1]
     if h % size:
-        raise ValueError(f"--size must divide the frame size {h}, got {size}")
+        raise McLocError(f"--size must divide the frame size {h}, got {size}")
     return images if h == size else to_uint8(block_sums(images, size), h // size)
 
 

@@ -23,16 +23,21 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from mcloc.errors import McLocError
+
 from .config import GenConfig
 from .scene import REJECT_REASONS, SceneRecord, make_scene
 from .scene_file import SUFFIX as SCENE_SUFFIX
 from .scene_file import load_scene, save_scene
-from .shards import MANIFEST, ShardError, generator_version, sha256, shard_name, write_json_atomic, write_shard
+from .shards import MANIFEST, ShardError, generator_version, load_manifest, sha256, shard_name, write_json_atomic, write_shard
 
 log = logging.getLogger("mcloc.gen")
 
 
-class GenError(Exception):
+SCHEDULER_TIMEOUT_S = 10
+
+
+class GenError(McLocError):
     """Bad input or an output folder that cannot be used as asked (the CLI exits with code 2)."""
 
 
@@ -142,7 +147,11 @@ def _run_local(cfg_dict: dict[str, Any], todo: list[int], workers: int) -> Itera
 def _run_dask(cfg_dict: dict[str, Any], todo: list[int], scheduler: str) -> Iterator[SceneRecord]:
     from distributed import Client, as_completed
 
-    with Client(scheduler) as client:
+    try:
+        client = Client(scheduler, timeout=SCHEDULER_TIMEOUT_S)
+    except (OSError, TimeoutError) as e:
+        raise GenError(f"--scheduler {scheduler}: cannot reach the Dask scheduler ({e})") from None
+    with client:
         futs = [client.submit(scene_task, cfg_dict, i, pure=False) for i in todo]
         for fut in as_completed(futs):
             rec = fut.result()
@@ -217,17 +226,20 @@ def generate(cfg: GenConfig, out: Path | str, workers: int | None = None, backen
     manifest_path = out / MANIFEST
     recorded: dict[str, str] = {}
     if manifest_path.exists():
-        with open(manifest_path) as f:
-            man = json.load(f)
+        man = load_manifest(out)
         if not _same_config(man.get("config", {}), cfg):
             raise GenError(f"{out} holds a dataset made with other arguments ({_config_diff(man.get('config', {}), cfg)}); "
                            "use another --out or the same arguments")
         recorded = {s["file"]: s["sha256"] for s in man["shards"]}
     work = out / ".work"
     work_cfg = work / "config.json"
-    if work_cfg.exists():
-        with open(work_cfg) as f:
-            prev = json.load(f)["config"]
+    if work_cfg.exists() and not recorded:  # with a manifest, the run is complete: .work is only left over
+        try:
+            with open(work_cfg) as f:
+                prev = json.load(f)["config"]
+        except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError) as e:
+            raise GenError(f"{work_cfg} cannot be read ({type(e).__name__}: {e}); it is truncated: delete the "
+                           f"folder {work} to start this dataset over") from None
         if not _same_config(prev, cfg):
             raise GenError(f"{out} holds an unfinished run with other arguments ({_config_diff(prev, cfg)}); "
                            "re-run with those arguments to finish it, or use another --out")
@@ -254,6 +266,9 @@ def generate(cfg: GenConfig, out: Path | str, workers: int | None = None, backen
                                  "written); delete it and re-run to regenerate it")
             done.add(p.name)
     if len(done) == len(plans) and recorded:
+        if work.exists():  # a run killed between writing the manifest and removing its work folder
+            with _lock(work):
+                shutil.rmtree(work)
         summary.nothing_to_do = True
         summary.bytes = sum((out / p.name).stat().st_size for p in plans)
         return summary

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -93,9 +94,13 @@ class WalkDataset:
 
     def _frame(self, h: h5py.File, j: int, f: int) -> np.ndarray:
         ds = h["images"]
-        if ds.compression == "gzip":  # decompress the frame's chunk directly: much faster than a selection
-            return decode_frame(ds.id.read_direct_chunk((j, f, 0, 0, 0))[1], "gzip", ds.shape[2])
-        return ds[j, f]
+        try:
+            if ds.compression == "gzip":  # decompress the frame's chunk directly: much faster than a selection
+                return decode_frame(ds.id.read_direct_chunk((j, f, 0, 0, 0))[1], "gzip", ds.shape[2])
+            return ds[j, f]
+        except (zlib.error, OSError, ValueError) as e:
+            raise ShardError(f"{h.filename}: frame {f} of scene {j} cannot be decoded ({e}); the shard is corrupted: "
+                             "check it with mcloc-gen verify and regenerate it") from None
 
     def scene(self, split: str, i: int, frames: list[int] | np.ndarray | None = None) -> Scene:
         """Scene ``i`` of ``split`` (0-based within the split); optionally only some frames, in the order given."""

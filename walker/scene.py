@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 from PIL import Image
 
+from mcloc.errors import McLocError
 from worldgen import Renderer, World
 from worldgen import blocks as B
 from worldgen.pose import Pose, camera_rotation, pixel_rays
@@ -25,6 +26,17 @@ from .labels import normalize
 from .policy import Trajectory, walk
 
 REJECT_REASONS = ("displacement", "open_water", "static_view")
+
+
+class PruneError(McLocError):
+    """Every attempt at a scene was pruned: the thresholds reject every walk (``scene``, ``rejected``)."""
+
+    def __reduce__(self):  # noqa: ANN204 - survives the trip back from a worker process
+        return (_prune_error, (str(self), self.fields))
+
+
+def _prune_error(message: str, fields: dict) -> PruneError:
+    return PruneError(message, **fields)
 
 
 def attempt_seeds(master: int, index: int, attempt: int) -> tuple[int, int]:
@@ -142,5 +154,6 @@ def make_scene(cfg: GenConfig, index: int, renderer: Renderer) -> SceneRecord:
             stats={"seconds": time.perf_counter() - t0, "stuck_events": traj.stuck_events, "jumps": traj.jumps,
                    "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0},
         )
-    raise RuntimeError(f"scene {index}: all {cfg.prune.max_attempts} attempts were pruned ({rejected}); "
-                       "loosen the prune thresholds")
+    raise PruneError(f"scene {index}: all {cfg.prune.max_attempts} attempts were pruned ({rejected}); loosen the "
+                     "prune thresholds (config keys prune.min_displacement, prune.min_land_fraction, "
+                     "prune.min_image_std) or raise prune.max_attempts", scene=index, rejected=rejected)

@@ -15,6 +15,8 @@ from typing import Any
 import h5py
 import numpy as np
 
+from mcloc.errors import McLocError
+
 from .files import atomic_open
 from .scene import SceneRecord
 
@@ -88,7 +90,7 @@ def write_shard(path: Path, records: list[SceneRecord], cfg_dict: dict[str, Any]
             h[name].attrs["description"] = desc
 
 
-class ShardError(Exception):
+class ShardError(McLocError):
     """A shard is missing, unreadable or does not match its recorded checksum."""
 
 
@@ -112,5 +114,12 @@ def load_manifest(root: Path) -> dict[str, Any]:
     p = Path(root) / MANIFEST
     if not p.exists():
         raise ShardError(f"{root}: no {MANIFEST}; is this a complete mcloc-gen dataset?")
-    with open(p) as f:
-        return json.load(f)
+    try:
+        with open(p) as f:
+            man = json.load(f)
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise ShardError(f"{p} cannot be read ({e}); it is truncated or not a manifest: regenerate the dataset "
+                         "(re-run the same mcloc-gen command) or fetch it again") from None
+    if not isinstance(man, dict) or not isinstance(man.get("shards"), list) or "splits" not in man:
+        raise ShardError(f"{p} is not an mcloc-gen manifest (no shards or splits)")
+    return man

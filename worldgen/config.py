@@ -11,15 +11,19 @@ import difflib
 import math
 from typing import Any, TypeVar
 
+from mcloc.errors import McLocError
+
 T = TypeVar("T")
 
 
-class ConfigError(ValueError):
-    """A configuration value or key is invalid."""
+class ConfigError(McLocError, ValueError):
+    """A configuration value or key is invalid; ``key`` names it where known."""
 
 
 def from_dict(cls: type[T], data: dict[str, Any] | None) -> T:
     """Build ``cls`` from a mapping, refusing keys that are not fields (with a suggestion)."""
+    if data is not None and not isinstance(data, dict):
+        raise ConfigError(f"{cls.__name__} settings must be a mapping (a JSON object), got {data!r}")
     data = dict(data or {})
     names = [f.name for f in dataclasses.fields(cls)]  # type: ignore[arg-type]
     unknown = [k for k in data if k not in names]
@@ -37,13 +41,21 @@ def to_dict(cfg: Any) -> dict[str, Any]:
     return dataclasses.asdict(cfg)
 
 
-def _check(cond: bool, msg: str) -> None:
+def check(cond: bool, msg: str, key: str | None = None) -> None:
+    """Raise :class:`ConfigError` with ``msg`` (and the config ``key`` it is about) unless ``cond``."""
     if not cond:
-        raise ConfigError(msg)
+        raise ConfigError(msg, key=key)
 
 
-def _finite(name: str, v: float) -> None:
-    _check(isinstance(v, (int, float)) and math.isfinite(v), f"{name} must be a finite number, got {v!r}")
+_check = check
+
+
+def finite(name: str, v: float, key: str | None = None) -> None:
+    """Refuse a value that is not a finite number."""
+    check(isinstance(v, (int, float)) and math.isfinite(v), f"{name} must be a finite number, got {v!r}", key or name)
+
+
+_finite = finite
 
 
 @dataclasses.dataclass(frozen=True)

@@ -13,10 +13,12 @@ from typing import Any
 
 import torch
 
+from mcloc.errors import McLocError
+
 FORMAT = "mcloc-gqn-checkpoint-v1"
 
 
-class CheckpointError(ValueError):
+class CheckpointError(McLocError, ValueError):
     """A checkpoint is missing, truncated, not a checkpoint, or of another model or preset."""
 
 

@@ -43,11 +43,9 @@ def main(model: str, preset: str, data: Path, out: Path | None, iterations: int,
          context: int, context_min: int | None, val_scenes: int, val_every: int, checkpoint_every: int,
          log_every: int, precision: str, device: str, threads: int, resume: bool, no_progress: bool) -> None:
     """Train MODEL (gen, gen_att, disc, disc_att) and write OUT/last.pt, OUT/log.jsonl and OUT/config.json."""
-    from walker.shards import ShardError
+    from mcloc.errors import McLocError
 
-    from .checkpoint import CheckpointError
-    from .data import DataError
-    from .train import TrainConfig, TrainError, train
+    from .train import TrainConfig, train
 
     base, _, index = device.partition(":")
     if base not in ("cpu", "cuda") or (base == "cpu" and index) or (index and not index.isdigit()):
@@ -66,7 +64,7 @@ def main(model: str, preset: str, data: Path, out: Path | None, iterations: int,
                       log_every=log_every, precision=precision, device=device, threads=threads)
     try:
         rec = train(cfg, resume=resume, progress=not no_progress)
-    except (TrainError, CheckpointError, DataError, ShardError) as e:
+    except McLocError as e:
         _fail(str(e))
     except KeyboardInterrupt:
         click.echo(f"interrupted; continue with the same command and --resume (from {out / 'last.pt'})", err=True)

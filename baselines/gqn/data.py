@@ -17,13 +17,14 @@ import torch
 
 from benchmark.cache import split_cache, to_float, verify_split
 from benchmark.episodes import dataset_fingerprint
+from mcloc.errors import McLocError
 from walker.labels import EPISODE_POSITION_SCALE, episode_frame, to_model_vector
 from walker.reader import WalkDataset
 
 from .models import cell_targets
 
 
-class DataError(ValueError):
+class DataError(McLocError, ValueError):
     """The dataset cannot serve training batches (the message says why)."""
 
 

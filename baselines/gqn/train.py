@@ -21,6 +21,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from mcloc.errors import McLocError
+
 from . import checkpoint
 from .data import Batch, TrainData
 from .models import GENERATIVE, MODELS, DiscriminativeGQN, build
@@ -31,7 +33,7 @@ LOG = "log.jsonl"
 LAST = "last.pt"
 
 
-class TrainError(ValueError):
+class TrainError(McLocError, ValueError):
     """Bad training arguments or state (the message names the option or file)."""
 
 

@@ -9,9 +9,9 @@ import pytest
 
 from walker.config import GenConfig
 from walker.generate import generate
+from walker.presets import preset
 
-TRAIN = {"scenes": 6, "size": 32, "shard_size": 3, "test_fraction": 0.34, "policy": {"frames": 24},
-         "prune": {"min_displacement": 3.0}, "render": {"view_distance": 24}}
+TRAIN = preset("tiny", scenes=6, shard_size=3, test_fraction=0.34, policy={"frames": 24})
 
 
 @pytest.fixture(scope="session", autouse=True)

@@ -8,9 +8,9 @@ import pytest
 
 from walker.config import GenConfig
 from walker.generate import generate
+from walker.presets import preset
 
-BENCH = {"scenes": 5, "size": 32, "shard_size": 3, "test_fraction": 0.4, "policy": {"frames": 24},
-         "prune": {"min_displacement": 3.0}, "render": {"view_distance": 24}}
+BENCH = preset("tiny", scenes=5, shard_size=3, test_fraction=0.4, policy={"frames": 24})
 
 
 @pytest.fixture(scope="session", autouse=True)

@@ -8,14 +8,11 @@ import pytest
 
 from walker.config import GenConfig
 from walker.generate import generate
-
-TINY = {"scenes": 4, "size": 32, "shard_size": 2, "test_fraction": 0.25,
-        "policy": {"frames": 12}, "prune": {"min_displacement": 3.0}, "render": {"view_distance": 24}}
+from walker.presets import preset
 
 
 def tiny_config(**over: object) -> GenConfig:
-    d = {**TINY, **over}
-    return GenConfig.from_dict(d)
+    return GenConfig.from_dict(preset("tiny", **over))
 
 
 @pytest.fixture(scope="session")

@@ -1,0 +1,1 @@
+"""Project-wide pieces that every mcloc package shares (the error base)."""

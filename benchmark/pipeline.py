@@ -3,7 +3,8 @@
 The plugin runs in a thread of its own, one call at a time (plugins need not be thread-safe). That
 thread's frames hold the plugin, the batches it is given and, during a generative search, that search's
 own conditioning: nothing of the answer, and no frame index. The main thread loads batches ahead (in a
-loader thread), answers each search's request for its conditioning, and hands outputs to a scoring thread
+loader thread, which also builds each full search's candidates), answers each search's request with that
+search's conditioning and candidates alone, and hands outputs to a scoring thread
 that validates them, scores them against the truth it loads itself, appends them to ``partial.jsonl`` and
 aggregates each context size as soon as its last episode is scored.
 """
@@ -24,7 +25,7 @@ from .calls import Caller, validate
 from .episodes import POSITION_SCALE, EpisodeSource, EpisodeSpec
 from .metrics import aggregate, score_batch
 from .results import PartialLog
-from .search import conditioning_of
+from .search import SEARCHED, SearchInput, conditioning_of, full_candidates, masked
 
 
 def batch_plan(specs: list[EpisodeSpec], batch_size: int) -> list[list[EpisodeSpec]]:
@@ -69,8 +70,12 @@ def drive(caller: Caller, src: EpisodeSource, parts: list[list[EpisodeSpec]],
                      name="mcloc-plugin").start()
     truths: dict[int, np.ndarray] = {}
     with ThreadPoolExecutor(1, thread_name_prefix="mcloc-load") as loader:
-        def load(part: list[EpisodeSpec]) -> tuple[Any, np.ndarray | None]:
-            return src.batch(part), src.poses(part)[:, -1] if generative else None
+        def load(part: list[EpisodeSpec]) -> tuple[Any, dict[str, Any] | None]:
+            if not generative:
+                return src.batch(part), None
+            truth = src.poses(part)[:, -1]
+            prebuilt = {w: full_candidates(truth, w) for w in SEARCHED} if caller.search == "full" else {}
+            return src.batch(part), {"truth": truth, "full": prebuilt}
 
         loads = deque(loader.submit(load, p) for p in parts[:ahead])
         fed = 0
@@ -94,8 +99,11 @@ def drive(caller: Caller, src: EpisodeSource, parts: list[list[EpisodeSpec]],
                 msg = outbox.get()
                 if msg[0] == "cond":
                     _, n, which, i = msg
-                    t = truths[n] if i is None else truths[n][i:i + 1]
-                    replies.put(conditioning_of(t)(which))
+                    held = truths[n]
+                    if i is None:  # only this search's candidates cross into the plugin thread
+                        replies.put(SearchInput(masked(held["truth"], which), held["full"].get(which)))
+                    else:
+                        replies.put(conditioning_of(held["truth"][i:i + 1])(which))
                 elif msg[0] == "out":
                     truths.pop(msg[1], None)
                     on_output(msg[1], msg[2])

@@ -10,7 +10,9 @@ own ``encode`` call, so nothing of one search's conditioning reaches the other.
 4 x 4-cell blocks (625) and of 10-degree yaw blocks (36), then scores every cell of the ``refine`` best x, y
 blocks (16 cells each) and of the 4 best yaw blocks; cells not refined take their block's score. Candidates
 go to the plugin ``chunk`` per episode at a time. The harness feeds the candidates (:func:`search_scores`)
-in its plugin thread and assembles the maps (:meth:`SearchScores.belief`) in its scoring thread.
+in its plugin thread, from a full search's candidates built ahead in its loader thread
+(:func:`full_candidates`) or built chunk by chunk from the conditioning, and assembles the maps
+(:meth:`SearchScores.belief`) in its scoring thread.
 """
 
 from __future__ import annotations
@@ -50,15 +52,30 @@ def _candidates(truth: np.ndarray, lo: int, hi: int, **cols: np.ndarray) -> np.n
     return part
 
 
+def full_candidates(truth: np.ndarray, which: str) -> np.ndarray:
+    """Every candidate of a full search (read-only): (B, 10000, 5) for ``"xy"``, (B, 360, 5) for ``"yaw"``."""
+    if which == "xy":
+        gx, gy = np.meshgrid(X.centres, Y.centres, indexing="ij")
+        c = _candidates(np.asarray(truth, dtype=np.float64), 0, gx.size, x=gx.ravel(), y=gy.ravel())
+    else:
+        c = _candidates(np.asarray(truth, dtype=np.float64), 0, YAW.n, yaw=YAW.centres)
+    c.flags.writeable = False
+    return c
+
+
 def _score(model: GenerativeLocalizer, state: Any, batch: EpisodeBatch, chunk: int, stats: SearchStats,
-           cond: np.ndarray, **cols: np.ndarray) -> np.ndarray:
+           cond: np.ndarray, prebuilt: np.ndarray | None = None, **cols: np.ndarray) -> np.ndarray:
     """log-likelihoods (B, M) of the candidates made of ``cond`` (B, 5) with ``cols`` replaced by (M,) values
-    shared by all episodes or (B, M) values per episode, fed ``chunk`` per episode at a time (read-only)."""
+    shared by all episodes or (B, M) values per episode (or taken from ``prebuilt`` (B, M, 5), the same
+    candidates built ahead), fed ``chunk`` per episode at a time (read-only)."""
     m = next(iter(cols.values())).shape[-1]
     out = np.empty((batch.size, m), dtype=np.float64)
     for s in range(0, m, chunk):
-        part = _candidates(cond, s, min(s + chunk, m), **cols)
-        part.flags.writeable = False
+        if prebuilt is not None:
+            part = prebuilt[:, s:s + chunk]
+        else:
+            part = _candidates(cond, s, min(s + chunk, m), **cols)
+            part.flags.writeable = False
         t = time.perf_counter()
         ll = np.asarray(model.log_likelihood(state, batch, part), dtype=np.float64)
         stats.seconds += time.perf_counter() - t
@@ -118,18 +135,27 @@ class SearchScores:
         return PoseBelief.from_logits(xy=xy, yaw=yaw)
 
 
-Conditioning = Callable[[str], np.ndarray]
-"""``conditioning("xy")`` / ``conditioning("yaw")``: the batch's true poses (B, 5) with the searched columns
-(x, y / yaw) set to NaN."""
+@dataclass(frozen=True)
+class SearchInput:
+    """What one search gets: ``cond`` (B, 5), the true poses with the searched columns (x, y / yaw) set to NaN,
+    and optionally ``full``, that search's full-grid candidates built ahead (:func:`full_candidates`)."""
+
+    cond: np.ndarray
+    full: np.ndarray | None = None
 
 
-def _search_xy(model: GenerativeLocalizer, batch: EpisodeBatch, cond: np.ndarray, mode: str, chunk: int,
+Conditioning = Callable[[str], SearchInput]
+"""``conditioning("xy")`` / ``conditioning("yaw")``: the :class:`SearchInput` of that search alone."""
+
+
+def _search_xy(model: GenerativeLocalizer, batch: EpisodeBatch, inp: SearchInput, mode: str, chunk: int,
                refine: int, stats: SearchStats) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
     """x, y scores: full (B, 10000); coarse: block scores (B, 625), refined flat cells and their scores."""
+    cond = inp.cond
     state = _encode(model, batch, stats)
     if mode == "full":
         gx, gy = np.meshgrid(X.centres, Y.centres, indexing="ij")
-        return _score(model, state, batch, chunk, stats, cond, x=gx.ravel(), y=gy.ravel()), None, None
+        return _score(model, state, batch, chunk, stats, cond, inp.full, x=gx.ravel(), y=gy.ravel()), None, None
     b, nb = batch.size, X.n // XY_BLOCK
     bc = X.lo + (np.arange(nb) + 0.5) * XY_BLOCK * X.width
     gx, gy = np.meshgrid(bc, bc, indexing="ij")
@@ -143,12 +169,13 @@ def _search_xy(model: GenerativeLocalizer, batch: EpisodeBatch, cond: np.ndarray
     return coarse, ci * Y.n + cj, fine
 
 
-def _search_yaw(model: GenerativeLocalizer, batch: EpisodeBatch, cond: np.ndarray, mode: str, chunk: int,
+def _search_yaw(model: GenerativeLocalizer, batch: EpisodeBatch, inp: SearchInput, mode: str, chunk: int,
                 stats: SearchStats) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
     """yaw scores: full (B, 360); coarse: block scores (B, 36), refined cells and their scores."""
+    cond = inp.cond
     state = _encode(model, batch, stats)
     if mode == "full":
-        return _score(model, state, batch, chunk, stats, cond, yaw=YAW.centres), None, None
+        return _score(model, state, batch, chunk, stats, cond, inp.full, yaw=YAW.centres), None, None
     ny = YAW.n // YAW_BLOCK
     ybc = YAW.lo + (np.arange(ny) + 0.5) * YAW_BLOCK * YAW.width
     ycoarse = _score(model, state, batch, chunk, stats, cond, yaw=ybc)
@@ -173,11 +200,16 @@ def conditioning_of(truth: np.ndarray) -> Conditioning:
     """The conditioning of a search from true poses (B, 5): the truth less the searched columns."""
     truth = np.asarray(truth, dtype=np.float64)
 
-    def cond(which: str) -> np.ndarray:
-        c = truth.copy()
-        c[:, list(SEARCHED[which])] = np.nan
-        return c
+    def cond(which: str) -> SearchInput:
+        return SearchInput(masked(truth, which))
     return cond
+
+
+def masked(truth: np.ndarray, which: str) -> np.ndarray:
+    """The truth (B, 5) with the columns that search ``which`` looks for set to NaN."""
+    c = np.array(truth, dtype=np.float64, copy=True)
+    c[:, list(SEARCHED[which])] = np.nan
+    return c
 
 
 SEARCHED = {"xy": (0, 1), "yaw": (3,)}

@@ -285,3 +285,23 @@ def test_make_localizer_keeps_the_cuda_index_and_refuses_bad_devices() -> None:
         make_localizer("uniform", device="cuda:x")
     with pytest.raises(BenchError, match="--device must be"):
         make_localizer("uniform", device="cpu:0")
+
+
+def test_prebuilt_full_search_candidates_score_as_built_on_the_fly(bench_data: Path, tmp_path: Path) -> None:
+    """The harness builds a full search's candidates ahead (in its loader thread); the maps must be those of
+    the plain grid search over the same episodes."""
+    import json
+
+    from baselines.nearest_view import NearestView
+    from benchmark.metrics import score_batch
+    from benchmark.search import grid_search
+
+    path = run("nearest_view", bench_data, out=tmp_path / "r", figures=0, contexts=(5,), search="full")
+    got = json.loads(Path(path).read_text())["episodes"]
+    src = EpisodeSource(bench_data)
+    specs = src.specs((5,))
+    poses = src.poses(specs)
+    belief = grid_search(NearestView(), src.batch(specs), poses[:, -1], mode="full")
+    want = score_batch(belief, poses[:, -1], poses[:, :-1], src.describe()["position_scale"])
+    assert [g["xy_logp_true"] for g in got] == pytest.approx([w["xy_logp_true"] for w in want], abs=1e-9)
+    assert [g["yaw_est"] for g in got] == [w["yaw_est"] for w in want]

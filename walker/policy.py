@@ -24,7 +24,7 @@ class Trajectory:
     """A recorded walk: one raw 5-DoF eye pose per frame (x, y, z, yaw, pitch; blocks and degrees)."""
 
     poses: np.ndarray          # (frames, 5) float64
-    underwater: np.ndarray     # (frames,) bool: the eye is in water
+    underwater: np.ndarray     # (frames,) bool: the eye is below the drawn water surface
     stuck_events: int          # times no motion was detected
     jumps: int
     ticks: int
@@ -98,5 +98,5 @@ def walk(world: World, rng: np.random.Generator, physics_cfg: PhysicsConfig | No
                 go(jump=False)
         pitch = _reflect(pitch + float(rng.normal(0.0, policy.pitch_step_deg)), lo, hi)
         poses[i] = (p.pos[0], p.pos[1], p.pos[2] + eye, yaw, pitch)
-        under[i] = world.is_water(p.pos[0], p.pos[1], p.pos[2] + eye)
+        under[i] = world.below_water_surface(p.pos[0], p.pos[1], p.pos[2] + eye)
     return Trajectory(poses=poses, underwater=under, stuck_events=stuck, jumps=jumps, ticks=ticks)

@@ -57,6 +57,10 @@ assert all(b.id == i for i, b in enumerate(BLOCKS))
 
 AIR, STONE, DIRT, GRASS, SAND, WATER = 0, 1, 2, 3, 4, 5
 
+WATER_SURFACE = 0.875
+"""Height within its block of a water surface (below the block's top, as in Minecraft): the mesher draws it
+there, and :meth:`worldgen.world.World.below_water_surface` decides underwater views from it."""
+
 SOLID = np.array([b.solid for b in BLOCKS], dtype=bool)
 OPAQUE = np.array([b.opaque for b in BLOCKS], dtype=bool)
 CROSS = np.array([b.kind == "cross" for b in BLOCKS], dtype=bool)

@@ -15,7 +15,7 @@ from . import blocks as B
 from .lighting import Lighting
 from .textures import TILE_INDEX, tile_uv
 
-WATER_SURFACE = 0.875  # the water surface sits below the top of its block, as in Minecraft
+WATER_SURFACE = B.WATER_SURFACE
 
 # For each direction (+z, -z, +x, -x, +y, -y): neighbour offset and the 4 corners (counter-clockwise seen
 # from outside) of the unit face, with texture (u, v) per corner.

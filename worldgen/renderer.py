@@ -325,7 +325,7 @@ class Renderer:
         """Blend fog and sky into the rendered colour, on the pixels that need it only: the others keep
         their rendered value exactly."""
         c = self.config
-        underwater = world.is_water(pose.x, pose.y, pose.z)
+        underwater = world.below_water_surface(pose.x, pose.y, pose.z)
         out = np.ascontiguousarray(color)
         flat = out.reshape(-1, 3)
         z = zbuf.reshape(-1)

@@ -126,6 +126,17 @@ class World:
     def is_water(self, x: float, y: float, z: float) -> bool:
         return bool(B.LIQUID[self.block_at(x, y, z)])
 
+    def below_water_surface(self, x: float, y: float, z: float) -> bool:
+        """Whether a point (a camera's eye) is under water as drawn: in a water block, and below the surface
+        the mesher draws at ``WATER_SURFACE`` of that block, which it draws only where the block above is
+        neither water nor opaque (otherwise the water fills the whole block)."""
+        if not self.is_water(x, y, z):
+            return False
+        above = self.block_at(x, y, z + 1.0)
+        if B.LIQUID[above] or B.OPAQUE[above]:
+            return True
+        return z - math.floor(z) < B.WATER_SURFACE
+
     def column(self, x: float, y: float) -> np.ndarray:
         """All blocks of the column containing (x, y), bottom to top."""
         n = self.chunk_size

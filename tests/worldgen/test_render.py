@@ -168,3 +168,39 @@ def test_msaa_renders_the_same_scene_with_smoother_edges() -> None:
     assert diff.mean() < 6.0          # the same picture...
     assert (diff.sum(-1) > 0).any()   # ...with resolved (blended) edge pixels
     assert np.mean(np.abs(da - db) < 0.5) > 0.9
+
+
+def test_underwater_look_and_flag_follow_the_drawn_water_surface(renderer) -> None:  # noqa: ANN001
+    """An eye 2 cm above the drawn surface (0.875 up its water block) sees air; 2 cm below, the underwater tint."""
+    import math
+
+    from worldgen import World
+    from worldgen import blocks as B
+    from worldgen.pose import Pose
+
+    for seed in range(40):
+        w = World(seed)
+        found = None
+        for x in range(-60, 61, 3):
+            for y in range(-60, 61, 3):
+                col = w.column(x + 0.5, y + 0.5)
+                tops = [k for k in range(len(col) - 1) if B.LIQUID[col[k]] and col[k + 1] == B.AIR]
+                if tops:
+                    found = (x + 0.5, y + 0.5, tops[-1])
+                    break
+            if found:
+                break
+        if found:
+            break
+    assert found, "no open water found in 40 worlds"
+    x, y, k = found
+    surface = k + B.WATER_SURFACE
+    above, below = Pose(x, y, surface + 0.02, 0.0, -10.0), Pose(x, y, surface - 0.02, 0.0, -10.0)
+    assert w.is_water(x, y, above.z) and not w.below_water_surface(x, y, above.z)
+    assert w.below_water_surface(x, y, below.z)
+    assert math.floor(above.z) == math.floor(below.z) == k  # both eyes inside the same water block
+    img_above, img_below = renderer.render(w, above), renderer.render(w, below)
+    # the tint and the short underwater fog: the view below is far bluer than red, the one above is not fogged
+    def blue_excess(img):  # noqa: ANN001, ANN202
+        return float(img[..., 2].astype(float).mean() - img[..., 0].astype(float).mean())
+    assert blue_excess(img_below) > blue_excess(img_above) + 20

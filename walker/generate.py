@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from mcloc.errors import McLocError
+from worldgen.pose import camera_record
 
 from .config import GenConfig
 from .scene import REJECT_REASONS, SceneRecord, make_scene
@@ -380,7 +381,8 @@ def _write_manifest(cfg: GenConfig, out: Path, plans: list[ShardPlan], work: Pat
     rejected = {k: sum(s["rejected"][k] for s in shards) for k in REJECT_REASONS}
     man = {"format": "mcloc-walk", "format_version": 1, "generator_version": generator_version(),
            "config": cfg.to_dict(), "frames_per_scene": cfg.frames, "splits": splits, "shards": shards,
-           "rejected": rejected, "bytes": sum(s["bytes"] for s in shards)}
+           "rejected": rejected, "bytes": sum(s["bytes"] for s in shards),
+           "camera": camera_record(cfg.size, cfg.render.fov)}
     write_json_atomic(out / MANIFEST, man)
 
 

@@ -16,6 +16,7 @@ import h5py
 import numpy as np
 
 from mcloc.errors import McLocError
+from worldgen.pose import camera_record
 
 from .files import atomic_open
 from .scene import SceneRecord
@@ -67,6 +68,7 @@ def write_shard(path: Path, records: list[SceneRecord], cfg_dict: dict[str, Any]
         h.attrs["position_scale"] = float(cfg_dict["position_scale"])
         h.attrs["scene_start"] = records[0].index
         h.attrs["scene_stop"] = records[-1].index + 1
+        h.attrs["camera"] = json.dumps(camera_record(size, float(cfg_dict["render"]["fov"])), sort_keys=True)
         kw: dict[str, Any] = {"compression": "gzip", "compression_opts": int(cfg_dict["compression_level"])} if gz else {}
         img = h.create_dataset("images", shape=(n, f, size, size, 3), dtype=np.uint8, chunks=(1, 1, size, size, 3), **kw)
         for i, r in enumerate(records):

@@ -109,3 +109,22 @@ def pixel_rays(size: int, fov_deg: float) -> np.ndarray:
     c = (np.arange(size) + 0.5 - size / 2.0) / f
     xs, ys = np.meshgrid(c, -c)
     return np.stack([xs, ys, -np.ones_like(xs)], axis=-1)
+
+
+def camera_record(size: int, fov_deg: float) -> dict:
+    """The camera of every frame, as stored in shards and the manifest: enough for a plain HDF5 reader to
+    project a world point into a frame (docs/dataset.md has the formula)."""
+    f = focal_pixels(size, fov_deg)
+    return {
+        "image_size": [int(size), int(size)],
+        "fov_deg": {"vertical": float(fov_deg), "horizontal": float(fov_deg)},
+        "focal_px": f,
+        "principal_point_px": [size / 2.0, size / 2.0],
+        "pixels": "(col, row), row 0 at the top; pixel (c, r) covers [c, c + 1) x [r, r + 1), centre (c + 0.5, r + 0.5)",
+        "axes": "x, y horizontal and z up, in blocks; a pose's (x, y, z) is the eye",
+        "eye_height": EYE_HEIGHT,
+        "yaw": "degrees; 0 looks along +x, increasing toward +y (counter-clockwise seen from above)",
+        "pitch": "degrees; positive looks up; roll is always 0",
+        "camera_axes": "forward = (cos p cos y, cos p sin y, sin p), right = (sin y, -cos y, 0), up = right x forward",
+        "projection": "d = point - eye; col = cx + f (d . right) / (d . forward); row = cy - f (d . up) / (d . forward)",
+    }

@@ -12,6 +12,7 @@ from walker.labels import EPISODE_POSITION_SCALE, episode_frame, to_model_vector
 from walker.preview import preview, top_down_map
 from walker.reader import WalkDataset
 from walker.torch_data import ContextTargetDataset, downscale
+from worldgen.pose import Pose
 
 
 def test_examples_have_the_papers_shapes_and_distinct_frames(tiny_dataset: Path) -> None:
@@ -80,3 +81,55 @@ def test_gqn_export_round_trip(tiny_dataset: Path, tmp_path: Path) -> None:
     r = subprocess.run([sys.executable, "-m", "walker.cli", "export-gqn", "--data", str(tiny_dataset), "--out",
                         str(tmp_path / "x"), "--size", "5"], capture_output=True, text=True)
     assert r.returncode == 2 and "must divide" in r.stderr
+
+
+def test_a_frame_reprojects_with_the_stored_camera_alone(tiny_dataset: Path) -> None:
+    """With only the shard's attributes (camera intrinsics, pose convention) and the stored pose, every pixel's
+    rendered depth back-projects onto a block face (a whole-number plane, or the water surface at 0.875), and
+    a block's corner projects to where that block is seen."""
+    import json
+    import math
+
+    import h5py
+
+    from worldgen import Renderer
+
+    shard = sorted(tiny_dataset.glob("train-*.h5"))[0]
+    with h5py.File(shard, "r") as h:
+        cam = json.loads(h.attrs["camera"])
+        pose = h["poses_raw"][0, 5]
+    man = json.loads((tiny_dataset / "manifest.json").read_text())
+    assert man["camera"] == cam and cam["image_size"] == [32, 32]
+    f, (cx, cy) = cam["focal_px"], cam["principal_point_px"]
+    yw, pt = math.radians(pose[3]), math.radians(pose[4])
+    fwd = np.array([math.cos(pt) * math.cos(yw), math.cos(pt) * math.sin(yw), math.sin(pt)])
+    right = np.array([math.sin(yw), -math.cos(yw), 0.0])
+    up = np.cross(right, fwd)
+    eye = pose[:3]
+
+    def project(p: np.ndarray) -> np.ndarray:
+        d = p - eye
+        return np.array([cx + f * d @ right / (d @ fwd), cy - f * d @ up / (d @ fwd)])
+
+    ds = WalkDataset(tiny_dataset)
+    with Renderer(ds.config.render) as r:
+        _, depth = r.render(ds.world("train", 0), Pose.from_array(pose), depth=True)
+    on_face, n = 0, 0
+    for row in range(0, 32, 2):
+        for col in range(0, 32, 2):
+            z = float(depth[row, col])
+            if z <= 0:
+                continue
+            u, v = (col + 0.5 - cx) / f, (cy - row - 0.5) / f
+            p = eye + z * (fwd + u * right + v * up)  # depth is the distance along the view axis
+            n += 1
+            frac = np.abs(p - np.round(p))
+            on_face += bool((frac < 0.03).any() or abs(p[2] - math.floor(p[2]) - 0.875) < 0.03)
+    assert n > 50 and on_face / n > 0.95, (on_face, n)
+    # A corner of the block seen at the centre pixel projects near that pixel (within the block's extent).
+    z = float(depth[16, 16])
+    p = eye + z * (fwd + (16.5 - cx) / f * right + (cy - 16.5) / f * up)
+    block = np.floor(p - 0.01 * fwd)  # the block the ray entered
+    corners = np.array([block + [i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)])
+    px = np.array([project(c) for c in corners])
+    assert px[:, 0].min() <= 16.5 <= px[:, 0].max() and px[:, 1].min() <= 16.5 <= px[:, 1].max()

@@ -17,6 +17,7 @@ import numpy as np
 
 from benchmark.api import GenerativeLocalizer
 from benchmark.episodes import EpisodeBatch
+from benchmark.grids import wrap_degrees
 
 
 class NearestView(GenerativeLocalizer):
@@ -32,7 +33,7 @@ class NearestView(GenerativeLocalizer):
         c = self.config
         ctx = state["poses"]                                              # (B, k, 5)
         d = np.sum((poses[:, :, None, :3] - ctx[:, None, :, :3]) ** 2, axis=-1)
-        dyaw = np.radians((poses[:, :, None, 3] - ctx[:, None, :, 3] + 180.0) % 360.0 - 180.0)
+        dyaw = np.radians(wrap_degrees(poses[:, :, None, 3] - ctx[:, None, :, 3]))
         dp = np.radians(poses[:, :, None, 4] - ctx[:, None, :, 4])
         d = d + (c["yaw_weight"] * dyaw) ** 2 + (c["pitch_weight"] * dp) ** 2
         nearest = np.argmin(d, axis=2)                                    # (B, M)

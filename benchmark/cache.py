@@ -19,8 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from walker.downscale import block_sums, to_float
-from walker.files import write_text_atomic
+from mcloc.downscale import block_sums, to_float
+from mcloc.files import write_text_atomic
 from walker.shards import ShardError, sha256
 
 __all__ = ["block_sums", "cache_dir", "split_cache", "to_float", "verify_split"]

@@ -22,7 +22,7 @@ from pathlib import Path
 import click
 
 from mcloc.errors import McLocError
-from walker.progress import LazyBar
+from mcloc.progress import LazyBar
 
 
 def _fail(msg: str) -> None:

@@ -12,6 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from worldgen.pose import PITCH_RANGE, wrap_yaw
+
 
 @dataclass(frozen=True)
 class Grid:
@@ -47,10 +49,10 @@ X = Grid("x", -1.0, 1.0, 100, unit="normalized")
 Y = Grid("y", -1.0, 1.0, 100, unit="normalized")
 Z = Grid("z", -1.0, 1.0, 100, unit="normalized")
 YAW = Grid("yaw", -180.0, 180.0, 360, periodic=True, unit="degrees")
-PITCH = Grid("pitch", -20.0, 30.0, 50, unit="degrees")
+PITCH = Grid("pitch", PITCH_RANGE[0], PITCH_RANGE[1], 50, unit="degrees")  # the paper's range, worldgen's
 GRIDS = {"x": X, "y": Y, "z": Z, "yaw": YAW, "pitch": PITCH}
 
 
 def wrap_degrees(d: np.ndarray | float) -> np.ndarray:
-    """Angle differences wrapped into [-180, 180)."""
-    return (np.asarray(d, dtype=np.float64) + 180.0) % 360.0 - 180.0
+    """Angle differences wrapped into [-180, 180) (``worldgen.pose.wrap_yaw``, the one definition), as arrays."""
+    return np.asarray(wrap_yaw(np.asarray(d, dtype=np.float64)))

@@ -191,7 +191,7 @@ def run(model: str, data: Path | str = "data", out: Path | str = "results", cont
 
 def _write_reports(run_dir: Path, results: Results, src: EpisodeSource, figure_specs: list[EpisodeSpec],
                    scoring: Scoring) -> None:
-    from walker.files import write_text_atomic
+    from mcloc.files import write_text_atomic
 
     from .report import markdown_table, write_csv, write_figures
 

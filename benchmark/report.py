@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from walker.files import atomic_open
+from mcloc.files import atomic_open
 
 from .belief import PoseBelief
 from .episodes import EpisodeSpec

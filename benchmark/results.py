@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from mcloc.errors import McLocError
-from walker.files import write_text_atomic
+from mcloc.files import write_text_atomic
 
 from .metrics import METRICS
 

@@ -21,10 +21,10 @@ from typing import Any
 import click
 
 from mcloc.errors import McLocError
+from mcloc.progress import LazyBar
 from worldgen.config import ConfigError
 
 from .config import GenConfig
-from .progress import LazyBar
 
 
 def _fail(msg: str) -> None:

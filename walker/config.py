@@ -11,7 +11,7 @@ import dataclasses
 from typing import Any
 
 from worldgen.config import ConfigError, RenderConfig, WorldConfig, check, finite, from_dict, to_dict
-from worldgen.pose import EYE_HEIGHT
+from worldgen.pose import EYE_HEIGHT, PITCH_RANGE
 
 
 @dataclasses.dataclass(frozen=True)
@@ -75,7 +75,7 @@ class PolicyConfig:
     stuck_jump_prob: float = 0.6
     swim_prob: float = 0.85
     pitch_step_deg: float = 4.0
-    pitch_range: tuple[float, float] = (-20.0, 30.0)
+    pitch_range: tuple[float, float] = PITCH_RANGE
     pitch_start: tuple[float, float] = (-10.0, 15.0)
     spawn_radius: float = 256.0
     spawn_tries: int = 10

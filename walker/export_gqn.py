@@ -16,10 +16,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from mcloc.downscale import block_sums, to_uint8
 from mcloc.errors import McLocError
+from mcloc.files import atomic_open
 
-from .downscale import block_sums, to_uint8
-from .files import atomic_open
 from .reader import WalkDataset
 
 

@@ -13,7 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .files import atomic_open
+from mcloc.files import atomic_open
+
 from .scene import SceneRecord
 
 SUFFIX = ".npz"

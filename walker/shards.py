@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import hashlib
 import json
+from collections import Counter
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -16,10 +18,11 @@ import h5py
 import numpy as np
 
 from mcloc.errors import McLocError
+from mcloc.files import atomic_open
 from worldgen.pose import camera_record
 
-from .files import atomic_open
-from .scene import SceneRecord
+from .config import GenConfig
+from .scene import REJECT_REASONS, SceneRecord
 
 FORMAT = "mcloc-walk"
 FORMAT_VERSION = 1
@@ -125,3 +128,53 @@ def load_manifest(root: Path) -> dict[str, Any]:
     if not isinstance(man, dict) or not isinstance(man.get("shards"), list) or "splits" not in man:
         raise ShardError(f"{p} is not an mcloc-gen manifest (no shards or splits)")
     return man
+
+
+@dataclass(frozen=True)
+class ShardPlan:
+    split: str
+    k: int
+    scenes: range
+
+    @property
+    def name(self) -> str:
+        return shard_name(self.split, self.k)
+
+
+def plan_shards(cfg: GenConfig) -> list[ShardPlan]:
+    """Train shards cover scenes [0, n_train), test shards [n_train, scenes), ``shard_size`` scenes each."""
+    plans = []
+    for split, lo, hi in (("train", 0, cfg.n_train), ("test", cfg.n_train, cfg.scenes)):
+        for k, s in enumerate(range(lo, hi, cfg.shard_size)):
+            plans.append(ShardPlan(split, k, range(s, min(s + cfg.shard_size, hi))))
+    return plans
+
+
+def tally(items: Any) -> dict[str, int]:
+    """Counts of each distinct item, sorted by item (the manifest's biome and lighting counts)."""
+    return dict(sorted(Counter(items).items()))
+
+
+def write_manifest(cfg: GenConfig, out: Path, plans: list[ShardPlan], work: Path) -> None:
+    old: dict[str, Any] = {}
+    if (out / MANIFEST).exists():
+        with open(out / MANIFEST) as f:
+            old = {s["file"]: s for s in json.load(f)["shards"]}
+    shards = []
+    for p in plans:
+        side = work / "shards" / (p.name + ".json")
+        if side.exists():
+            with open(side) as f:
+                shards.append(json.load(f))
+        else:
+            shards.append(old[p.name])
+    splits = {}
+    for split in ("train", "test"):
+        ss = [s for s in shards if s["split"] == split]
+        splits[split] = {"scenes": sum(s["scenes"][1] - s["scenes"][0] for s in ss), "shards": [s["file"] for s in ss]}
+    rejected = {k: sum(s["rejected"][k] for s in shards) for k in REJECT_REASONS}
+    man = {"format": FORMAT, "format_version": FORMAT_VERSION, "generator_version": generator_version(),
+           "config": cfg.to_dict(), "frames_per_scene": cfg.frames, "splits": splits, "shards": shards,
+           "rejected": rejected, "bytes": sum(s["bytes"] for s in shards),
+           "camera": camera_record(cfg.size, cfg.render.fov)}
+    write_json_atomic(out / MANIFEST, man)

@@ -17,14 +17,15 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from .downscale import block_sums, to_float
+from mcloc.downscale import block_sums, to_float
+
 from .labels import EPISODE_POSITION_SCALE, episode_frame, to_model_vector
 from .reader import WalkDataset
 
 
 def downscale(images: np.ndarray, size: int) -> torch.Tensor:
     """uint8 (n, H, W, 3) -> float (n, 3, size, size) in [0, 1]; the exact box average
-    (:mod:`walker.downscale`, as the benchmark computes it) when H is a multiple of size."""
+    (:mod:`mcloc.downscale`, as the benchmark computes it) when H is a multiple of size."""
     h = images.shape[1]
     if h % size == 0:
         return torch.from_numpy(to_float(block_sums(np.asarray(images), size), h // size))

@@ -3,7 +3,7 @@
 >>> from worldgen import World, Renderer, Pose
 >>> world = World(seed=3)
 >>> with Renderer({"size": 128}) as r:
-...     img = r.render(world, Pose(0.0, 0.0, world.ground_height(0, 0) + 1.62, yaw=0.0, pitch=0.0))
+...     img = r.render(world, world.eye_pose(0.0, 0.0, yaw=0.0, pitch=0.0))
 """
 
 from .blocks import BLOCKS, ID, block_name

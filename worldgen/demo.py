@@ -15,13 +15,13 @@ import numpy as np
 from PIL import Image, ImageDraw
 
 from . import PRESETS, Pose, Renderer, World
+from .pose import wrap_yaw
 from .terrain import BIOME_NAMES
 
 
 def spawn_pose(world: World, x: float = 0.5, y: float = 0.5, yaw: float = 0.0, pitch: float = 0.0) -> Pose:
     """Eye pose standing on the ground (or floating on the water) at (x, y)."""
-    z = max(world.ground_height(x, y), world.config.sea_level - 0.1) + 1.62
-    return Pose(x, y, z, yaw, pitch)
+    return world.eye_pose(x, y, yaw, pitch)
 
 
 def find_biome(world: World, biome: str, radius: int = 600, step: int = 24) -> tuple[float, float] | None:
@@ -41,7 +41,7 @@ def _open_view(r: Renderer, w: World, pos: tuple[float, float], pitch: float, st
     """Of eight headings, the view whose nearest tenth of the pixels is farthest (not a wall of leaves)."""
     best, best_d = None, -1.0
     for k in range(8):
-        img, depth = r.render(w, spawn_pose(w, *pos, yaw=(start + 45.0 * k + 180.0) % 360.0 - 180.0, pitch=pitch),
+        img, depth = r.render(w, spawn_pose(w, *pos, yaw=wrap_yaw(start + 45.0 * k), pitch=pitch),
                               depth=True)
         d = np.where(depth > 0, depth, 1e3)
         near = float(np.percentile(d, 10))
@@ -68,7 +68,7 @@ def contact_sheet(out: Path, size: int = 128, seeds: int = 3) -> Path:
                     row.append(np.zeros((size, size, 3), np.uint8))
                     continue
                 pitch = -8.0 if biome in ("ocean", "beach") else 0.0
-                row.append(_open_view(r, w, pos, pitch, start=(seed * 47.0) % 360.0 - 180.0))
+                row.append(_open_view(r, w, pos, pitch, start=wrap_yaw(seed * 47.0 + 180.0)))
                 labels.append((len(tiles), len(row) - 1, f"{biome} / {light} / seed {seed}"))
             tiles.append(row)
         row = []

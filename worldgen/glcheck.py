@@ -11,12 +11,11 @@ import numpy as np
 
 
 def main() -> int:
-    from . import Pose, Renderer, World
+    from . import Renderer, World
 
     world = World(0, {"lighting": "noon"})
     with Renderer({"size": 32, "view_distance": 24}) as r:
-        z = max(world.ground_height(0.5, 0.5), world.config.sea_level) + 1.62
-        img = r.render(world, Pose(0.5, 0.5, z, 0.0, 10.0))
+        img = r.render(world, world.eye_pose(0.5, 0.5, 0.0, 10.0))
         platform = r.platform
     ok = img.shape == (32, 32, 3) and img.dtype == np.uint8 and img.std() > 1.0
     print(f"worldgen renderer: platform={platform} frame={img.shape} mean={img.mean():.1f} {'OK' if ok else 'FAILED'}")

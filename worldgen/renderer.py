@@ -3,7 +3,7 @@
 Chunks are meshed when they first come within the view distance and dropped (with their GL buffers) when
 they fall far behind, so memory stays bounded over long walks and many worlds. Shading is baked into vertex
 colours (no lights); drawing is done by :mod:`worldgen.gldraw`. The sky gradient, the square sun, Minecraft-style flat clouds,
-distance fog and the underwater look are composited from the depth buffer in numpy.
+distance fog and the underwater look are composited from the depth buffer in numpy (:mod:`worldgen.compositing`).
 """
 
 from __future__ import annotations
@@ -13,24 +13,29 @@ import logging
 import math
 import os
 import sys
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from .compositing import Compositor
 from .config import RenderConfig, from_dict
 from .glplatform import select_platform
 from .mesher import merge_meshes, mesh_chunk, tile_size
-from .pose import Pose, camera_rotation, pixel_rays
+from .pose import Pose, camera_rotation
 from .textures import atlas
 from .world import World
 
 log = logging.getLogger(__name__)
 
 
-UNDERWATER_FOG = np.array([0.09, 0.20, 0.45])
-UNDERWATER_TINT = np.array([0.55, 0.70, 1.0])
-SUN_COLOR = np.array([1.0, 0.98, 0.82])
-CLOUD_VIEW = 420.0  # horizontal distance (blocks) over which clouds fade into the horizon
+@dataclass
+class ChunkRecord:
+    """A chunk's GL buffer (None when the chunk has nothing to draw) and the height range of its geometry."""
+
+    buffer: Any
+    zlo: float
+    zhi: float
 
 
 _LIVE: set[int] = set()  # ids of open renderers in this process
@@ -81,11 +86,9 @@ class Renderer:
         self._near, self._far = c.near, c.view_distance * 2.0
         self._proj = perspective(c.fov, self._near, self._far)
         _LIVE.add(id(self))
-        self._rays = pixel_rays(c.size, c.fov)
-        self._ray_len = np.linalg.norm(self._rays, axis=-1).astype(np.float32)
-        self._unit_rays = (self._rays / self._ray_len[..., None]).reshape(-1, 3).astype(np.float32)
+        self._compositor = Compositor(c)
         self._world: World | None = None
-        self._nodes: dict[tuple[int, int], tuple[Any, float, float]] = {}
+        self._nodes: dict[tuple[int, int], ChunkRecord] = {}
         self.stats = {"chunks_meshed": 0, "triangles_drawn": 0}
         log.info("renderer %dx%d on %s", c.size, c.size, self.platform)
 
@@ -131,9 +134,9 @@ class Renderer:
             pass
 
     def _drop_all(self) -> None:
-        for buf, _, _ in self._nodes.values():
-            if buf is not None:
-                buf.delete()
+        for rec in self._nodes.values():
+            if rec.buffer is not None:
+                rec.buffer.delete()
         self._nodes.clear()
 
     def set_world(self, world: World) -> None:
@@ -152,7 +155,7 @@ class Renderer:
         parts = [meshes[k] for k in ("opaque", "plants", "water") if k in meshes]
         m = merge_meshes(parts)
         if m is None:
-            self._nodes[(cx, cy)] = (None, 0.0, 0.0)
+            self._nodes[(cx, cy)] = ChunkRecord(None, 0.0, 0.0)
             return
         ox, oy = cx * n, cy * n
         pos = m.positions + np.array([ox, oy, 0.0], np.float32)
@@ -167,7 +170,7 @@ class Renderer:
         buf = self._gl.ChunkBuffer(pos, m.uvs, m.local, m.colors, m.indices, groups, (first, np_), (first + np_, nw),
                                    (float(wz.min()), float(wz.max())))
         zlo, zhi = float(pos[:, 2].min()), float(pos[:, 2].max())
-        self._nodes[(cx, cy)] = (buf, zlo, zhi)
+        self._nodes[(cx, cy)] = ChunkRecord(buf, zlo, zhi)
 
     def _update_chunks(self, world: World, pose: Pose) -> list[tuple[int, int]]:
         n = world.chunk_size
@@ -190,7 +193,7 @@ class Renderer:
         # Drop chunks well outside the view distance so GL memory stays bounded on long walks.
         keep = r + 2
         for k in [k for k in self._nodes if max(abs(k[0] - ccx), abs(k[1] - ccy)) > keep]:
-            buf = self._nodes.pop(k)[0]
+            buf = self._nodes.pop(k).buffer
             if buf is not None:
                 buf.delete()
         return self._cull(keys, pose, n)
@@ -209,10 +212,10 @@ class Renderer:
 
     def _cull(self, in_range: list[tuple[int, int]], pose: Pose, n: int) -> list[tuple[int, int]]:
         """The meshed chunks in range whose bounding box meets the view frustum, nearest first."""
-        items = [k for k in in_range if k in self._nodes and self._nodes[k][0] is not None]
+        items = [k for k in in_range if k in self._nodes and self._nodes[k].buffer is not None]
         if not items:
             return []
-        boxes = [(cx * n, (cx + 1) * n, cy * n, (cy + 1) * n, self._nodes[(cx, cy)][1], self._nodes[(cx, cy)][2])
+        boxes = [(cx * n, (cx + 1) * n, cy * n, (cy + 1) * n, self._nodes[(cx, cy)].zlo, self._nodes[(cx, cy)].zhi)
                  for cx, cy in items]
         seen, near = self._in_frustum(boxes, pose)
         return [items[i] for i in sorted(np.nonzero(seen)[0], key=lambda i: near[i])]
@@ -228,7 +231,7 @@ class Renderer:
         self._r._platform.make_current()
         visible = self._update_chunks(world, p)
         color, zbuf = self._draw(world, p, visible)
-        img = self._composite(world, p, color, zbuf)
+        img = self._compositor.composite(world, p, color, zbuf)
         return (img, zbuf) if depth else img
 
     def _draw(self, world: World, p: Pose, visible: list[tuple[int, int]]) -> tuple[np.ndarray, np.ndarray]:
@@ -255,7 +258,7 @@ class Renderer:
         GL.glDisable(GL.GL_BLEND)
         cam = (p.z, p.z, p.x, p.x, p.y, p.y)
         tris = 0
-        bufs = [self._nodes[k][0] for k in visible]
+        bufs = [self._nodes[k].buffer for k in visible]
         # Opaque faces front to back (early depth rejection), skipping direction groups that face away.
         for buf in bufs:
             ranges, first = [], 0
@@ -287,66 +290,3 @@ class Renderer:
         zn = 2.0 * win[hit] - 1.0
         zbuf[hit] = (2.0 * n * f) / (f + n - zn * (f - n))
         return color, zbuf
-
-    def _sky(self, world: World, pose: Pose, dirs: np.ndarray, open_sky: np.ndarray) -> np.ndarray:
-        """Sky colour (n, 3) float32 along unit rays ``dirs`` (n, 3): gradient, square sun, and clouds on the
-        rays flagged ``open_sky`` (nothing drawn in front: terrain is always below the cloud plane)."""
-        light = world.lighting
-        dz = dirs[:, 2]
-        k = np.clip(dz * np.float32(1.0 / 0.55), 0.0, 1.0)
-        k **= np.float32(0.8)
-        hor = np.asarray(light.horizon, dtype=np.float32)
-        sky = hor + k[:, None] * (np.asarray(light.zenith, dtype=np.float32) - hor)
-        if light.show_sun:
-            basis = self._sun_basis(light).astype(np.float32)
-            near = np.flatnonzero(dirs @ basis[0] > 0.99)  # the sun square lies within 0.08 rad of its centre
-            if near.size:
-                proj = dirs[near] @ basis[1:].T
-                sky[near[(np.abs(proj[:, 0]) < 0.055) & (np.abs(proj[:, 1]) < 0.055)]] = SUN_COLOR
-        up = np.flatnonzero(open_sky & (dz > 0.02))
-        if up.size:
-            d = dirs[up]
-            tz = (world.config.cloud_height - pose.z) / d[:, 2]
-            cloudy = world.clouds_at(pose.x + tz * d[:, 0], pose.y + tz * d[:, 1])
-            up, tz, d = up[cloudy], tz[cloudy], d[cloudy]
-            hd = tz * np.sqrt(np.maximum(0.0, 1.0 - d[:, 2] ** 2))
-            a = (0.85 * (1.0 - np.clip(hd * (1.0 / CLOUD_VIEW), 0.0, 1.0) ** 2))[:, None]
-            sky[up] = sky[up] * (1 - a) + np.asarray(light.cloud_color, dtype=np.float32) * a
-        return sky
-
-    def _sun_basis(self, light: Any) -> np.ndarray:
-        """Rows: the sun direction and two axes across it (the sun is a square in those axes)."""
-        s = np.asarray(light.sun_direction, dtype=np.float64)
-        a1 = np.cross(s, [0.0, 0.0, 1.0])
-        a1 /= np.linalg.norm(a1)
-        return np.stack([s, a1, np.cross(a1, s)])
-
-    def _composite(self, world: World, pose: Pose, color: np.ndarray, zbuf: np.ndarray) -> np.ndarray:
-        """Blend fog and sky into the rendered colour, on the pixels that need it only: the others keep
-        their rendered value exactly."""
-        c = self.config
-        underwater = world.below_water_surface(pose.x, pose.y, pose.z)
-        out = np.ascontiguousarray(color)
-        flat = out.reshape(-1, 3)
-        z = zbuf.reshape(-1)
-        dist = z * self._ray_len.reshape(-1)
-        fs, fe = (0.0, c.underwater_view) if underwater else (c.fog_start * c.view_distance, c.view_distance)
-        if underwater:
-            idx = np.arange(z.size)  # the tint touches every pixel
-        else:
-            idx = np.flatnonzero((z == 0) | (dist > fs))
-        if idx.size == 0:
-            return out
-        geom = z[idx] > 0
-        f = np.where(geom, np.clip((dist[idx] - fs) * np.float32(1.0 / (fe - fs)), 0.0, 1.0), 1.0).astype(np.float32)
-        rgb = flat[idx].astype(np.float32) * np.float32(1.0 / 255.0)
-        if underwater:
-            rgb *= UNDERWATER_TINT.astype(np.float32)
-            target = (UNDERWATER_FOG * world.lighting.brightness).astype(np.float32)[None, :]
-        else:
-            dirs = self._unit_rays[idx] @ camera_rotation(pose.yaw, pose.pitch).T.astype(np.float32)
-            target = self._sky(world, pose, dirs, ~geom)
-        ff = f[:, None]
-        rgb = rgb * (1 - ff) + target * ff
-        flat[idx] = np.clip(rgb * 255.0 + 0.5, 0, 255).astype(np.uint8)
-        return out

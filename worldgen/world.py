@@ -126,6 +126,14 @@ class World:
     def is_water(self, x: float, y: float, z: float) -> bool:
         return bool(B.LIQUID[self.block_at(x, y, z)])
 
+    def eye_pose(self, x: float, y: float, yaw: float = 0.0, pitch: float = 0.0) -> Any:
+        """The eye pose of a player standing at (x, y): on the ground, or floating with its feet at the drawn
+        surface of the sea where that is higher (the one definition of "standing here")."""
+        from .pose import EYE_HEIGHT, Pose
+
+        feet = max(self.ground_height(x, y), self.config.sea_level - 1 + B.WATER_SURFACE)
+        return Pose(x, y, feet + EYE_HEIGHT, yaw, pitch)
+
     def below_water_surface(self, x: float, y: float, z: float) -> bool:
         """Whether a point (a camera's eye) is under water as drawn: in a water block, and below the surface
         the mesher draws at ``WATER_SURFACE`` of that block, which it draws only where the block above is

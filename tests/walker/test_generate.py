@@ -173,7 +173,7 @@ def test_worker_count_is_honoured(monkeypatch: pytest.MonkeyPatch, tmp_path: Pat
     import walker.generate as G
 
     seen = []
-    monkeypatch.setattr(G, "_run_local", lambda cfg, todo, workers: seen.append(workers) or iter(()))
+    monkeypatch.setattr(G, "run_local", lambda cfg, todo, workers: seen.append(workers) or iter(()))
     with pytest.raises(RuntimeError, match="unfinished"):  # nothing was produced by the stub
         generate(tiny_config(), tmp_path / "a", workers=1)
     with pytest.raises(RuntimeError):

@@ -1,0 +1,72 @@
+"""The job folder of a generation run (``OUT/.work``): its lock, its config record, where in-progress scenes
+wait, and the checks that an output folder can be used as asked."""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import json
+import os
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+from mcloc.errors import McLocError
+
+from .config import GenConfig
+from .scene_file import SUFFIX as SCENE_SUFFIX
+from .shards import FORMAT
+
+WORK = ".work"
+
+
+class GenError(McLocError):
+    """Bad input or an output folder that cannot be used as asked (the CLI exits with code 2)."""
+
+
+def check_out(out: Path) -> None:
+    if out.exists() and not out.is_dir():
+        raise GenError(f"--out {out} exists and is not a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise GenError(f"--out {out}: cannot create the folder ({e.strerror})") from e
+    if not os.access(out, os.W_OK | os.X_OK):
+        raise GenError(f"--out {out} is not writable")
+
+
+def config_record(cfg: GenConfig) -> dict[str, Any]:
+    return {"config": cfg.to_dict(), "format": FORMAT}
+
+
+def same_config(a: dict[str, Any], cfg: GenConfig) -> bool:
+    return json.loads(json.dumps(a)) == json.loads(json.dumps(cfg.to_dict()))
+
+
+def config_diff(a: dict[str, Any], cfg: GenConfig) -> str:
+    b = json.loads(json.dumps(cfg.to_dict()))
+    diffs = []
+    for k in sorted(set(a) | set(b)):
+        if a.get(k) != b.get(k):
+            diffs.append(f"{k}: folder has {a.get(k)!r}, asked {b.get(k)!r}")
+    return "; ".join(diffs[:5])
+
+
+@contextlib.contextmanager
+def lock(work: Path) -> Iterator[None]:
+    f = open(work / "lock", "w")
+    try:
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError as e:
+        f.close()
+        raise GenError(f"another mcloc-gen is writing into {work.parent}") from e
+    try:
+        yield
+    finally:
+        fcntl.flock(f, fcntl.LOCK_UN)
+        f.close()
+
+
+def scene_path(work: Path, i: int) -> Path:
+    """Where scene ``i`` waits for its shard."""
+    return work / "scenes" / f"{i:08d}{SCENE_SUFFIX}"

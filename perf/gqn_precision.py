@@ -43,8 +43,12 @@ def main() -> None:
     same_yaw = np.mean([e1["yaw_est"] == e2["yaw_est"] for e1, e2 in zip(b, f, strict=True)])
     d_xy = np.abs([e1["xy_logp_true"] - e2["xy_logp_true"] for e1, e2 in zip(b, f, strict=True)])
     d_yaw = np.abs([e1["yaw_logp_true"] - e2["yaw_logp_true"] for e1, e2 in zip(b, f, strict=True)])
+    cells = np.array([np.max(np.abs(np.subtract(e1["xy_est"], e2["xy_est"]))) / 0.02 for e1, e2 in zip(b, f, strict=True)])
+    ycells = np.array([abs((e1["yaw_est"] - e2["yaw_est"] + 180) % 360 - 180) for e1, e2 in zip(b, f, strict=True)])
     rep = {"model": a.model, "checkpoint": a.checkpoint, "episodes": len(b), "search": a.search,
            "same_xy_cell": float(same_xy), "same_yaw_cell": float(same_yaw),
+           "xy_cells_apart_median": float(np.median(cells)), "xy_within_2_cells": float(np.mean(cells <= 2)),
+           "yaw_degrees_apart_median": float(np.median(ycells)), "yaw_within_2_degrees": float(np.mean(ycells <= 2)),
            "xy_logp_true_absdiff_median": float(np.median(d_xy)), "xy_logp_true_absdiff_max": float(d_xy.max()),
            "yaw_logp_true_absdiff_median": float(np.median(d_yaw)), "yaw_logp_true_absdiff_max": float(d_yaw.max()),
            "seconds": secs}

@@ -175,5 +175,6 @@ class Draw(nn.Module):
             gg = layer.gen(torch.cat([h_g, z], 1)).unflatten(0, (-1, m)) + bg
             h_g, c_g = _lstm(gg.flatten(0, 1), c_g)
             u = u + layer.canvas(h_g)
-        mean = torch.sigmoid(F.pixel_shuffle(wide(self.out(u)), self.factor))
+        with torch.autocast(u.device.type, enabled=False):  # the output layer in full precision: it sets the ELBO
+            mean = torch.sigmoid(F.pixel_shuffle(self.out(wide(u)), self.factor))
         return mean, (torch.stack(kls, 1) if kls else None), zs

@@ -144,7 +144,7 @@ def preview_cmd(data: Path, split: str, scene: int, frames: int, out: Path) -> N
 
     try:
         click.echo(preview(data, out, split=split, scene=scene, frames=frames))
-    except (McLocError, IndexError) as e:
+    except McLocError as e:
         _fail(str(e))
 
 

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mcloc.errors import McLocError
 from worldgen import blocks as B
 from worldgen.textures import ATLAS_TILES, TILE, TILE_INDEX, atlas
 
@@ -51,6 +52,10 @@ def preview(data: Path | str, out: Path | str, split: str = "train", scene: int 
     import matplotlib.pyplot as plt
 
     ds = WalkDataset(data)
+    if not 0 <= scene < ds.num_scenes(split):
+        raise McLocError(f"--scene {scene}: the {split} split has scenes 0..{ds.num_scenes(split) - 1}")
+    if frames < 1:
+        raise McLocError(f"--frames must be >= 1, got {frames}")
     n = ds.config.frames
     idx = np.unique(np.linspace(0, n - 1, min(frames, n)).round().astype(int))
     sc = ds.scene(split, scene)

@@ -1,8 +1,9 @@
 """Off-screen rendering of worlds (pyrender's EGL or OSMesa context), one renderer reused across worlds.
 
-Chunks are meshed when they first come within the view distance and dropped (with their GL buffers) when
-they fall far behind, so memory stays bounded over long walks and many worlds. Shading is baked into vertex
-colours (no lights); drawing is done by :mod:`worldgen.gldraw`. The sky gradient, the square sun, Minecraft-style flat clouds,
+This module owns the GL context's lifecycle and the draw passes. Chunks stream in and out through
+:mod:`worldgen.chunk_cache` (meshed when first in view, dropped when far behind, so memory stays bounded over
+long walks and many worlds). Shading is baked into vertex colours (no lights); drawing is done by
+:mod:`worldgen.gldraw`. The sky gradient, the square sun, Minecraft-style flat clouds,
 distance fog and the underwater look are composited from the depth buffer in numpy (:mod:`worldgen.compositing`).
 """
 
@@ -13,29 +14,20 @@ import logging
 import math
 import os
 import sys
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from .chunk_cache import ChunkCache
 from .compositing import Compositor
 from .config import RenderConfig, from_dict
 from .glplatform import select_platform
-from .mesher import merge_meshes, mesh_chunk, tile_size
-from .pose import Pose, camera_rotation
+from .mesher import tile_size
+from .pose import Pose
 from .textures import atlas
 from .world import World
 
 log = logging.getLogger(__name__)
-
-
-@dataclass
-class ChunkRecord:
-    """A chunk's GL buffer (None when the chunk has nothing to draw) and the height range of its geometry."""
-
-    buffer: Any
-    zlo: float
-    zhi: float
 
 
 _LIVE: set[int] = set()  # ids of open renderers in this process
@@ -76,7 +68,6 @@ class Renderer:
 
         from . import gldraw
 
-        self._gl = gldraw
         c = self.config
         self._r = pyrender.OffscreenRenderer(c.size, c.size)
         self._r._platform.make_current()
@@ -88,8 +79,8 @@ class Renderer:
         _LIVE.add(id(self))
         self._compositor = Compositor(c)
         self._world: World | None = None
-        self._nodes: dict[tuple[int, int], ChunkRecord] = {}
         self.stats = {"chunks_meshed": 0, "triangles_drawn": 0}
+        self._chunks = ChunkCache(c, gldraw, self.stats)
         log.info("renderer %dx%d on %s", c.size, c.size, self.platform)
 
     # -- lifecycle -----------------------------------------------------------------------------
@@ -102,7 +93,7 @@ class Renderer:
             r, self._r = self._r, None
             plat = r._platform
             plat.make_current()
-            self._drop_all()
+            self._chunks.drop_all()
             self._program.delete()
             self._fb.delete()
             GL.glDeleteTextures(1, [self._tex])
@@ -133,92 +124,11 @@ class Renderer:
         except Exception:  # noqa: BLE001 - interpreter shutdown may have torn GL down already
             pass
 
-    def _drop_all(self) -> None:
-        for rec in self._nodes.values():
-            if rec.buffer is not None:
-                rec.buffer.delete()
-        self._nodes.clear()
-
     def set_world(self, world: World) -> None:
         """Switch to another world, dropping the previous world's meshes."""
         if world is not self._world:
-            self._drop_all()
+            self._chunks.drop_all()
             self._world = world
-
-    # -- chunk streaming -----------------------------------------------------------------------
-    def _add_chunk(self, world: World, cx: int, cy: int) -> None:
-        ch = world.chunk(cx, cy)
-        n = world.chunk_size
-        # Mesh needs each neighbour column's blocks only through the padding, which the chunk carries.
-        meshes = mesh_chunk(ch.padded, ch.grass_tint, ch.foliage_tint, world.lighting)
-        self.stats["chunks_meshed"] += 1
-        parts = [meshes[k] for k in ("opaque", "plants", "water") if k in meshes]
-        m = merge_meshes(parts)
-        if m is None:
-            self._nodes[(cx, cy)] = ChunkRecord(None, 0.0, 0.0)
-            return
-        ox, oy = cx * n, cy * n
-        pos = m.positions + np.array([ox, oy, 0.0], np.float32)
-        groups = []
-        if "opaque" in meshes:  # face-plane extents in world coordinates
-            off = (0.0, 0.0, ox, ox, oy, oy)
-            groups = [(d, t, lo + off[d], hi + off[d]) for d, t, lo, hi in meshes["opaque"].groups]
-        first = meshes["opaque"].n_triangles if "opaque" in meshes else 0
-        np_ = meshes["plants"].n_triangles if "plants" in meshes else 0
-        nw = meshes["water"].n_triangles if "water" in meshes else 0
-        wz = meshes["water"].positions[:, 2] if nw else np.zeros(1)
-        buf = self._gl.ChunkBuffer(pos, m.uvs, m.local, m.colors, m.indices, groups, (first, np_), (first + np_, nw),
-                                   (float(wz.min()), float(wz.max())))
-        zlo, zhi = float(pos[:, 2].min()), float(pos[:, 2].max())
-        self._nodes[(cx, cy)] = ChunkRecord(buf, zlo, zhi)
-
-    def _update_chunks(self, world: World, pose: Pose) -> list[tuple[int, int]]:
-        n = world.chunk_size
-        vd = self.config.view_distance
-        r = int(math.ceil(vd / n)) + 1
-        ccx, ccy = math.floor(pose.x / n), math.floor(pose.y / n)
-        keys = []
-        for cx in range(ccx - r, ccx + r + 1):
-            for cy in range(ccy - r, ccy + r + 1):
-                dx = max(cx * n - pose.x, 0.0, pose.x - (cx + 1) * n)
-                dy = max(cy * n - pose.y, 0.0, pose.y - (cy + 1) * n)
-                if dx * dx + dy * dy <= vd * vd:
-                    keys.append((cx, cy))
-        new = [k for k in keys if k not in self._nodes]
-        if new:  # mesh (and generate) a chunk only once it can be seen: many in range never are
-            box = [(cx * n, (cx + 1) * n, cy * n, (cy + 1) * n, 0.0, float(world.config.height)) for cx, cy in new]
-            for k, seen in zip(new, self._in_frustum(box, pose)[0], strict=True):
-                if seen:
-                    self._add_chunk(world, *k)
-        # Drop chunks well outside the view distance so GL memory stays bounded on long walks.
-        keep = r + 2
-        for k in [k for k in self._nodes if max(abs(k[0] - ccx), abs(k[1] - ccy)) > keep]:
-            buf = self._nodes.pop(k).buffer
-            if buf is not None:
-                buf.delete()
-        return self._cull(keys, pose, n)
-
-    def _in_frustum(self, boxes: list[tuple[float, ...]], pose: Pose) -> tuple[np.ndarray, np.ndarray]:
-        """For boxes (x0, x1, y0, y1, z0, z1): whether each may meet the view frustum, and its nearest
-        corner depth (conservative: a box is outside only if all corners lie beyond one side plane)."""
-        b = np.asarray(boxes, dtype=np.float64)
-        corners = np.stack([b[:, [i, j, k]] for i in (0, 1) for j in (2, 3) for k in (4, 5)], axis=1)
-        cam = (corners - pose.position) @ camera_rotation(pose.yaw, pose.pitch)  # right, up, backward
-        t = math.tan(math.radians(self.config.fov) / 2.0) * 1.05
-        d = -cam[..., 2]
-        outside = ((cam[..., 0] > t * d).all(1) | (-cam[..., 0] > t * d).all(1) | (cam[..., 1] > t * d).all(1)
-                   | (-cam[..., 1] > t * d).all(1) | (d < 0).all(1))
-        return ~outside, np.abs(d).min(1)
-
-    def _cull(self, in_range: list[tuple[int, int]], pose: Pose, n: int) -> list[tuple[int, int]]:
-        """The meshed chunks in range whose bounding box meets the view frustum, nearest first."""
-        items = [k for k in in_range if k in self._nodes and self._nodes[k].buffer is not None]
-        if not items:
-            return []
-        boxes = [(cx * n, (cx + 1) * n, cy * n, (cy + 1) * n, self._nodes[(cx, cy)].zlo, self._nodes[(cx, cy)].zhi)
-                 for cx, cy in items]
-        seen, near = self._in_frustum(boxes, pose)
-        return [items[i] for i in sorted(np.nonzero(seen)[0], key=lambda i: near[i])]
 
     # -- rendering -----------------------------------------------------------------------------
     def render(self, world: World, pose: Any, depth: bool = False) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
@@ -229,7 +139,7 @@ class Renderer:
         p = _as_pose(pose)
         self.set_world(world)
         self._r._platform.make_current()
-        visible = self._update_chunks(world, p)
+        visible = self._chunks.update(world, p)
         color, zbuf = self._draw(world, p, visible)
         img = self._compositor.composite(world, p, color, zbuf)
         return (img, zbuf) if depth else img
@@ -258,7 +168,7 @@ class Renderer:
         GL.glDisable(GL.GL_BLEND)
         cam = (p.z, p.z, p.x, p.x, p.y, p.y)
         tris = 0
-        bufs = [self._nodes[k].buffer for k in visible]
+        bufs = [self._chunks.records[k].buffer for k in visible]
         # Opaque faces front to back (early depth rejection), skipping direction groups that face away.
         for buf in bufs:
             ranges, first = [], 0

@@ -90,6 +90,8 @@ def test_unusable_files_and_thresholds_are_one_line_errors(tiny_dataset: Path, t
     man.write_text(man.read_text()[:100])
     _one_line_error(_run(*base, "--out", str(copy)), "manifest.json", "truncated")
     _one_line_error(_run("verify", "--data", str(copy)), "manifest.json", "truncated")
+    _one_line_error(_run("preview", "--data", str(tiny_dataset), "--scene", "99", "--out", str(tmp_path / "p.png")),
+                    "--scene 99", "scenes 0..")
     # a truncated work-folder config: the message says how to start over
     work = tmp_path / "w"
     (work / ".work").mkdir(parents=True)

@@ -140,7 +140,7 @@ def test_renderer_reused_over_many_worlds_does_not_leak() -> None:
         run(range(1010, 1070))
         gc.collect()
         grown = proc.memory_info().rss - base
-        assert len(r._nodes) <= (2 * (math.ceil(24 / 32) + 3) + 1) ** 2
+        assert len(r._chunks.records) <= (2 * (math.ceil(24 / 32) + 3) + 1) ** 2
     assert grown < 40 * 2**20, f"RSS grew {grown / 2**20:.1f} MiB over 60 worlds"
 
 

@@ -14,6 +14,7 @@ import logging
 import math
 import os
 import sys
+import warnings
 from typing import Any
 
 import numpy as np
@@ -63,7 +64,9 @@ class Renderer:
             # platform module (EGL/OSMesa) needs its checker, so it is imported first. MCLOC_GL_DEBUG=1
             # keeps the checks.
             importlib.import_module("OpenGL.EGL" if self.platform == "egl" else "OpenGL.osmesa")
-            OpenGL.ERROR_CHECKING = os.environ.get("MCLOC_GL_DEBUG", "") == "1"
+            with warnings.catch_warnings():  # PyOpenGL 4 warns that the setting comes too late; 3.1 honours it
+                warnings.simplefilter("ignore")
+                OpenGL.ERROR_CHECKING = os.environ.get("MCLOC_GL_DEBUG", "") == "1"
         import pyrender  # imported after the platform is chosen; provides the off-screen context
 
         from . import gldraw

@@ -88,11 +88,13 @@ class _Learned:
 
 
 class _Generative(_Learned, GenerativeLocalizer):
-    default_config: ClassVar[dict[str, Any]] = {"preset": "small", "precision": "bf16", "seed": 0, "rows": 1024}
+    default_config: ClassVar[dict[str, Any]] = {"preset": "small", "precision": "bf16", "seed": 0, "rows": 1024,
+                                                "compile": False}
 
     def __init__(self, config: dict[str, Any] | None = None, device: str = "cpu"):
         super().__init__(config, device)
         self._setup()
+        self._compiled: Any = None
 
     def encode(self, batch: EpisodeBatch) -> Any:
         import torch
@@ -110,6 +112,8 @@ class _Generative(_Learned, GenerativeLocalizer):
         b, m = poses.shape[:2]
         v = self._tensor(to_model_vector(np.asarray(poses, dtype=np.float64)))      # (B, M, 7)
         rows = max(1, int(self.config["rows"]))
+        if self.config["compile"]:
+            return self._compiled_scores(state, v, rows)
         out = np.empty((b, m), dtype=np.float64)
         per = max(1, rows // m)                     # episodes per chunk when one episode's candidates fit
         step = m if per > 1 or m <= rows else rows  # candidates per chunk otherwise
@@ -123,6 +127,29 @@ class _Generative(_Learned, GenerativeLocalizer):
                     q = v[e0:e1, c0:c1].reshape(-1, 7)
                     ll, kl = self.net.elbo_terms(p, q, t, self.sigma, c1 - c0)
                     out[e0:e1, c0:c1] = (ll - kl.sum(1)).double().reshape(e1 - e0, c1 - c0).cpu().numpy()
+        return out
+
+
+    def _compiled_scores(self, state: Any, v: Any, rows: int) -> np.ndarray:
+        """``torch.compile``d scoring (about 2x on this CPU, docs/models.md): one episode per call and the
+        candidates padded to ``rows`` (repeating the last), so every call has the one shape compiled once."""
+        import torch
+
+        if self._compiled is None:
+            self._compiled = torch.compile(self.net.elbo_terms, dynamic=False)
+        b, m = v.shape[:2]
+        out = np.empty((b, m), dtype=np.float64)
+        with torch.no_grad(), self._autocast():
+            for e in range(b):
+                p = state["prepared"].slice(e, e + 1)
+                t = state["target"][e:e + 1]
+                for c0 in range(0, m, rows):
+                    c1 = min(m, c0 + rows)
+                    q = v[e, c0:c1]
+                    if c1 - c0 < rows:
+                        q = torch.cat([q, q[-1:].expand(rows - (c1 - c0), 7)])
+                    ll, kl = self._compiled(p, q, t, self.sigma, rows)
+                    out[e, c0:c1] = (ll - kl.sum(1))[:c1 - c0].double().cpu().numpy()
         return out
 
 

@@ -171,3 +171,21 @@ def test_elbo_and_sampling_paths_query_the_dictionary_alike() -> None:
         assert torch.allclose(we, ws, atol=1e-12)
     assert torch.allclose(mean_e, mean_s, atol=1e-12)
     assert not torch.allclose(w_elbo[0], w_elbo[-1])  # the query does move with the state
+
+
+def test_compiled_scoring_matches_eager() -> None:
+    """The ``compile`` option pads candidates to one shape; its scores equal the eager ones (checker tolerance)."""
+    import numpy as np
+
+    from baselines.learned import Gen
+    from benchmark.checker import ATOL, RTOL, synthetic_batch
+
+    batch, truth = synthetic_batch(2, 3)
+    rng = np.random.default_rng(0)
+    poses = np.stack([rng.uniform(-1, 1, (2, 5)), rng.uniform(-1, 1, (2, 5)), np.zeros((2, 5)),
+                      rng.uniform(-180, 180, (2, 5)), np.zeros((2, 5))], -1)
+    eager = Gen(config={"preset": "tiny", "precision": "fp32", "rows": 4})
+    comp = Gen(config={"preset": "tiny", "precision": "fp32", "rows": 4, "compile": True})
+    a = eager.log_likelihood(eager.encode(batch), batch, poses)
+    b = comp.log_likelihood(comp.encode(batch), batch, poses)
+    assert b.shape == (2, 5) and np.allclose(b, a, rtol=RTOL, atol=ATOL)

@@ -14,16 +14,9 @@ from pathlib import Path
 import numpy as np
 
 
-def _best(fn, reps: int = 2) -> float:
-    ts = []
-    for _ in range(reps):
-        t0 = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t0)
-    return min(ts)
-
-
 def main() -> None:
+    from gqn_speed import best_time  # perf/ is on the path when this script runs
+
     from baselines.learned import Gen, GenAtt
     from benchmark.checker import synthetic_batch
 
@@ -47,7 +40,7 @@ def main() -> None:
                 t0 = time.perf_counter()
                 first = plug.log_likelihood(state, batch, poses)
                 warm = time.perf_counter() - t0
-                dt = _best(lambda: plug.log_likelihood(state, batch, poses))  # noqa: B023
+                dt = best_time(lambda: plug.log_likelihood(state, batch, poses), 2, warm=False)  # noqa: B023
                 key = "compiled" if compiled else "eager"
                 rec[f"{key}_candidates_per_s"] = 2 * m / dt
                 rec[f"{key}_first_call_s"] = warm

@@ -21,8 +21,10 @@ from pathlib import Path
 import numpy as np
 
 
-def _best(fn, reps: int) -> float:
-    fn()
+def best_time(fn, reps: int, warm: bool = True) -> float:
+    """The fastest of ``reps`` timed calls of ``fn`` (after one untimed warm-up call unless ``warm`` is False)."""
+    if warm:
+        fn()
     ts = []
     for _ in range(reps):
         t0 = time.perf_counter()
@@ -40,10 +42,10 @@ def conv_peak() -> dict[str, float]:
     flops = 2 * 256 * 128 * 128 * 9 * 32 * 32
     out = {}
     with torch.no_grad():
-        out["fp32_gflops"] = flops / _best(lambda: c(x), 3) / 1e9
+        out["fp32_gflops"] = flops / best_time(lambda: c(x), 3) / 1e9
         xc, cc = x.contiguous(memory_format=torch.channels_last), c.to(memory_format=torch.channels_last)
         with torch.autocast("cpu", torch.bfloat16):
-            out["bf16_gflops"] = flops / _best(lambda: cc(xc), 5) / 1e9
+            out["bf16_gflops"] = flops / best_time(lambda: cc(xc), 5) / 1e9
     return out
 
 
@@ -86,7 +88,7 @@ def measure(model: str, preset: str, candidates: int, threads: int, q: mp.Queue)
         opt.step()
 
     rec = {"model": model, "preset": preset, "params": params}
-    rec["train_iter_s"] = _best(step, 3)
+    rec["train_iter_s"] = best_time(step, 3)
     rec["train_gflop_per_iter"] = _flops(step) / 1e9
     net.eval()
     batch, _ = synthetic_batch(2, 20)
@@ -96,13 +98,13 @@ def measure(model: str, preset: str, candidates: int, threads: int, q: mp.Queue)
                           np.zeros((2, candidates)), rng.uniform(-180, 180, (2, candidates)),
                           np.zeros((2, candidates))], -1)
         state = plug.encode(batch)
-        dt = _best(lambda: plug.log_likelihood(state, batch, poses), 2)
+        dt = best_time(lambda: plug.log_likelihood(state, batch, poses), 2)
         rec["candidates_per_s"] = 2 * candidates / dt
         few = poses[:, :64]
         rec["gflop_per_candidate"] = _flops(lambda: plug.log_likelihood(state, batch, few)) / (2 * 64) / 1e9
     else:
         big, _ = synthetic_batch(50, 20)
-        dt = _best(lambda: plug.localize(big), 3)
+        dt = best_time(lambda: plug.localize(big), 3)
         rec["episodes_per_s"] = 50 / dt
         rec["gflop_per_episode"] = _flops(lambda: plug.localize(batch)) / 2 / 1e9
     rec["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024

@@ -27,7 +27,6 @@ from benchmark.episodes import EpisodeBatch
 class _Learned:
     """What the four adapters share: the network, its preset, weights, device and precision."""
 
-    model: ClassVar[str]
     devices: ClassVar[tuple[str, ...]] = ("cpu", "cuda")
     requires_checkpoint: ClassVar[bool] = True
     config: dict[str, Any]
@@ -35,8 +34,8 @@ class _Learned:
 
     @classmethod
     def checkpoint_help(cls) -> str:
-        return (f"{cls.model} needs trained weights: train them with `mcloc-train --model {cls.model} --data data/ "
-                f"--out runs/{cls.model}` and pass `--checkpoint runs/{cls.model}/last.pt`")
+        return (f"{cls.name} needs trained weights: train them with `mcloc-train --model {cls.name} --data data/ "
+                f"--out runs/{cls.name}` and pass `--checkpoint runs/{cls.name}/last.pt`")
 
     def _setup(self) -> None:
         import torch
@@ -47,12 +46,12 @@ class _Learned:
         try:
             self.sizes = preset(self.config["preset"])
         except ValueError as e:
-            raise LocalizerError(f"{self.model}: {e}") from None
+            raise LocalizerError(f"{self.name}: {e}") from None
         if self.config["precision"] not in ("bf16", "fp32"):
-            raise LocalizerError(f"{self.model}: precision must be bf16 or fp32, got {self.config['precision']!r}")
+            raise LocalizerError(f"{self.name}: precision must be bf16 or fp32, got {self.config['precision']!r}")
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(int(self.config["seed"]))
-            self.net = build(self.model, self.sizes)
+            self.net = build(self.name, self.sizes)
         self.net.eval().to(self.device)
         if self.config["precision"] == "bf16":
             self.net.to(memory_format=torch.channels_last)
@@ -65,9 +64,9 @@ class _Learned:
         from .gqn.checkpoint import CheckpointError, load
 
         try:
-            blob = load(path, self.model, self.sizes.to_dict())
+            blob = load(path, self.name, self.sizes.to_dict())
         except CheckpointError as e:
-            raise LocalizerError(f"{self.model}: {e}") from None
+            raise LocalizerError(f"{self.name}: {e}") from None
         self.net.load_state_dict(blob["model"])
         self.sigma = float(blob["config"].get("sigma_end", 0.3))
         self.trained_on = blob["config"]
@@ -171,19 +170,15 @@ class _Discriminative(_Learned, DiscriminativeLocalizer):
 
 class Gen(_Generative):
     name = "gen"
-    model = "gen"
 
 
 class GenAtt(_Generative):
     name = "gen_att"
-    model = "gen_att"
 
 
 class Disc(_Discriminative):
     name = "disc"
-    model = "disc"
 
 
 class DiscAtt(_Discriminative):
     name = "disc_att"
-    model = "disc_att"

@@ -47,15 +47,11 @@ def check(cond: bool, msg: str, key: str | None = None) -> None:
         raise ConfigError(msg, key=key)
 
 
-_check = check
-
 
 def finite(name: str, v: float, key: str | None = None) -> None:
     """Refuse a value that is not a finite number."""
     check(isinstance(v, (int, float)) and math.isfinite(v), f"{name} must be a finite number, got {v!r}", key or name)
 
-
-_finite = finite
 
 
 @dataclasses.dataclass(frozen=True)
@@ -78,27 +74,27 @@ class WorldConfig:
     lighting: str = "auto"
 
     def __post_init__(self) -> None:
-        _check(isinstance(self.height, int) and 32 <= self.height <= 256,
+        check(isinstance(self.height, int) and 32 <= self.height <= 256,
                f"height must be an int in [32, 256], got {self.height!r}")
-        _check(isinstance(self.chunk_size, int) and 8 <= self.chunk_size <= 128,
+        check(isinstance(self.chunk_size, int) and 8 <= self.chunk_size <= 128,
                f"chunk_size must be an int in [8, 128], got {self.chunk_size!r}")
-        _check(isinstance(self.sea_level, int) and 8 <= self.sea_level < self.height - 40,
+        check(isinstance(self.sea_level, int) and 8 <= self.sea_level < self.height - 40,
                f"sea_level must be an int in [8, height-40), got {self.sea_level!r}")
         for name in ("biome_scale", "terrain_scale"):
             v = getattr(self, name)
-            _finite(name, v)
-            _check(v > 0, f"{name} must be > 0, got {v!r}")
+            finite(name, v)
+            check(v > 0, f"{name} must be > 0, got {v!r}")
         for name in ("tree_density", "plant_density"):
             v = getattr(self, name)
-            _finite(name, v)
-            _check(v >= 0, f"{name} must be >= 0, got {v!r}")
-        _finite("cloud_height", self.cloud_height)
-        _check(self.cloud_height >= self.height, f"cloud_height must be >= height ({self.height}), got {self.cloud_height!r}")
-        _finite("cloud_cover", self.cloud_cover)
-        _check(0 <= self.cloud_cover <= 1, f"cloud_cover must be in [0, 1], got {self.cloud_cover!r}")
+            finite(name, v)
+            check(v >= 0, f"{name} must be >= 0, got {v!r}")
+        finite("cloud_height", self.cloud_height)
+        check(self.cloud_height >= self.height, f"cloud_height must be >= height ({self.height}), got {self.cloud_height!r}")
+        finite("cloud_cover", self.cloud_cover)
+        check(0 <= self.cloud_cover <= 1, f"cloud_cover must be in [0, 1], got {self.cloud_cover!r}")
         from .lighting import PRESETS
 
-        _check(self.lighting == "auto" or self.lighting in PRESETS,
+        check(self.lighting == "auto" or self.lighting in PRESETS,
                f"lighting must be 'auto' or one of {sorted(PRESETS)}, got {self.lighting!r}")
 
 
@@ -115,17 +111,17 @@ class RenderConfig:
     msaa: int = 0
 
     def __post_init__(self) -> None:
-        _check(isinstance(self.size, int) and not isinstance(self.size, bool) and self.size > 0,
+        check(isinstance(self.size, int) and not isinstance(self.size, bool) and self.size > 0,
                f"image size must be a positive int, got {self.size!r}")
-        _check(self.size <= 4096, f"image size must be <= 4096, got {self.size!r}")
-        _finite("fov", self.fov)
-        _check(0 < self.fov < 180, f"fov must be in (0, 180) degrees, got {self.fov!r}")
-        _finite("view_distance", self.view_distance)
-        _check(self.view_distance >= 8, f"view_distance must be >= 8 blocks, got {self.view_distance!r}")
-        _finite("fog_start", self.fog_start)
-        _check(0 <= self.fog_start < 1, f"fog_start (fraction of view distance) must be in [0, 1), got {self.fog_start!r}")
-        _finite("underwater_view", self.underwater_view)
-        _check(self.underwater_view > 0, f"underwater_view must be > 0, got {self.underwater_view!r}")
-        _finite("near", self.near)
-        _check(0 < self.near < 1, f"near must be in (0, 1), got {self.near!r}")
-        _check(self.msaa in (0, 2, 4, 8), f"msaa must be one of 0, 2, 4, 8 samples, got {self.msaa!r}")
+        check(self.size <= 4096, f"image size must be <= 4096, got {self.size!r}")
+        finite("fov", self.fov)
+        check(0 < self.fov < 180, f"fov must be in (0, 180) degrees, got {self.fov!r}")
+        finite("view_distance", self.view_distance)
+        check(self.view_distance >= 8, f"view_distance must be >= 8 blocks, got {self.view_distance!r}")
+        finite("fog_start", self.fog_start)
+        check(0 <= self.fog_start < 1, f"fog_start (fraction of view distance) must be in [0, 1), got {self.fog_start!r}")
+        finite("underwater_view", self.underwater_view)
+        check(self.underwater_view > 0, f"underwater_view must be > 0, got {self.underwater_view!r}")
+        finite("near", self.near)
+        check(0 < self.near < 1, f"near must be in (0, 1), got {self.near!r}")
+        check(self.msaa in (0, 2, 4, 8), f"msaa must be one of 0, 2, 4, 8 samples, got {self.msaa!r}")

@@ -6,7 +6,6 @@ nothing is unpickled). Written to a temporary name, flushed and renamed, so a ki
 from __future__ import annotations
 
 import json
-import os
 import pickle
 from pathlib import Path
 from typing import Any
@@ -14,6 +13,7 @@ from typing import Any
 import torch
 
 from mcloc.errors import McLocError
+from mcloc.files import atomic_open
 
 FORMAT = "mcloc-gqn-checkpoint-v1"
 
@@ -31,16 +31,8 @@ def save(path: Path, model: dict[str, torch.Tensor], config: dict[str, Any], ite
             "extra": json.dumps(extra or {}, sort_keys=True)}
     if optimizer is not None:
         blob["optimizer"] = optimizer
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        with open(tmp, "wb") as f:
-            torch.save(blob, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+    with atomic_open(path, "wb") as f:
+        torch.save(blob, f)
 
 
 def load(path: Path | str, model: str | None = None, sizes: dict[str, int] | None = None) -> dict[str, Any]:

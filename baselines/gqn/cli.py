@@ -7,9 +7,7 @@ from pathlib import Path
 
 import click
 
-from .presets import PRESETS
-
-MODELS = ("gen", "gen_att", "disc", "disc_att")
+from .presets import MODELS, PRESETS
 
 
 def _fail(msg: str) -> None:

@@ -13,10 +13,7 @@ from .nets.attention import PatchDictionary
 from .nets.draw import Condition, Draw, Prepared, normal_loglik
 from .nets.localization import Localization
 from .nets.representation import Representation
-from .presets import Sizes
-
-MODELS = ("gen", "gen_att", "disc", "disc_att")
-GENERATIVE = ("gen", "gen_att")
+from .presets import GENERATIVE, MODELS, Sizes
 
 
 def cell_targets(poses5: np.ndarray) -> np.ndarray:
@@ -35,6 +32,13 @@ class Context(nn.Module):
         self.attention = attention
         self.net = PatchDictionary(sizes) if attention else Representation(sizes)
 
+    def dims(self) -> dict[str, int]:
+        """What a decoder needs to take this conditioning: the representation's channels, or the dictionary's
+        key and value sizes."""
+        if self.attention:
+            return {"key_dim": self.net.key_dim, "value_dim": self.net.value_dim}
+        return {"cond_channels": self.net.channels}
+
     def forward(self, images: torch.Tensor, poses7: torch.Tensor) -> Condition:
         if self.attention:
             return Condition(dictionary=self.net(images, poses7))
@@ -46,11 +50,7 @@ class GenerativeGQN(nn.Module):
         super().__init__()
         self.sizes = sizes
         self.context = Context(sizes, attention)
-        if attention:
-            d = self.context.net
-            self.draw = Draw(sizes, value_dim=d.value_dim, key_dim=d.key_dim)
-        else:
-            self.draw = Draw(sizes, cond_channels=self.context.net.channels)
+        self.draw = Draw(sizes, **self.context.dims())
 
     def prepare(self, images: torch.Tensor, poses7: torch.Tensor, target: torch.Tensor | None) -> Prepared:
         return self.draw.prepare(self.context(images, poses7), target)
@@ -87,11 +87,7 @@ class DiscriminativeGQN(nn.Module):
         super().__init__()
         self.sizes = sizes
         self.context = Context(sizes, attention)
-        if attention:
-            d = self.context.net
-            self.loc = Localization(sizes, key_dim=d.key_dim, value_dim=d.value_dim)
-        else:
-            self.loc = Localization(sizes, rep_channels=self.context.net.channels)
+        self.loc = Localization(sizes, **self.context.dims())
 
     def forward(self, images: torch.Tensor, poses7: torch.Tensor, target: torch.Tensor) -> dict[str, torch.Tensor]:
         c = self.context(images, poses7)

@@ -33,6 +33,9 @@ class Sizes:
         return cls(**{k: int(v) for k, v in d.items()})
 
 
+MODELS = ("gen", "gen_att", "disc", "disc_att")
+GENERATIVE = ("gen", "gen_att")
+
 PRESETS: dict[str, Sizes] = {
     "paper": Sizes(),
     "small": Sizes(width=16, hidden=64, layers=4, lstm_kernel=3, z_channels=3, loc_kernel=3, mlp_hidden=128,

@@ -14,7 +14,7 @@ import json
 import math
 import os
 import time
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -259,8 +259,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict
         log_path = out / LOG
         if ddp.main:
             out.mkdir(parents=True, exist_ok=True)
-            for stale in out.glob(f".{LAST}.*.tmp"):  # a checkpoint write cut by a kill
-                stale.unlink()
+            (out / f"{LAST}.tmp").unlink(missing_ok=True)  # a checkpoint write cut by a kill
             _truncate_log(log_path, start)
             (out / "config.json").write_text(json.dumps(conf, indent=1, sort_keys=True) + "\n")
         share = cfg.batch // ddp.world
@@ -286,8 +285,8 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict
                 opt.step()
                 dt = time.perf_counter() - t0
                 done = it + 1
-                stats = ddp.mean(stats)
                 if done % cfg.log_every == 0 or done == cfg.iterations or done % cfg.val_every == 0:
+                    stats = ddp.mean(stats)  # every process takes this branch at the same iterations
                     rec = {"iteration": done, **stats, "sigma": sigma, "lr": opt.param_groups[0]["lr"], "k": k,
                            "iter_s": dt, "data_s": t_data}
                     if done % cfg.val_every == 0 or done == cfg.iterations:
@@ -307,6 +306,3 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict
     finally:
         ddp.close()
 
-
-def config_fields() -> list[str]:
-    return [f.name for f in fields(TrainConfig)]

@@ -152,7 +152,7 @@ def test_resume_after_sigkill_is_bit_exact(train_data: Path, tmp_path: Path) -> 
                    capture_output=True)
     a, b = _weights(ref / "last.pt"), _weights(run / "last.pt")
     assert all(torch.equal(a[k], b[k]) for k in a)
-    assert not list(run.glob(".*.tmp"))
+    assert not list(run.glob("*.tmp"))
 
 
 def _cli(*args: str) -> subprocess.CompletedProcess:

@@ -6,17 +6,11 @@ from pathlib import Path
 
 import pytest
 
-from walker.config import GenConfig
-from walker.generate import generate
-from walker.presets import preset
+from tests.conftest import tiny_config, tiny_dataset_at
 
-
-def tiny_config(**over: object) -> GenConfig:
-    return GenConfig.from_dict(preset("tiny", **over))
+__all__ = ["tiny_config"]
 
 
 @pytest.fixture(scope="session")
 def tiny_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    out = tmp_path_factory.mktemp("tiny") / "data"
-    generate(tiny_config(), out, workers=1)
-    return out
+    return tiny_dataset_at(tmp_path_factory, "tiny")

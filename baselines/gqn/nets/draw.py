@@ -30,10 +30,6 @@ class Condition:
     representation: torch.Tensor | None = None
     dictionary: Dictionary | None = None
 
-    @property
-    def episodes(self) -> int:
-        return int((self.representation if self.representation is not None else self.dictionary.keys).shape[0])
-
 
 @dataclass
 class Prepared:

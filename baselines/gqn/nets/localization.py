@@ -49,7 +49,7 @@ class AttentionLayer(nn.Module):
 
 
 class Localization(nn.Module):
-    def __init__(self, sizes: Sizes, rep_channels: int | None = None, key_dim: int | None = None,
+    def __init__(self, sizes: Sizes, cond_channels: int | None = None, key_dim: int | None = None,
                  value_dim: int | None = None):
         super().__init__()
         w = sizes.width
@@ -61,7 +61,7 @@ class Localization(nn.Module):
             cin = c
         else:
             self.attention = None
-            cin = c + rep_channels
+            cin = c + cond_channels
         self.second = ConvStack(cin, second_spec(w, sizes.loc_kernel), last_relu=False)
         self.heads = nn.ModuleDict({name: mlp(64, sizes.mlp_hidden, n) for name, n in MAPS.items()})
         self.record: list[torch.Tensor] | None = None

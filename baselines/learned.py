@@ -2,9 +2,10 @@
 target image at each candidate pose) and ``disc``, ``disc_att`` (discriminative: the 4 log-probability maps).
 
 Thin adapters over :mod:`baselines.gqn`; torch is imported only when a model is built, so ``mcloc-bench ls``
-stays fast. Trained weights come from ``mcloc-train`` (``--checkpoint runs/MODEL/last.pt``); without a checkpoint
-an instance holds the preset's seeded initial weights, which the conformance checker uses and the benchmark
-refuses to score (:attr:`requires_checkpoint`).
+stays fast. Trained weights come from ``mcloc-train`` (``--checkpoint runs/MODEL/last.pt``) or, without
+``--checkpoint``, from the checkpoints shipped for the ``small`` preset (:mod:`baselines.gqn.bundled`). An
+instance holds the preset's seeded initial weights until one is loaded: the conformance checker uses those,
+and the benchmark refuses to score them (:attr:`requires_checkpoint`).
 
 Generative score: the ELBO with every latent at its posterior mean, log N(target | decoder mean, sigma^2) minus
 the KL of the posterior to the prior summed over layers, at the run's final sigma. It is deterministic (a
@@ -34,8 +35,17 @@ class _Learned:
 
     @classmethod
     def checkpoint_help(cls) -> str:
-        return (f"{cls.name} needs trained weights: train them with `mcloc-train --model {cls.name} --data data/ "
-                f"--out runs/{cls.name}` and pass `--checkpoint runs/{cls.name}/last.pt`")
+        return (f"{cls.name} needs trained weights and ships none for this preset: train them with `mcloc-train "
+                f"--model {cls.name} --data data/ --out runs/{cls.name}` and pass "
+                f"`--checkpoint runs/{cls.name}/last.pt`")
+
+    def default_checkpoint(self) -> Path | None:
+        from .gqn.bundled import bundled_checkpoint
+
+        return bundled_checkpoint(self.name, self.config["preset"])
+
+    def checkpoint_fingerprint(self) -> str | None:
+        return None if self.trained_on is None else self.trained_on.get("fingerprint")
 
     def _setup(self) -> None:
         import torch

@@ -64,8 +64,10 @@ class Localizer(ABC):  # noqa: B024 - its kinds below declare the abstract metho
     default_config: ClassVar[dict[str, Any]] = {}
     devices: ClassVar[tuple[str, ...]] = ("cpu",)
     requires_checkpoint: ClassVar[bool] = False
-    """True for a learned model: the benchmark refuses to score it without ``--checkpoint`` (its untrained
-    weights still serve the conformance checker)."""
+    """True for a learned model: the benchmark refuses to score it without ``--checkpoint`` or a
+    :meth:`default_checkpoint` (its untrained weights still serve the conformance checker)."""
+    checkpoint_path: Path | None = None
+    """The checkpoint the harness loaded into this instance (set by ``harness.make_localizer``)."""
 
     @classmethod
     def checkpoint_help(cls) -> str:
@@ -82,6 +84,15 @@ class Localizer(ABC):  # noqa: B024 - its kinds below declare the abstract metho
     def load_checkpoint(self, path: Path) -> None:
         """Load trained weights; localizers without any raise."""
         raise LocalizerError(f"{self.name} takes no checkpoint")
+
+    def default_checkpoint(self) -> Path | None:
+        """Weights shipped with the plugin, loaded when no ``--checkpoint`` is given (None: none ship)."""
+        return None
+
+    def checkpoint_fingerprint(self) -> str | None:
+        """The fingerprint of the dataset the loaded weights were trained on, when known (the report names a
+        mismatch with the scored dataset)."""
+        return None
 
 
 class DiscriminativeLocalizer(Localizer):

@@ -73,7 +73,8 @@ def main() -> None:
 @click.option("--contexts", default="5,10,20", show_default=True, help="context sizes k")
 @click.option("--episodes", type=int, default=None, help="first N test scenes per context size [default: all]")
 @click.option("--device", default="cpu", show_default=True, help="cpu or cuda[:N]")
-@click.option("--checkpoint", type=click.Path(path_type=Path), default=None)
+@click.option("--checkpoint", type=click.Path(path_type=Path), default=None,
+              help="trained weights [default: the checkpoint the model ships, if any]")
 @click.option("--config", "config", default=None, help="JSON object (or @file.json) merged over the model's defaults")
 @click.option("--out", type=click.Path(path_type=Path), default=Path("results"), show_default=True)
 @click.option("--batch-size", type=int, default=16, show_default=True, help="episodes per localizer call")

@@ -79,19 +79,21 @@ def make_localizer(model: str, config: dict[str, Any] | None = None, device: str
         if index and int(index) >= torch.cuda.device_count():
             raise BenchError(f"--device {device}: this machine has {torch.cuda.device_count()} CUDA device(s)")
     cls = resolve(model)
-    if checkpoint is None and cls.requires_checkpoint:
-        raise BenchError(cls.checkpoint_help())
     try:
         loc = cls(config=config, device=device)
     except TypeError as e:
         if inspect.isabstract(cls):
             raise LocalizerError(f"model {model!r} is incomplete: {e}") from e
         raise
+    if checkpoint is None:
+        checkpoint = loc.default_checkpoint()
+        if checkpoint is None and cls.requires_checkpoint:
+            raise BenchError(cls.checkpoint_help())
+    elif not Path(checkpoint).is_file():
+        raise BenchError(f"--checkpoint {checkpoint} does not exist")
     if checkpoint is not None:
-        p = Path(checkpoint)
-        if not p.is_file():
-            raise BenchError(f"--checkpoint {p} does not exist")
-        loc.load_checkpoint(p)
+        loc.load_checkpoint(Path(checkpoint))
+        loc.checkpoint_path = Path(checkpoint)
     return loc
 
 
@@ -110,14 +112,15 @@ def _check_args(data: Path, out: Path, batch_size: int, episodes: int | None, se
         raise BenchError(f"--data {data}: not a dataset folder (no manifest.json)")
 
 
-def _header(model: str, loc: Localizer, src: EpisodeSource, checkpoint: Path | str | None, seed: int,
-            contexts: tuple[int, ...], episodes: int | None, image_size: int, search: str) -> RunHeader:
+def _header(model: str, loc: Localizer, src: EpisodeSource, seed: int, contexts: tuple[int, ...],
+            episodes: int | None, image_size: int, search: str) -> RunHeader:
     cls = type(loc)
     package, package_version = _package_of(cls)
-    ck = Path(checkpoint) if checkpoint else None
+    ck = loc.checkpoint_path
     info = ModelInfo(spec=model, name=loc.name, kind=loc.kind, target=f"{cls.__module__}:{cls.__qualname__}",
                      package=package, package_version=package_version, config=loc.config, device=loc.device,
-                     checkpoint=str(ck) if ck else None, checkpoint_sha256=_sha256(ck) if ck else None)
+                     checkpoint=str(ck) if ck else None, checkpoint_sha256=_sha256(ck) if ck else None,
+                     checkpoint_trained_on=loc.checkpoint_fingerprint() if ck else None)
     return RunHeader(results_version=RESULTS_VERSION, protocol=PROTOCOL, dataset=src.describe(), model=info,
                      seed=seed, contexts=list(contexts), episodes_per_context=episodes, image_size=image_size,
                      search=search if loc.kind == "generative" else None)
@@ -155,7 +158,7 @@ def run(model: str, data: Path | str = "data", out: Path | str = "results", cont
     loc = make_localizer(model, config, device, checkpoint)
     src = EpisodeSource(data, image_size=image_size, use_cache=use_cache)
     specs = src.specs(tuple(contexts), seed, episodes)
-    header = _header(model, loc, src, checkpoint, seed, tuple(contexts), episodes, image_size, search)
+    header = _header(model, loc, src, seed, tuple(contexts), episodes, image_size, search)
     results_path, log = _open_run(Path(out) / loc.name, header)
     if log is None:
         return results_path

@@ -50,6 +50,10 @@ def markdown_table(results: Results) -> str:
                      + ", ".join(f"{k}: {per[k]['xy_truth_outside_grid']}" for k in ks))
     if absent:
         lines.append(f"not estimated by this model (not scored): {', '.join(absent)}")
+    trained_on = h.model.checkpoint_trained_on
+    if trained_on and trained_on != h.dataset.get("fingerprint"):
+        lines.append(f"note: the checkpoint was trained on dataset {trained_on}, not on the scored dataset "
+                     f"{h.dataset.get('fingerprint')}")
     lines.append("cells: value [95% bootstrap CI]; " + "; ".join(f"{m}: {METRICS[m].description} {_arrow(m)}"
                                                                   for m in names if m in PAPER_METRICS))
     return "\n".join(lines) + "\n"

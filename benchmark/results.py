@@ -47,6 +47,7 @@ class ModelInfo:
     device: str
     checkpoint: str | None
     checkpoint_sha256: str | None
+    checkpoint_trained_on: str | None = None   # the dataset fingerprint the checkpoint was trained on
 
 
 @dataclass(frozen=True)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
+from typing import Any
 
 import click
 
@@ -15,8 +16,8 @@ def _fail(msg: str) -> None:
     sys.exit(2)
 
 
-@click.command(context_settings={"help_option_names": ["-h", "--help"]})
-@click.option("--model", required=True, type=click.Choice(MODELS))
+@click.group(invoke_without_command=True, context_settings={"help_option_names": ["-h", "--help"]})
+@click.option("--model", default=None, type=click.Choice(MODELS), help="the model to train (required to train)")
 @click.option("--preset", default="small", show_default=True, type=click.Choice(list(PRESETS)))
 @click.option("--data", default="data", show_default=True, type=click.Path(path_type=Path),
               help="dataset folder made by mcloc-gen (its train split is used)")
@@ -37,11 +38,19 @@ def _fail(msg: str) -> None:
 @click.option("--threads", default=0, show_default=True, type=int, help="PyTorch threads (0: its default)")
 @click.option("--resume", is_flag=True, help="continue OUT/last.pt bit for bit (--iterations may grow)")
 @click.option("--no-progress", is_flag=True)
-def main(model: str, preset: str, data: Path, out: Path | None, iterations: int, batch: int, lr: float, seed: int,
+@click.pass_context
+def main(ctx: click.Context, model: str | None, preset: str, data: Path, out: Path | None, iterations: int,
+         batch: int, lr: float, seed: int,
          context: int, context_min: int | None, val_scenes: int, val_every: int, checkpoint_every: int,
          log_every: int, precision: str, device: str, threads: int, resume: bool, no_progress: bool) -> None:
-    """Train MODEL (gen, gen_att, disc, disc_att) and write OUT/last.pt, OUT/log.jsonl and OUT/config.json."""
+    """Train MODEL (gen, gen_att, disc, disc_att) and write OUT/last.pt, OUT/log.jsonl and OUT/config.json;
+    the commands below bundle a trained run and draw the paper's figures from checkpoints."""
     from mcloc.errors import McLocError
+
+    if ctx.invoked_subcommand is not None:
+        return
+    if model is None:
+        _fail("--model is required to train (one of " + ", ".join(MODELS) + "); see mcloc-train --help")
 
     from .train import TrainConfig, train
 
@@ -70,6 +79,84 @@ def main(model: str, preset: str, data: Path, out: Path | None, iterations: int,
     summary = ", ".join(f"{k} {v:.4g}" for k, v in rec.items() if k in ("loss", "val_loss"))
     click.echo(f"done: {out / 'last.pt'} at iteration {rec.get('iteration', iterations)}" +
                (f" ({summary})" if summary else ""))
+
+
+def _checkpoints(models: tuple[str, ...], checkpoints: tuple[Path, ...], allowed: tuple[str, ...]) -> dict[str, Path | None]:
+    for m in models:
+        if m not in allowed:
+            _fail(f"--model {m}: this figure is drawn for {', '.join(allowed)}")
+    if checkpoints and len(checkpoints) != len(models):
+        _fail(f"give one --checkpoint per --model ({len(models)} models, {len(checkpoints)} checkpoints), "
+              "or none to use the bundled ones")
+    return {m: (checkpoints[i] if checkpoints else None) for i, m in enumerate(models)}
+
+
+def _run(fn: Any, *args: Any, **kw: Any) -> None:
+    from mcloc.errors import McLocError
+
+    try:
+        click.echo(f"wrote {fn(*args, **kw)}")
+    except McLocError as e:
+        _fail(str(e))
+
+
+_data = click.option("--data", default="data", show_default=True, type=click.Path(path_type=Path),
+                     help="dataset folder (its test split)")
+
+
+@main.command("sample")
+@click.option("--model", "models", multiple=True, default=("gen", "gen_att"), show_default=True)
+@click.option("--checkpoint", "checkpoints", multiple=True, type=click.Path(path_type=Path),
+              help="one per --model, in order [default: the bundled checkpoints]")
+@_data
+@click.option("--out", required=True, type=click.Path(path_type=Path), help="PNG to write")
+@click.option("--scenes", default=4, show_default=True, type=int)
+@click.option("--k", default=20, show_default=True, type=int, help="context size")
+def sample_cmd(models: tuple[str, ...], checkpoints: tuple[Path, ...], data: Path, out: Path, scenes: int,
+               k: int) -> None:
+    """The paper's Figure 3: views the generative models draw at held-out poses, beside the truth."""
+    from .figures import samples_figure
+
+    _run(samples_figure, _checkpoints(models, checkpoints, ("gen", "gen_att")), data, out, scenes=scenes, k=k)
+
+
+@main.command("attention")
+@click.option("--model", "models", multiple=True, default=("gen_att", "disc_att"), show_default=True)
+@click.option("--checkpoint", "checkpoints", multiple=True, type=click.Path(path_type=Path),
+              help="one per --model, in order [default: the bundled checkpoints]")
+@_data
+@click.option("--out", required=True, type=click.Path(path_type=Path), help="PNG to write")
+@click.option("--scenes", default=2, show_default=True, type=int)
+@click.option("--k", default=20, show_default=True, type=int, help="context size")
+def attention_cmd(models: tuple[str, ...], checkpoints: tuple[Path, ...], data: Path, out: Path, scenes: int,
+                  k: int) -> None:
+    """The paper's Figure 5: attention summed over layers as red overlays on the context images."""
+    from .figures import attention_figure
+
+    _run(attention_figure, _checkpoints(models, checkpoints, ("gen_att", "disc_att")), data, out, scenes=scenes, k=k)
+
+
+@main.command("curves")
+@click.argument("runs", nargs=-1, required=True, type=click.Path(path_type=Path, exists=True, file_okay=False))
+@click.option("--out", required=True, type=click.Path(path_type=Path), help="PNG to write")
+def curves_cmd(runs: tuple[Path, ...], out: Path) -> None:
+    """Training curves (loss, validation loss, KL per layer or NLL per map) of run folders."""
+    from .figures import curves_figure
+
+    _run(curves_figure, list(runs), out)
+
+
+@main.command("bundle")
+@click.argument("run", type=click.Path(path_type=Path, exists=True, file_okay=False))
+@click.option("--dataset-command", required=True, help="the mcloc-gen command that made the training data")
+@click.option("--note", default=None, help="free text for the provenance card")
+@click.option("--out", default=None, type=click.Path(path_type=Path),
+              help="folder [default: the package's bundled weights folder]")
+def bundle_cmd(run: Path, dataset_command: str, note: str | None, out: Path | None) -> None:
+    """Write RUN's weights (float16, weights only) and a provenance card as a bundled checkpoint."""
+    from .bundled import bundle
+
+    _run(bundle, run, out, dataset_command, note)
 
 
 if __name__ == "__main__":

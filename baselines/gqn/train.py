@@ -178,8 +178,9 @@ def _truncate_log(path: Path, upto: int) -> None:
     os.replace(tmp, path)
 
 
-def setup(cfg: TrainConfig, resume: bool) -> tuple[Any, torch.optim.Optimizer, int, TrainData]:
-    """The data, the network and optimizer (fresh from the seed, or from ``OUT/last.pt``) and the start iteration."""
+def setup(cfg: TrainConfig, resume: bool) -> tuple[Any, torch.optim.Optimizer, int, float, TrainData]:
+    """The network and optimizer (fresh from the seed, or from ``OUT/last.pt``), the start iteration, the
+    training wall time before it (seconds) and the data."""
     cfg.validate()
     out = Path(cfg.out)
     if out.exists() and not out.is_dir():
@@ -213,12 +214,13 @@ def setup(cfg: TrainConfig, resume: bool) -> tuple[Any, torch.optim.Optimizer, i
         if hasattr(net, "draw"):
             net.draw.channels_last = True
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
-    start = 0
+    start, wall = 0, 0.0
     if blob is not None:
         net.load_state_dict(blob["model"])
         opt.load_state_dict(blob["optimizer"])
         start = blob["iteration"]
-    return net, opt, start, data
+        wall = float(blob["extra"].get("wall_s", 0.0))
+    return net, opt, start, wall, data
 
 
 def record_config(cfg: TrainConfig, data: TrainData) -> dict[str, Any]:
@@ -248,7 +250,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict
         torch.set_num_threads(cfg.threads)
     ddp = Distributed(cfg.device)
     try:
-        net, opt, start, data = setup(cfg, resume)
+        net, opt, start, wall_before, data = setup(cfg, resume)
         if cfg.batch % ddp.world:
             raise TrainError(f"--batch {cfg.batch} must be divisible by the {ddp.world} processes")
         out = Path(cfg.out)
@@ -268,6 +270,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict
                    dynamic_ncols=True)
         rec: dict[str, Any] = {}
         log = open(log_path, "a") if ddp.main else None  # noqa: SIM115 - closed in finally
+        t_start = time.perf_counter() - wall_before
         try:
             for it in range(start, cfg.iterations):
                 t0 = time.perf_counter()
@@ -288,7 +291,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict
                 if done % cfg.log_every == 0 or done == cfg.iterations or done % cfg.val_every == 0:
                     stats = ddp.mean(stats)  # every process takes this branch at the same iterations
                     rec = {"iteration": done, **stats, "sigma": sigma, "lr": opt.param_groups[0]["lr"], "k": k,
-                           "iter_s": dt, "data_s": t_data}
+                           "iter_s": dt, "data_s": t_data, "wall_s": time.perf_counter() - t_start}
                     if done % cfg.val_every == 0 or done == cfg.iterations:
                         rec.update(validation(net, cfg, data, sigma))
                     if log is not None:
@@ -297,7 +300,8 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict
                     bar.set_postfix(loss=f"{stats['loss']:.4g}", k=k)
                 bar.update(1)
                 if ddp.main and (done % cfg.checkpoint_every == 0 or done == cfg.iterations):
-                    checkpoint.save(out / LAST, net.state_dict(), conf, done, opt.state_dict())
+                    checkpoint.save(out / LAST, net.state_dict(), conf, done, opt.state_dict(),
+                                    extra={"wall_s": time.perf_counter() - t_start})
         finally:
             bar.close()
             if log is not None:

@@ -1,0 +1,105 @@
+"""Checkpoints shipped with mcloc: the four models at the ``small`` preset, trained by ``mcloc-train``.
+
+Each is ``weights/MODEL-PRESET.pt``, a regular checkpoint (:mod:`.checkpoint`, loaded without unpickling) that
+holds the weights only, stored as float16 to halve the size (loaded back into float32 parameters), beside a
+provenance card ``weights/MODEL-PRESET.json``: the dataset command and fingerprint, the commit, an equivalent
+training command, iterations, training wall time, the machine, and the final training and validation losses.
+``mcloc-train bundle RUN`` writes both from a run folder; ``mcloc-bench run --model MODEL`` loads the bundled
+checkpoint when no ``--checkpoint`` is given.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import platform
+import subprocess
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from mcloc.files import atomic_open
+
+from . import checkpoint
+
+WEIGHTS = Path(__file__).with_name("weights")
+LAST_ROWS = 20  # training losses on the card: the mean of the last LAST_ROWS logged iterations
+
+
+def bundled_checkpoint(model: str, preset: str, folder: Path | None = None) -> Path | None:
+    """The shipped checkpoint of ``model`` at ``preset`` (in ``folder``, default :data:`WEIGHTS`), or None."""
+    p = (folder or WEIGHTS) / f"{model}-{preset}.pt"
+    return p if p.is_file() else None
+
+
+def training_command(cfg: dict[str, Any]) -> str:
+    """An ``mcloc-train`` command that reproduces the run (every setting that changes the weights)."""
+    parts = [f"mcloc-train --model {cfg['model']} --preset {cfg['preset']} --data {cfg['data']}",
+             f"--out {cfg['out']} --iterations {cfg['iterations']} --batch {cfg['batch']} --lr {cfg['lr']}",
+             f"--seed {cfg['seed']} --context {cfg['context']}"]
+    if cfg.get("context_min") and cfg["context_min"] != cfg["context"]:
+        parts.append(f"--context-min {cfg['context_min']}")
+    parts.append(f"--val-scenes {cfg['val_scenes']} --precision {cfg['precision']}")
+    if cfg.get("threads"):
+        parts.append(f"--threads {cfg['threads']}")
+    return " ".join(parts)
+
+
+def _commit() -> str | None:
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).parent, capture_output=True,
+                             text=True, timeout=10, check=True)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return out.stdout.strip() or None
+
+
+def _losses(log: Path) -> dict[str, Any]:
+    rows = [json.loads(line) for line in log.read_text().splitlines() if line.strip()]
+    if not rows:
+        return {}
+    tail = rows[-LAST_ROWS:]
+    keys = [k for k in tail[-1] if k == "loss" or k.startswith(("nll_", "kl", "recon", "bits"))]
+    train = {k: sum(r[k] for r in tail) / len(tail) for k in keys if all(k in r for r in tail)}
+    val = next(({k[4:]: v for k, v in r.items() if k.startswith("val_")} for r in reversed(rows)
+                if "val_loss" in r), {})
+    return {"train": train, "train_rows": len(tail), "validation": val, "wall_s": rows[-1].get("wall_s")}
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def bundle(run: Path, folder: Path | None = None, dataset_command: str | None = None, note: str | None = None) -> Path:
+    """Write ``folder/MODEL-PRESET.pt`` (float16 weights only) and its card from run folder ``run``."""
+    run, folder = Path(run), folder or WEIGHTS
+    src = run / "last.pt"
+    blob = checkpoint.load(src)
+    cfg = blob["config"]
+    weights = {k: (v.half() if v.is_floating_point() else v) for k, v in blob["model"].items()}
+    name = f"{cfg['model']}-{cfg['preset']}"
+    out = folder / f"{name}.pt"
+    checkpoint.save(out, weights, cfg, blob["iteration"], extra={"bundled_from_sha256": _sha256(src),
+                                                                 "weights_dtype": "float16"})
+    manifest = Path(cfg["data"]) / "manifest.json"
+    scenes = None
+    if manifest.is_file():
+        splits = json.loads(manifest.read_text()).get("splits", {})
+        scenes = {k: v.get("scenes") for k, v in splits.items()}
+    card = {"model": cfg["model"], "preset": cfg["preset"], "checkpoint": out.name, "sha256": _sha256(out),
+            "weights_dtype": "float16", "iterations": blob["iteration"],
+            "dataset": {"command": dataset_command, "fingerprint": cfg.get("fingerprint"), "scenes": scenes},
+            "commit": _commit(), "training_command": training_command(cfg),
+            "machine": {"platform": platform.platform(), "processor": platform.processor() or platform.machine(),
+                        "device": cfg.get("device"), "threads": cfg.get("threads"), "torch": torch.__version__},
+            **_losses(run / "log.jsonl"), "note": note}
+    with atomic_open(folder / f"{name}.json", "w") as f:
+        f.write(json.dumps(card, indent=1, sort_keys=True) + "\n")
+    return out
+
+
+def card(model: str, preset: str, folder: Path | None = None) -> dict[str, Any] | None:
+    """The provenance card of a shipped checkpoint, or None."""
+    p = (folder or WEIGHTS) / f"{model}-{preset}.json"
+    return json.loads(p.read_text()) if p.is_file() else None

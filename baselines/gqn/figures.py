@@ -1,0 +1,209 @@
+"""The paper's Figure 3 (generated views at held-out poses), Figure 5 (attention over the context) and the
+training curves, drawn from trained checkpoints on a dataset's test split (``mcloc-train sample``,
+``mcloc-train attention``, ``mcloc-train curves``). Episodes are the benchmark's own (protocol seed 0, in the
+episode frame), so the figures show what the benchmark scores.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from benchmark.episodes import EpisodeSource
+from mcloc.errors import McLocError
+
+from .nets.attention import PATCH, STRIDE
+
+
+def _model(name: str, ck: Path | None) -> Any:
+    """The network of plugin ``name`` with the weights of ``ck`` (its preset from the checkpoint), or the
+    bundled ``small`` ones."""
+    from benchmark.harness import make_localizer
+
+    from . import checkpoint
+
+    preset = checkpoint.load(ck, name)["config"]["preset"] if ck is not None else "small"
+    return make_localizer(name, {"precision": "fp32", "preset": preset}, "cpu", ck).net
+
+
+def _episodes(data: Path, k: int, scenes: int, seed: int = 0) -> tuple[Any, np.ndarray, list[Any]]:
+    if scenes < 1:
+        raise McLocError(f"--scenes must be >= 1, got {scenes}")
+    src = EpisodeSource(data)
+    specs = [s for s in src.specs((k,), seed) if s.k == k][:scenes]
+    return src.batch(specs), src.poses(specs), specs
+
+
+def _hwc(img: np.ndarray) -> np.ndarray:
+    return np.clip(np.transpose(img, (1, 2, 0)), 0, 1)
+
+
+def _plt() -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def samples_figure(models: dict[str, Path | None], data: Path, out: Path, scenes: int = 4, k: int = 20,
+                   shown: int = 4, samples: int = 2, seed: int = 0) -> Path:
+    """Figure 3: per test scene, ``shown`` of its k context images, the held-out target, and ``samples`` views
+    each generative model draws from its prior at the target's pose (seeded)."""
+    from walker.labels import to_model_vector
+
+    batch, poses, specs = _episodes(data, k, scenes)
+    shown = min(shown, k)
+    ci = torch.from_numpy(np.array(batch.context_images))
+    cp = torch.from_numpy(batch.context_poses7())
+    q7 = torch.from_numpy(to_model_vector(poses[:, -1].astype(np.float32)))
+    drawn = {}
+    for name, ck in models.items():
+        net = _model(name, ck)
+        g = torch.Generator().manual_seed(seed)
+        with torch.no_grad():
+            img = net.sample(ci, cp, q7.repeat_interleave(samples, 0), samples, noise=True, generator=g)
+        drawn[name] = img.float().clamp(0, 1).reshape(len(specs), samples, *img.shape[1:]).numpy()
+    cols = shown + 1 + samples * len(models)
+    plt = _plt()
+    fig, axes = plt.subplots(len(specs), cols, figsize=(1.3 * cols, 1.45 * len(specs)), dpi=110, squeeze=False)
+    for r, s in enumerate(specs):
+        panels = [(_hwc(batch.context_images[r, j]), f"context {j + 1}") for j in range(shown)]
+        panels.append((_hwc(batch.target_images[r]), "truth"))
+        for name in models:
+            panels += [(_hwc(drawn[name][r, j]), f"{name} #{j + 1}") for j in range(samples)]
+        for c, (im, title) in enumerate(panels):
+            ax = axes[r, c]
+            ax.imshow(im, interpolation="nearest")
+            ax.set_xticks([])
+            ax.set_yticks([])
+            if r == 0:
+                ax.set_title(title, fontsize=7)
+        axes[r, 0].set_ylabel(f"scene {s.scene}", fontsize=7)
+    fig.suptitle(f"samples at held-out poses (k = {k}; test scenes, protocol episodes)", fontsize=9)
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out)
+    plt.close(fig)
+    return out
+
+
+def attention_maps(name: str, net: Any, batch: Any, target7: torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
+    """Attention weights summed over layers: per context pixel (B, k, S, S), the mean weight of the patches
+    covering it (so uniform attention gives a uniform map), and per context image (B, k), the total weight of
+    its patches. ``gen_att``: while drawing the target at its true pose from the prior (as at sampling);
+    ``disc_att``: while localizing the target."""
+    ci = torch.from_numpy(np.array(batch.context_images))
+    cp = torch.from_numpy(batch.context_poses7())
+    b, k, _, size, _ = ci.shape
+    holder = net.draw if name == "gen_att" else net.loc
+    holder.record = []
+    try:
+        with torch.no_grad():
+            if name == "gen_att":
+                net.sample(ci, cp, target7, 1, noise=False)
+            else:
+                net(ci, cp, torch.from_numpy(np.array(batch.target_images)))
+        w = torch.stack([x.float().reshape(b, -1) for x in holder.record]).sum(0)   # (B, N)
+    finally:
+        holder.record = None
+    grid = size // STRIDE
+    w = w.reshape(b, k, grid, grid).numpy()
+    heat = np.zeros((b, k, size + 4, size + 4))
+    cover = np.zeros((size + 4, size + 4))
+    for r in range(grid):
+        for c in range(grid):
+            heat[:, :, r * STRIDE:r * STRIDE + PATCH, c * STRIDE:c * STRIDE + PATCH] += w[:, :, r, c, None, None]
+            cover[r * STRIDE:r * STRIDE + PATCH, c * STRIDE:c * STRIDE + PATCH] += 1
+    return (heat / cover)[:, :, 2:-2, 2:-2], w.sum((2, 3))
+
+
+def attention_figure(models: dict[str, Path | None], data: Path, out: Path, scenes: int = 2, k: int = 20,
+                     shown: int = 8) -> Path:
+    """Figure 5: per scene and model, the target, the ``shown`` context images that receive the most attention
+    (summed over layers) with it as a red overlay, and the x, y trajectory of context (dot size: attention) and
+    target."""
+    from walker.labels import to_model_vector
+
+    batch, poses, specs = _episodes(data, k, scenes)
+    shown = min(shown, k)
+    t7 = torch.from_numpy(to_model_vector(poses[:, -1].astype(np.float32)))
+    maps = {name: attention_maps(name, _model(name, ck), batch, t7) for name, ck in models.items()}
+    rows = [(r, name) for r in range(len(specs)) for name in models]
+    cols = shown + 2
+    plt = _plt()
+    fig, axes = plt.subplots(len(rows), cols, figsize=(1.35 * cols, 1.5 * len(rows)), dpi=110, squeeze=False)
+    for i, (r, name) in enumerate(rows):
+        heat, mass = maps[name][0][r], maps[name][1][r]
+        order = np.argsort(-mass)[:shown]
+        ax = axes[i, 0]
+        ax.imshow(_hwc(batch.target_images[r]), interpolation="nearest")
+        ax.set_title("target", fontsize=7)
+        ax.set_ylabel(f"{name}\nscene {specs[r].scene}", fontsize=7)
+        top = heat.max() or 1.0
+        for c, j in enumerate(order):
+            img = _hwc(batch.context_images[r, j])
+            a = 0.75 * (heat[j] / top)[..., None]
+            img = img * (1 - a) + a * np.array([1.0, 0.0, 0.0])
+            ax = axes[i, c + 1]
+            ax.imshow(np.clip(img, 0, 1), interpolation="nearest")
+            ax.set_title(f"ctx {j + 1}: {mass[j] / mass.sum():.0%}", fontsize=6)
+        ax = axes[i, -1]
+        ctx, tgt = poses[r, :-1], poses[r, -1]
+        ax.plot(ctx[:, 0], ctx[:, 1], "-", color="0.7", lw=0.5)
+        ax.scatter(ctx[:, 0], ctx[:, 1], s=4 + 120 * mass / mass.max(), c="red", alpha=0.7)
+        ax.plot(tgt[0], tgt[1], "+", color="green", ms=9, mew=2)
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_title("x, y (+ target)", fontsize=7)
+        for a in axes[i, :-1]:
+            a.set_xticks([])
+            a.set_yticks([])
+        ax.tick_params(labelsize=5)
+    fig.suptitle(f"attention summed over layers (k = {k}); % = share of the attention", fontsize=9)
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out)
+    plt.close(fig)
+    return out
+
+
+def curves_figure(runs: list[Path], out: Path, smooth: int = 20) -> Path:
+    """Training curves of run folders: the loss (training, smoothed over ``smooth`` logged iterations, and
+    validation), and per run kind the KL per layer (generative) or the NLL per map (discriminative)."""
+    plt = _plt()
+    fig, axes = plt.subplots(1, 3, figsize=(14, 3.8), dpi=100)
+    for run in runs:
+        rows = [json.loads(x) for x in (Path(run) / "log.jsonl").read_text().splitlines() if x.strip()]
+        if not rows:
+            continue
+        label = Path(run).name
+        it = np.array([r["iteration"] for r in rows])
+        gen = "kl" in rows[0]
+        ax = axes[0] if gen else axes[1]
+        y = np.array([r["bits_per_dim"] if gen else r["loss"] for r in rows])
+        n = max(1, min(smooth, len(y)))
+        ys = np.convolve(y, np.ones(n) / n, mode="valid")
+        line, = ax.plot(it[n - 1:], ys, lw=1, label=f"{label} (train)")
+        val = [(r["iteration"], r["val_bits_per_dim"] if gen else r["val_loss"]) for r in rows if "val_loss" in r]
+        if val:
+            ax.plot(*zip(*val, strict=True), "o--", color=line.get_color(), ms=3, lw=0.8, label=f"{label} (val)")
+        keys = sorted(k for k in rows[0] if (k.startswith("kl_") if gen else k.startswith("nll_")))
+        for key in keys:
+            v = np.convolve([r[key] for r in rows], np.ones(n) / n, mode="valid")
+            axes[2].plot(it[n - 1:], v, lw=0.8, label=f"{label} {key}")
+    axes[0].set_title("generative: bits per dimension")
+    axes[1].set_title("discriminative: NLL (nats, sum of the 4 maps)")
+    axes[2].set_title("KL per DRAW layer / NLL per map (nats)")
+    for ax in axes:
+        ax.set_xlabel("iteration")
+        ax.legend(fontsize=5)
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out)
+    plt.close(fig)
+    return out

@@ -1,0 +1,142 @@
+"""Bundled checkpoints and the figure commands: a bundle holds float16 weights that score like the run they
+came from, its card's training command reproduces those weights, the benchmark loads it when no --checkpoint
+is given and records which, and the figure commands draw from real checkpoints."""
+
+from __future__ import annotations
+
+import json
+import shlex
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from baselines.gqn import bundled, checkpoint
+from baselines.gqn.presets import PRESETS
+from baselines.gqn.train import TrainConfig, train
+from benchmark.episodes import EpisodeBatch, dataset_fingerprint
+from benchmark.harness import BenchError, run
+from benchmark.report import markdown_table
+from benchmark.results import Results
+
+TRAIN = [sys.executable, "-m", "baselines.gqn.cli"]
+
+
+def _train(data: Path, out: Path, model: str, iterations: int = 6) -> Path:
+    train(TrainConfig(model=model, preset="tiny", data=str(data), out=str(out), iterations=iterations, batch=4,
+                      context=3, val_scenes=1, val_every=3, val_batches=1, checkpoint_every=3, log_every=1,
+                      precision="fp32"), progress=False)
+    return out
+
+
+@pytest.fixture(scope="module")
+def disc_run(train_data: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return _train(train_data, tmp_path_factory.mktemp("runs") / "disc", "disc")
+
+
+def _bench(data: Path, out: Path, checkpoint_path: Path | None = None) -> Results:
+    path = run("disc", data, out, contexts=(5,), config={"preset": "tiny"}, checkpoint=checkpoint_path, figures=0)
+    return Results.load(path)
+
+
+def test_a_bundle_is_float16_weights_with_a_card_and_scores_like_its_run(disc_run: Path, train_data: Path,
+                                                                         tmp_path: Path,
+                                                                         monkeypatch: pytest.MonkeyPatch) -> None:
+    folder = tmp_path / "weights"
+    out = bundled.bundle(disc_run, folder, dataset_command="mcloc-gen --preset tiny", note="test")
+    assert out == folder / "disc-tiny.pt"
+    blob = checkpoint.load(out, "disc")                      # weights_only: nothing unpickled
+    assert "optimizer" not in blob
+    assert all(v.dtype == torch.float16 for v in blob["model"].values() if v.is_floating_point())
+    assert out.stat().st_size < 0.6 * (disc_run / "last.pt").stat().st_size
+    card = bundled.card("disc", "tiny", folder)
+    assert card["sha256"] == bundled._sha256(out)
+    assert card["iterations"] == 6
+    assert card["dataset"] == {"command": "mcloc-gen --preset tiny", "fingerprint": dataset_fingerprint(train_data),
+                               "scenes": {"test": 2, "train": 4}}
+    assert card["wall_s"] > 0 and card["validation"]["loss"] > 0 and card["train"]["loss"] > 0
+    assert card["train_rows"] == 6 and card["note"] == "test"
+
+    # no --checkpoint: the harness loads the bundle and records it
+    monkeypatch.setattr(bundled, "WEIGHTS", folder)
+    res = _bench(train_data, tmp_path / "bundled")
+    assert res.header.model.checkpoint == str(out)
+    assert res.header.model.checkpoint_sha256 == card["sha256"]
+    assert res.header.model.checkpoint_trained_on == dataset_fingerprint(train_data)
+    full = _bench(train_data, tmp_path / "full", disc_run / "last.pt")
+    a = np.array([e["xy_logp_true"] for e in res.episodes])
+    b = np.array([e["xy_logp_true"] for e in full.episodes])
+    assert np.abs(a - b).max() < 0.05                          # float16 storage barely moves the scores
+    assert not np.array_equal(a, np.full_like(a, a[0]))
+
+
+def test_without_a_bundle_or_checkpoint_the_run_is_refused_with_how_to_train(train_data: Path, tmp_path: Path,
+                                                                            monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(bundled, "WEIGHTS", tmp_path / "empty")
+    with pytest.raises(BenchError, match=r"ships none for this preset: train them with `mcloc-train --model disc"):
+        _bench(train_data, tmp_path / "res")
+
+
+def test_the_cards_training_command_reproduces_the_weights(disc_run: Path, tmp_path: Path) -> None:
+    card = bundled.bundle(disc_run, tmp_path / "w", dataset_command="x") and bundled.card("disc", "tiny", tmp_path / "w")
+    args = shlex.split(card["training_command"])
+    assert args[0] == "mcloc-train"
+    args[args.index("--out") + 1] = str(tmp_path / "again")
+    r = subprocess.run([*TRAIN, *args[1:], "--no-progress"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    a, b = checkpoint.load(disc_run / "last.pt")["model"], checkpoint.load(tmp_path / "again" / "last.pt")["model"]
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_the_report_says_when_the_checkpoint_was_trained_on_other_data(disc_run: Path, train_data: Path,
+                                                                       tmp_path: Path) -> None:
+    res = _bench(train_data, tmp_path / "res", disc_run / "last.pt")
+    assert "trained on dataset" not in markdown_table(res)
+    d = json.loads(json.dumps(res.header.to_json()))
+    d["model"]["checkpoint_trained_on"] = "0123456789abcdef"
+    other = Results(type(res.header).from_json(d), res.created, res.versions, res.metrics, res.components,
+                    res.per_context, res.episodes, res.timing)
+    assert (f"note: the checkpoint was trained on dataset 0123456789abcdef, not on the scored dataset "
+            f"{dataset_fingerprint(train_data)}") in markdown_table(other)
+
+
+def test_figure_commands_draw_from_checkpoints(train_data: Path, tmp_path: Path) -> None:
+    runs = {m: _train(train_data, tmp_path / m, m, iterations=2) for m in ("gen", "gen_att", "disc_att")}
+    cfg = ["--data", str(train_data), "--k", "3", "--scenes", "2"]
+    for cmd, models in (("sample", ("gen", "gen_att")), ("attention", ("gen_att", "disc_att"))):
+        argv = [cmd, *cfg, "--out", str(tmp_path / f"{cmd}.png")]
+        for m in models:
+            argv += ["--model", m, "--checkpoint", str(runs[m] / "last.pt")]
+        r = subprocess.run([*TRAIN, *argv], capture_output=True, text=True)
+        assert r.returncode == 0, r.stderr
+        assert (tmp_path / f"{cmd}.png").read_bytes()[:4] == b"\x89PNG"
+    r = subprocess.run([*TRAIN, "curves", *(str(p) for p in runs.values()), "--out", str(tmp_path / "c.png")],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    r = subprocess.run([*TRAIN, "sample", *cfg, "--model", "disc", "--out", str(tmp_path / "x.png")],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and "this figure is drawn for gen, gen_att" in r.stderr
+
+
+@pytest.mark.parametrize("model", ["gen_att", "disc_att"])
+def test_attention_maps_follow_the_context_images(train_data: Path, tmp_path: Path, model: str) -> None:
+    """Permuting the context (image, pose) pairs permutes the per-image attention maps the same way."""
+    from baselines.gqn.figures import _episodes, _model, attention_maps
+    from walker.labels import to_model_vector
+
+    run_dir = _train(train_data, tmp_path / model, model, iterations=2)
+    net = _model(model, run_dir / "last.pt")
+    batch, poses, _ = _episodes(train_data, 3, 2)
+    t7 = torch.from_numpy(to_model_vector(poses[:, -1].astype(np.float32)))
+    heat, mass = attention_maps(model, net, batch, t7)
+    assert heat.shape == (2, 3, 32, 32) and (heat >= 0).all() and heat.sum() > 0
+    layers = PRESETS["tiny"].layers if model == "gen_att" else PRESETS["tiny"].att_layers
+    np.testing.assert_allclose(mass.sum(1), layers, rtol=1e-5)   # each layer's weights sum to 1 per scene
+    perm = [2, 0, 1]
+    shuffled = EpisodeBatch.of(batch.context_images[:, perm], batch.context_poses[:, perm], batch.target_images)
+    heat2, mass2 = attention_maps(model, net, shuffled, t7)
+    np.testing.assert_allclose(heat2, heat[:, perm], rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(mass2, mass[:, perm], rtol=1e-4, atol=1e-6)

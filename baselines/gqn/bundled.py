@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import platform
 import subprocess
 from pathlib import Path
@@ -55,6 +56,16 @@ def _commit() -> str | None:
     return out.stdout.strip() or None
 
 
+def _cpu() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
 def _losses(log: Path) -> dict[str, Any]:
     rows = [json.loads(line) for line in log.read_text().splitlines() if line.strip()]
     if not rows:
@@ -91,7 +102,7 @@ def bundle(run: Path, folder: Path | None = None, dataset_command: str | None = 
             "weights_dtype": "float16", "iterations": blob["iteration"],
             "dataset": {"command": dataset_command, "fingerprint": cfg.get("fingerprint"), "scenes": scenes},
             "commit": _commit(), "training_command": training_command(cfg),
-            "machine": {"platform": platform.platform(), "processor": platform.processor() or platform.machine(),
+            "machine": {"platform": platform.platform(), "cpu": _cpu(), "cores": os.cpu_count(),
                         "device": cfg.get("device"), "threads": cfg.get("threads"), "torch": torch.__version__},
             **_losses(run / "log.jsonl"), "note": note}
     with atomic_open(folder / f"{name}.json", "w") as f:

@@ -140,3 +140,40 @@ def test_attention_maps_follow_the_context_images(train_data: Path, tmp_path: Pa
     heat2, mass2 = attention_maps(model, net, shuffled, t7)
     np.testing.assert_allclose(heat2, heat[:, perm], rtol=1e-4, atol=1e-6)
     np.testing.assert_allclose(mass2, mass[:, perm], rtol=1e-4, atol=1e-6)
+
+
+@pytest.fixture(scope="module")
+def paper_like_split(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A tiny test split of the paper's worlds (what the bundled models were trained on): 7 test scenes of 30
+    frames at 64 x 64 (the benchmark scores them at 32 x 32, downscaled as it does the full data)."""
+    from walker.config import GenConfig
+    from walker.generate import generate
+    from walker.presets import preset
+
+    out = tmp_path_factory.mktemp("paper_like") / "data"
+    cfg = preset("paper", scenes=8, size=64, shard_size=8, test_fraction=0.875, policy={"frames": 30})
+    generate(GenConfig.from_dict(cfg), out, workers=1)
+    return out
+
+
+# The metric each bundled model must beat `uniform` on, summed over k = 5, 10, 20, and by how much. The
+# margin is what separates trained weights from the preset's seeded initial ones: `disc`'s initial weights
+# score within 0.01 nats of uniform's summed xy_logp on this split, the bundled ones 5.4 nats above it.
+BEATS_UNIFORM = {"gen": ("xy_mse", -1, 0.0), "gen_att": ("xy_mse", -1, 0.0), "disc": ("xy_logp", 1, 1.0),
+                 "disc_att": ("xy_logp", 1, 1.0)}
+
+
+@pytest.mark.parametrize("model", sorted(BEATS_UNIFORM))
+def test_each_bundled_checkpoint_beats_uniform(model: str, paper_like_split: Path, tmp_path: Path) -> None:
+    ck = bundled.bundled_checkpoint(model, "small")
+    assert ck is not None, f"the repository ships {model}-small.pt"
+    card = bundled.card(model, "small")
+    assert card["sha256"] == bundled._sha256(ck)
+    metric, sign, margin = BEATS_UNIFORM[model]
+    contexts = (5, 10, 20)
+    kw = {"contexts": contexts, "figures": 0, "search": "coarse"}
+    mine = Results.load(run(model, paper_like_split, tmp_path, **kw)).per_context
+    base = Results.load(run("uniform", paper_like_split, tmp_path, **kw)).per_context
+    ours = sum(mine[str(k)][metric]["value"] for k in contexts)
+    theirs = sum(base[str(k)][metric]["value"] for k in contexts)
+    assert sign * (ours - theirs) > margin, f"{model}: {metric} {ours:.4g} (sum over k) against uniform's {theirs:.4g}"

@@ -159,8 +159,14 @@ def paper_like_split(tmp_path_factory: pytest.TempPathFactory) -> Path:
 # The metric each bundled model must beat `uniform` on, summed over k = 5, 10, 20, and by how much. The
 # margin is what separates trained weights from the preset's seeded initial ones: `disc`'s initial weights
 # score within 0.01 nats of uniform's summed xy_logp on this split, the bundled ones 5.4 nats above it.
-BEATS_UNIFORM = {"gen": ("xy_mse", -1, 0.0), "gen_att": ("xy_mse", -1, 0.0), "disc": ("xy_logp", 1, 1.0),
-                 "disc_att": ("xy_logp", 1, 1.0)}
+# Only the discriminative models ship: the generative ones, after their 30-minute runs, are still worse than
+# uniform on every metric (docs/results.md), so they are continued, not shipped.
+BEATS_UNIFORM = {"disc": ("xy_logp", 1, 1.0), "disc_att": ("xy_logp", 1, 1.0)}
+
+
+def test_only_models_that_beat_uniform_ship() -> None:
+    shipped = {p.stem.rsplit("-", 1)[0] for p in bundled.WEIGHTS.glob("*.pt")}
+    assert shipped == set(BEATS_UNIFORM)
 
 
 @pytest.mark.parametrize("model", sorted(BEATS_UNIFORM))

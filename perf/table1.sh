@@ -2,15 +2,18 @@
 # The paper's Table 1 on our data: every baseline and the four bundled learned models under the current
 # protocol, then one merged table. Each run's wall time goes to OUT/times.txt.
 #
-#   bash perf/table1.sh data/d6000 results/table1 200
+#   bash perf/table1.sh data/d6000 results/t1 30 2 runs
 #
-# DATA: a dataset folder; OUT: results folder; GEN_EPISODES: episodes per k for the generative models'
-# coarse search and for their full search (the discriminative models and the non-learned baselines score
-# every episode). Runs two jobs at a time (this machine has 2 cores); MCLOC_JOBS overrides.
+# DATA: a dataset folder; OUT: results folder; GEN_EPISODES and GEN_FULL_EPISODES: scenes per k for the
+# generative models' coarse and full searches (the discriminative models and the non-learned baselines score
+# every episode); RUNS: the folder holding gen/last.pt and gen_att/last.pt (the generative models ship no
+# bundled checkpoint yet). Runs two jobs at a time (this machine has 2 cores); MCLOC_JOBS overrides.
 set -euo pipefail
 data=${1:?dataset folder}
 out=${2:?results folder}
-gen_episodes=${3:-200}
+gen_episodes=${3:-30}
+gen_full_episodes=${4:-2}
+runs=${5:-runs}
 jobs=${MCLOC_JOBS:-2}
 bench=${MCLOC_BENCH:-.venv/bin/mcloc-bench}
 mkdir -p "$out"
@@ -30,10 +33,10 @@ jobs_list=(
   "nearest_view_full --model nearest_view --search full"
   "disc --model disc"
   "disc_att --model disc_att"
-  "gen_coarse --model gen --search coarse --episodes $gen_episodes"
-  "gen_att_coarse --model gen_att --search coarse --episodes $gen_episodes"
-  "gen_full --model gen --search full --episodes $((gen_episodes / 10 > 0 ? gen_episodes / 10 : 1))"
-  "gen_att_full --model gen_att --search full --episodes $((gen_episodes / 10 > 0 ? gen_episodes / 10 : 1))"
+  "gen_coarse --model gen --checkpoint $runs/gen/last.pt --search coarse --episodes $gen_episodes"
+  "gen_att_coarse --model gen_att --checkpoint $runs/gen_att/last.pt --search coarse --episodes $gen_episodes"
+  "gen_full --model gen --checkpoint $runs/gen/last.pt --search full --episodes $gen_full_episodes --figures 0"
+  "gen_att_full --model gen_att --checkpoint $runs/gen_att/last.pt --search full --episodes $gen_full_episodes --figures 0"
 )
 for j in "${jobs_list[@]}"; do
   # shellcheck disable=SC2086

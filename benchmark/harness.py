@@ -8,7 +8,6 @@ already scored. How the work flows between threads: :mod:`benchmark.pipeline`.
 
 from __future__ import annotations
 
-import hashlib
 import inspect
 import platform
 import time
@@ -17,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from mcloc.errors import McLocError
+from walker.shards import sha256
 
 from .api import Localizer, LocalizerError
 from .calls import Caller
@@ -54,14 +54,6 @@ def _package_of(cls: type) -> tuple[str | None, str | None]:
         return dists[0], version(dists[0])
     except PackageNotFoundError:
         return dists[0], None
-
-
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        while b := f.read(1 << 22):
-            h.update(b)
-    return h.hexdigest()
 
 
 def make_localizer(model: str, config: dict[str, Any] | None = None, device: str = "cpu",
@@ -119,7 +111,7 @@ def _header(model: str, loc: Localizer, src: EpisodeSource, seed: int, contexts:
     ck = loc.checkpoint_path
     info = ModelInfo(spec=model, name=loc.name, kind=loc.kind, target=f"{cls.__module__}:{cls.__qualname__}",
                      package=package, package_version=package_version, config=loc.config, device=loc.device,
-                     checkpoint=str(ck) if ck else None, checkpoint_sha256=_sha256(ck) if ck else None,
+                     checkpoint=str(ck) if ck else None, checkpoint_sha256=sha256(ck) if ck else None,
                      checkpoint_trained_on=loc.checkpoint_fingerprint() if ck else None)
     return RunHeader(results_version=RESULTS_VERSION, protocol=PROTOCOL, dataset=src.describe(), model=info,
                      seed=seed, contexts=list(contexts), episodes_per_context=episodes, image_size=image_size,

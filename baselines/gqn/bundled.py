@@ -10,7 +10,6 @@ checkpoint when no ``--checkpoint`` is given.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import platform
@@ -21,6 +20,7 @@ from typing import Any
 import torch
 
 from mcloc.files import atomic_open
+from walker.shards import sha256
 
 from . import checkpoint
 
@@ -78,10 +78,6 @@ def _losses(log: Path) -> dict[str, Any]:
     return {"train": train, "train_rows": len(tail), "validation": val, "wall_s": rows[-1].get("wall_s")}
 
 
-def _sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
-
-
 def bundle(run: Path, folder: Path | None = None, dataset_command: str | None = None, note: str | None = None) -> Path:
     """Write ``folder/MODEL-PRESET.pt`` (float16 weights only) and its card from run folder ``run``."""
     run, folder = Path(run), folder or WEIGHTS
@@ -91,14 +87,14 @@ def bundle(run: Path, folder: Path | None = None, dataset_command: str | None = 
     weights = {k: (v.half() if v.is_floating_point() else v) for k, v in blob["model"].items()}
     name = f"{cfg['model']}-{cfg['preset']}"
     out = folder / f"{name}.pt"
-    checkpoint.save(out, weights, cfg, blob["iteration"], extra={"bundled_from_sha256": _sha256(src),
+    checkpoint.save(out, weights, cfg, blob["iteration"], extra={"bundled_from_sha256": sha256(src),
                                                                  "weights_dtype": "float16"})
     manifest = Path(cfg["data"]) / "manifest.json"
     scenes = None
     if manifest.is_file():
         splits = json.loads(manifest.read_text()).get("splits", {})
         scenes = {k: v.get("scenes") for k, v in splits.items()}
-    card = {"model": cfg["model"], "preset": cfg["preset"], "checkpoint": out.name, "sha256": _sha256(out),
+    card = {"model": cfg["model"], "preset": cfg["preset"], "checkpoint": out.name, "sha256": sha256(out),
             "weights_dtype": "float16", "iterations": blob["iteration"],
             "dataset": {"command": dataset_command, "fingerprint": cfg.get("fingerprint"), "scenes": scenes},
             "commit": _commit(), "training_command": training_command(cfg),

@@ -100,18 +100,26 @@ def _run(fn: Any, *args: Any, **kw: Any) -> None:
         _fail(str(e))
 
 
-_data = click.option("--data", default="data", show_default=True, type=click.Path(path_type=Path),
-                     help="dataset folder (its test split)")
+def _figure_options(models: tuple[str, ...], scenes: int) -> Any:
+    """The options the checkpoint figures share: models (default ``models``), checkpoints, data, out, scenes, k."""
+    opts = [click.option("--model", "models", multiple=True, default=models, show_default=True),
+            click.option("--checkpoint", "checkpoints", multiple=True, type=click.Path(path_type=Path),
+                         help="one per --model, in order [default: the bundled checkpoints]"),
+            click.option("--data", default="data", show_default=True, type=click.Path(path_type=Path),
+                         help="dataset folder (its test split)"),
+            click.option("--out", required=True, type=click.Path(path_type=Path), help="PNG to write"),
+            click.option("--scenes", default=scenes, show_default=True, type=int),
+            click.option("--k", default=20, show_default=True, type=int, help="context size")]
+
+    def apply(f: Any) -> Any:
+        for o in reversed(opts):
+            f = o(f)
+        return f
+    return apply
 
 
 @main.command("sample")
-@click.option("--model", "models", multiple=True, default=("gen", "gen_att"), show_default=True)
-@click.option("--checkpoint", "checkpoints", multiple=True, type=click.Path(path_type=Path),
-              help="one per --model, in order [default: the bundled checkpoints]")
-@_data
-@click.option("--out", required=True, type=click.Path(path_type=Path), help="PNG to write")
-@click.option("--scenes", default=4, show_default=True, type=int)
-@click.option("--k", default=20, show_default=True, type=int, help="context size")
+@_figure_options(("gen", "gen_att"), 4)
 def sample_cmd(models: tuple[str, ...], checkpoints: tuple[Path, ...], data: Path, out: Path, scenes: int,
                k: int) -> None:
     """The paper's Figure 3: views the generative models draw at held-out poses, beside the truth."""
@@ -121,13 +129,7 @@ def sample_cmd(models: tuple[str, ...], checkpoints: tuple[Path, ...], data: Pat
 
 
 @main.command("attention")
-@click.option("--model", "models", multiple=True, default=("gen_att", "disc_att"), show_default=True)
-@click.option("--checkpoint", "checkpoints", multiple=True, type=click.Path(path_type=Path),
-              help="one per --model, in order [default: the bundled checkpoints]")
-@_data
-@click.option("--out", required=True, type=click.Path(path_type=Path), help="PNG to write")
-@click.option("--scenes", default=2, show_default=True, type=int)
-@click.option("--k", default=20, show_default=True, type=int, help="context size")
+@_figure_options(("gen_att", "disc_att"), 2)
 def attention_cmd(models: tuple[str, ...], checkpoints: tuple[Path, ...], data: Path, out: Path, scenes: int,
                   k: int) -> None:
     """The paper's Figure 5: attention summed over layers as red overlays on the context images."""

@@ -51,6 +51,14 @@ def _plt() -> Any:
     return plt
 
 
+def _save(plt: Any, fig: Any, out: Path) -> Path:
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out)
+    plt.close(fig)
+    return out
+
+
 def samples_figure(models: dict[str, Path | None], data: Path, out: Path, scenes: int = 4, k: int = 20,
                    shown: int = 4, samples: int = 2, seed: int = 0) -> Path:
     """Figure 3: per test scene, ``shown`` of its k context images, the held-out target, and ``samples`` views
@@ -86,11 +94,7 @@ def samples_figure(models: dict[str, Path | None], data: Path, out: Path, scenes
                 ax.set_title(title, fontsize=7)
         axes[r, 0].set_ylabel(f"scene {s.scene}", fontsize=7)
     fig.suptitle(f"samples at held-out poses (k = {k}; test scenes, protocol episodes)", fontsize=9)
-    fig.tight_layout()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out)
-    plt.close(fig)
-    return out
+    return _save(plt, fig, out)
 
 
 def attention_maps(name: str, net: Any, batch: Any, target7: torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
@@ -165,11 +169,7 @@ def attention_figure(models: dict[str, Path | None], data: Path, out: Path, scen
             a.set_yticks([])
         ax.tick_params(labelsize=5)
     fig.suptitle(f"attention summed over layers (k = {k}); % = share of the attention", fontsize=9)
-    fig.tight_layout()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out)
-    plt.close(fig)
-    return out
+    return _save(plt, fig, out)
 
 
 def curves_figure(runs: list[Path], out: Path, smooth: int = 20) -> Path:
@@ -202,8 +202,4 @@ def curves_figure(runs: list[Path], out: Path, smooth: int = 20) -> Path:
     for ax in axes:
         ax.set_xlabel("iteration")
         ax.legend(fontsize=5)
-    fig.tight_layout()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out)
-    plt.close(fig)
-    return out
+    return _save(plt, fig, out)

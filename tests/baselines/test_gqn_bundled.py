@@ -21,6 +21,7 @@ from benchmark.episodes import EpisodeBatch, dataset_fingerprint
 from benchmark.harness import BenchError, run
 from benchmark.report import markdown_table
 from benchmark.results import Results
+from walker.shards import sha256
 
 TRAIN = [sys.executable, "-m", "baselines.gqn.cli"]
 
@@ -53,7 +54,7 @@ def test_a_bundle_is_float16_weights_with_a_card_and_scores_like_its_run(disc_ru
     assert all(v.dtype == torch.float16 for v in blob["model"].values() if v.is_floating_point())
     assert out.stat().st_size < 0.6 * (disc_run / "last.pt").stat().st_size
     card = bundled.card("disc", "tiny", folder)
-    assert card["sha256"] == bundled._sha256(out)
+    assert card["sha256"] == sha256(out)
     assert card["iterations"] == 6
     assert card["dataset"] == {"command": "mcloc-gen --preset tiny", "fingerprint": dataset_fingerprint(train_data),
                                "scenes": {"test": 2, "train": 4}}
@@ -174,7 +175,7 @@ def test_each_bundled_checkpoint_beats_uniform(model: str, paper_like_split: Pat
     ck = bundled.bundled_checkpoint(model, "small")
     assert ck is not None, f"the repository ships {model}-small.pt"
     card = bundled.card(model, "small")
-    assert card["sha256"] == bundled._sha256(ck)
+    assert card["sha256"] == sha256(ck)
     metric, sign, margin = BEATS_UNIFORM[model]
     contexts = (5, 10, 20)
     kw = {"contexts": contexts, "figures": 0, "search": "coarse"}

@@ -64,10 +64,14 @@ def episode_specs(n_scenes: int, frames: int, contexts: tuple[int, ...] = DEFAUL
 
 
 def read_only(a: np.ndarray) -> np.ndarray:
-    """A read-only view of ``a`` over a read-only base: a write raises instead of changing the harness's data."""
-    base = np.array(a, copy=True)
-    base.flags.writeable = False
-    v = base.view()
+    """A read-only view of a copy of ``a``: a write raises instead of changing the harness's data."""
+    return owned_read_only(np.array(a, copy=True))
+
+
+def owned_read_only(a: np.ndarray) -> np.ndarray:
+    """A read-only view of ``a`` over ``a`` made read-only, without a copy: for an array no one else holds."""
+    a.flags.writeable = False
+    v = a.view()
     v.flags.writeable = False
     return v
 
@@ -186,8 +190,11 @@ class EpisodeSource:
 
     def batch(self, specs: list[EpisodeSpec]) -> EpisodeBatch:
         """What the plugin gets for ``specs`` (same k): read-only images, context poses and keys."""
-        context, target = self.images(specs)
-        return EpisodeBatch.of(context, self.poses(specs)[:, :-1], target, [s.key() for s in specs])
+        context, target = self.images(specs)  # fresh arrays, held by nobody else: no copy is needed
+        context, target = np.asarray(context, dtype=np.float32), np.asarray(target, dtype=np.float32)
+        poses = np.ascontiguousarray(self.poses(specs)[:, :-1])
+        return EpisodeBatch(owned_read_only(context), owned_read_only(poses), owned_read_only(target),
+                            tuple(s.key() for s in specs))
 
     def describe(self) -> dict[str, Any]:
         return {"root": str(self.root.resolve()), "fingerprint": self.fingerprint, "split": self.split,

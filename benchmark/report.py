@@ -106,7 +106,8 @@ def merge_tables(paths: list[Path], metrics: tuple[str, ...] = PAPER_METRICS, al
             for k in ks:
                 v = r.per_context.get(k, {}).get(m)
                 cells.append(_fmt(v) if v else "n/a")
-            label = r.header.model.name + (f" ({r.header.search})" if r.header.search else "") + (f" [{d}]" if d else "")
+            shown = ", ".join(x for x in d.split(", ") if x and not x.startswith("search="))  # the label has it
+            label = r.header.model.name + (f" ({r.header.search})" if r.header.search else "") + (f" [{shown}]" if shown else "")
             out.append(f"| {label} | " + " | ".join(cells) + " |")
         out.append("")
     return "\n".join(out)

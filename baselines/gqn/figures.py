@@ -173,10 +173,16 @@ def attention_figure(models: dict[str, Path | None], data: Path, out: Path, scen
 
 
 def curves_figure(runs: list[Path], out: Path, smooth: int = 20) -> Path:
-    """Training curves of run folders: the loss (training, smoothed over ``smooth`` logged iterations, and
-    validation), and per run kind the KL per layer (generative) or the NLL per map (discriminative)."""
+    """Training curves of run folders, generative runs on the left, discriminative ones on the right: the loss
+    (training, smoothed over ``smooth`` logged iterations, and validation), and below it the KL per DRAW layer
+    or the NLL per map. One colour per run above and per layer or map below; a run's line style tells the
+    runs apart below. The bits-per-dimension axis spans the values after the sigma annealing (before it
+    the likelihood's scale is another one)."""
     plt = _plt()
-    fig, axes = plt.subplots(1, 3, figsize=(14, 3.8), dpi=100)
+    fig, axes = plt.subplots(2, 2, figsize=(12, 7), dpi=100)
+    styles = ["-", "--", ":", "-."]
+    seen = {True: 0, False: 0}
+    settled: list[float] = []
     for run in runs:
         rows = [json.loads(x) for x in (Path(run) / "log.jsonl").read_text().splitlines() if x.strip()]
         if not rows:
@@ -184,22 +190,35 @@ def curves_figure(runs: list[Path], out: Path, smooth: int = 20) -> Path:
         label = Path(run).name
         it = np.array([r["iteration"] for r in rows])
         gen = "kl" in rows[0]
-        ax = axes[0] if gen else axes[1]
+        col = 0 if gen else 1
+        style = styles[seen[gen] % len(styles)]
+        seen[gen] += 1
         y = np.array([r["bits_per_dim"] if gen else r["loss"] for r in rows])
         n = max(1, min(smooth, len(y)))
         ys = np.convolve(y, np.ones(n) / n, mode="valid")
-        line, = ax.plot(it[n - 1:], ys, lw=1, label=f"{label} (train)")
+        line, = axes[0, col].plot(it[n - 1:], ys, lw=1, label=f"{label} (train)")
         val = [(r["iteration"], r["val_bits_per_dim"] if gen else r["val_loss"]) for r in rows if "val_loss" in r]
         if val:
-            ax.plot(*zip(*val, strict=True), "o--", color=line.get_color(), ms=3, lw=0.8, label=f"{label} (val)")
+            axes[0, col].plot(*zip(*val, strict=True), "o--", color=line.get_color(), ms=3, lw=0.8,
+                              label=f"{label} (val)")
+        if gen:  # smoothed values whose whole window is past the annealing, and validation values there
+            first = next(i for i, r in enumerate(rows) if r["sigma"] == rows[-1]["sigma"])
+            settled += list(ys[first:]) + [v for i, v in val if i >= rows[first]["iteration"]]
         keys = sorted(k for k in rows[0] if (k.startswith("kl_") if gen else k.startswith("nll_")))
-        for key in keys:
+        for j, key in enumerate(keys):
             v = np.convolve([r[key] for r in rows], np.ones(n) / n, mode="valid")
-            axes[2].plot(it[n - 1:], v, lw=0.8, label=f"{label} {key}")
-    axes[0].set_title("generative: bits per dimension")
-    axes[1].set_title("discriminative: NLL (nats, sum of the 4 maps)")
-    axes[2].set_title("KL per DRAW layer / NLL per map (nats)")
-    for ax in axes:
+            axes[1, col].plot(it[n - 1:], v, style, color=f"C{j}", lw=1, label=f"{label} {key}")
+    if settled:
+        lo, hi = min(settled), max(settled)
+        pad = 0.1 * (hi - lo) + 1e-4
+        axes[0, 0].set_ylim(lo - pad, hi + pad)
+    axes[0, 0].set_title("generative: bits per dimension (after the sigma annealing)")
+    axes[0, 1].set_title("discriminative: NLL (nats, sum of the 4 maps)")
+    axes[1, 0].set_title("generative: KL per DRAW layer (nats)")
+    axes[1, 1].set_title("discriminative: NLL per map (nats)")
+    for ax in axes.flat:
         ax.set_xlabel("iteration")
-        ax.legend(fontsize=5)
+        if ax.has_data():
+            ax.legend(fontsize=6, ncol=2)
+    fig.tight_layout()
     return _save(plt, fig, out)

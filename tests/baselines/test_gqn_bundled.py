@@ -160,8 +160,8 @@ def paper_like_split(tmp_path_factory: pytest.TempPathFactory) -> Path:
 # The metric each bundled model must beat `uniform` on, summed over k = 5, 10, 20, and by how much. The
 # margin is what separates trained weights from the preset's seeded initial ones: `disc`'s initial weights
 # score within 0.01 nats of uniform's summed xy_logp on this split, the bundled ones 5.4 nats above it.
-# Only the discriminative models ship: the generative ones, after their 30-minute runs, are still worse than
-# uniform on every metric (docs/results.md), so they are continued, not shipped.
+# Only the discriminative models ship: the generative ones, after 14500 and 9000 iterations, are still far
+# worse than uniform on x, y (docs/results.md), so they are continued, not shipped.
 BEATS_UNIFORM = {"disc": ("xy_logp", 1, 1.0), "disc_att": ("xy_logp", 1, 1.0)}
 
 

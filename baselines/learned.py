@@ -140,8 +140,10 @@ class _Generative(_Learned, GenerativeLocalizer):
 
 
     def _compiled_scores(self, state: Any, v: Any, rows: int) -> np.ndarray:
-        """``torch.compile``d scoring (about 2x on this CPU, docs/models.md): one episode per call and the
-        candidates padded to ``rows`` (repeating the last), so every call has the one shape compiled once."""
+        """``torch.compile``d scoring (docs/models.md). Each call has a shape from a short list, each compiled
+        once: ``rows`` rows in all, as E episodes x P candidates, P the power of two that holds the call's
+        candidates per episode (up to ``rows``; more are split into chunks of ``rows``) and E = rows // P.
+        Candidates are padded by repeating an episode's last one, episodes by repeating the last episode."""
         import torch
 
         if self._compiled is None:
@@ -149,16 +151,21 @@ class _Generative(_Learned, GenerativeLocalizer):
         b, m = v.shape[:2]
         out = np.empty((b, m), dtype=np.float64)
         with torch.no_grad(), self._autocast():
-            for e in range(b):
-                p = state["prepared"].slice(e, e + 1)
-                t = state["target"][e:e + 1]
-                for c0 in range(0, m, rows):
-                    c1 = min(m, c0 + rows)
-                    q = v[e, c0:c1]
-                    if c1 - c0 < rows:
-                        q = torch.cat([q, q[-1:].expand(rows - (c1 - c0), 7)])
-                    ll, kl = self._compiled(p, q, t, self.sigma, rows)
-                    out[e, c0:c1] = (ll - kl.sum(1))[:c1 - c0].double().cpu().numpy()
+            for c0 in range(0, m, rows):
+                c1 = min(m, c0 + rows)
+                n = c1 - c0
+                pad = min(rows, 1 << (n - 1).bit_length())  # candidates per episode in the call
+                per = max(1, rows // pad)                    # episodes per call
+                q = v[:, c0:c1]
+                if n < pad:
+                    q = torch.cat([q, q[:, -1:].expand(b, pad - n, 7)], 1)
+                for e0 in range(0, b, per):
+                    e1 = min(b, e0 + per)
+                    idx = list(range(e0, e1)) + [e1 - 1] * (per - (e1 - e0))
+                    ll, kl = self._compiled(state["prepared"].take(idx), q[idx].reshape(-1, 7),
+                                            state["target"][idx], self.sigma, pad)
+                    scores = (ll - kl.sum(1)).double().reshape(per, pad)[: e1 - e0, :n]
+                    out[e0:e1, c0:c1] = scores.cpu().numpy()
         return out
 
 

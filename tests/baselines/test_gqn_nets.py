@@ -174,7 +174,7 @@ def test_elbo_and_sampling_paths_query_the_dictionary_alike() -> None:
 
 
 def test_compiled_scoring_matches_eager() -> None:
-    """The ``compile`` option pads candidates to one shape; its scores equal the eager ones (checker tolerance)."""
+    """The ``compile`` option pads calls to a few shapes; its scores equal the eager ones (checker tolerance)."""
     import numpy as np
 
     from baselines.learned import Gen
@@ -185,7 +185,10 @@ def test_compiled_scoring_matches_eager() -> None:
     poses = np.stack([rng.uniform(-1, 1, (2, 5)), rng.uniform(-1, 1, (2, 5)), np.zeros((2, 5)),
                       rng.uniform(-180, 180, (2, 5)), np.zeros((2, 5))], -1)
     eager = Gen(config={"preset": "tiny", "precision": "fp32", "rows": 4})
-    comp = Gen(config={"preset": "tiny", "precision": "fp32", "rows": 4, "compile": True})
-    a = eager.log_likelihood(eager.encode(batch), batch, poses)
-    b = comp.log_likelihood(comp.encode(batch), batch, poses)
-    assert b.shape == (2, 5) and np.allclose(b, a, rtol=RTOL, atol=ATOL)
+    comp = Gen(config={"preset": "tiny", "precision": "fp32", "rows": 8, "compile": True})
+    # Calls of 8 rows: 10 candidates per episode go as 8 (one episode per call) and 2 (both episodes and two
+    # repeats of the last, 2 candidates each); 3 as 2 episodes x 4 (one candidate repeated); 1 as 8 x 1.
+    for cands in (np.concatenate([poses, poses[:, ::-1]], 1), poses[:, :3], poses[:, 1:2]):
+        a = eager.log_likelihood(eager.encode(batch), batch, cands)
+        b = comp.log_likelihood(comp.encode(batch), batch, cands)
+        assert b.shape == cands.shape[:2] and np.allclose(b, a, rtol=RTOL, atol=ATOL)

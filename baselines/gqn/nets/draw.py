@@ -40,13 +40,17 @@ class Prepared:
     image_bias: list[torch.Tensor] | None    # per layer (B, 4H, 8, 8), inference only
 
     def slice(self, lo: int, hi: int) -> Prepared:
-        """The episodes ``lo:hi`` alone."""
+        """The episodes ``lo:hi`` alone (views)."""
+        return self.take(slice(lo, hi))
+
+    def take(self, idx: slice | list[int]) -> Prepared:
+        """The episodes ``idx``: a slice (views), or a list of indices (repeats allowed, copies)."""
         c = self.cond
-        d = None if c.dictionary is None else Dictionary(c.dictionary.keys[lo:hi], c.dictionary.values[lo:hi])
-        cond = Condition(None if c.representation is None else c.representation[lo:hi], d)
+        d = None if c.dictionary is None else Dictionary(c.dictionary.keys[idx], c.dictionary.values[idx])
+        cond = Condition(None if c.representation is None else c.representation[idx], d)
 
         def pick(xs: list[torch.Tensor] | None) -> list[torch.Tensor] | None:
-            return None if xs is None else [x[lo:hi] for x in xs]
+            return None if xs is None else [x[idx] for x in xs]
 
         return Prepared(cond, pick(self.rep_bias), pick(self.image_bias))
 

@@ -161,7 +161,8 @@ class _Generative(_Learned, GenerativeLocalizer):
                     q = torch.cat([q, q[:, -1:].expand(b, pad - n, 7)], 1)
                 for e0 in range(0, b, per):
                     e1 = min(b, e0 + per)
-                    idx = list(range(e0, e1)) + [e1 - 1] * (per - (e1 - e0))
+                    full = e1 - e0 == per  # then views of the episodes, else copies padded with the last
+                    idx: slice | list[int] = slice(e0, e1) if full else [*range(e0, e1)] + [e1 - 1] * (per - e1 + e0)
                     ll, kl = self._compiled(state["prepared"].take(idx), q[idx].reshape(-1, 7),
                                             state["target"][idx], self.sigma, pad)
                     scores = (ll - kl.sum(1)).double().reshape(per, pad)[: e1 - e0, :n]

@@ -192,7 +192,7 @@ class EpisodeSource:
         """What the plugin gets for ``specs`` (same k): read-only images, context poses and keys."""
         context, target = self.images(specs)  # fresh arrays, held by nobody else: no copy is needed
         context, target = np.asarray(context, dtype=np.float32), np.asarray(target, dtype=np.float32)
-        poses = np.ascontiguousarray(self.poses(specs)[:, :-1])
+        poses = np.ascontiguousarray(self.poses(specs)[:, :-1])  # a copy: the slice's base holds the truth
         return EpisodeBatch(owned_read_only(context), owned_read_only(poses), owned_read_only(target),
                             tuple(s.key() for s in specs))
 

@@ -70,9 +70,9 @@ def write_csv(path: Path, results: Results) -> None:
                                 agg["episodes"], METRICS[m].higher_is_better])
 
 
-def _differences(runs: list[Results]) -> list[str]:
-    """Per run, what of its comparable identity differs from the first run's ('' where nothing does); the
-    search mode is compared between generative runs only (a discriminative run has none)."""
+def _differences(runs: list[Results]) -> list[list[str]]:
+    """Per run, what of its comparable identity differs from the first run's (``key=value`` items, none where
+    nothing does); the search mode is compared between generative runs only (a discriminative run has none)."""
     first = runs[0].header.comparable()
     search = next((r.header.search for r in runs if r.header.search), None)
     out = []
@@ -81,7 +81,7 @@ def _differences(runs: list[Results]) -> list[str]:
         d = [f"{k}={c[k]}" for k in c if k != "search" and c[k] != first[k]]
         if c["search"] and c["search"] != search:
             d.append(f"search={c['search']}")
-        out.append(", ".join(d))
+        out.append(d)
     return out
 
 
@@ -94,7 +94,7 @@ def merge_tables(paths: list[Path], metrics: tuple[str, ...] = PAPER_METRICS, al
     diffs = _differences(runs)
     if any(diffs) and not allow_mixed:
         bad = next(i for i, d in enumerate(diffs) if d)
-        raise MixedRunsError(f"{paths[bad]} is not comparable with {paths[0]}: it has {diffs[bad]} "
+        raise MixedRunsError(f"{paths[bad]} is not comparable with {paths[0]}: it has {', '.join(diffs[bad])} "
                              f"(the first has {runs[0].header.comparable()}); pass --allow-mixed to merge anyway")
     ks = sorted({k for r in runs for k in r.per_context}, key=int)
     out = []
@@ -106,7 +106,7 @@ def merge_tables(paths: list[Path], metrics: tuple[str, ...] = PAPER_METRICS, al
             for k in ks:
                 v = r.per_context.get(k, {}).get(m)
                 cells.append(_fmt(v) if v else "n/a")
-            shown = ", ".join(x for x in d.split(", ") if x and not x.startswith("search="))  # the label has it
+            shown = ", ".join(x for x in d if not x.startswith("search="))  # the label shows the search
             label = r.header.model.name + (f" ({r.header.search})" if r.header.search else "") + (f" [{shown}]" if shown else "")
             out.append(f"| {label} | " + " | ".join(cells) + " |")
         out.append("")

@@ -220,5 +220,4 @@ def curves_figure(runs: list[Path], out: Path, smooth: int = 20) -> Path:
         ax.set_xlabel("iteration")
         if ax.has_data():
             ax.legend(fontsize=6, ncol=2)
-    fig.tight_layout()
     return _save(plt, fig, out)

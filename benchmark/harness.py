@@ -3,7 +3,7 @@
 Results go to ``OUT/<model name>/``: ``results.json`` (:mod:`benchmark.results`), ``table.md``,
 ``table.csv`` and ``figures/``. Scored episodes are appended to ``partial.jsonl`` as they finish; an
 interrupted run leaves no results file and a re-run with the same arguments resumes from the episodes
-already scored. How the work flows between threads: :mod:`benchmark.pipeline`.
+already scored. How the work flows between the plugin and the harness's worker process: :mod:`benchmark.pipeline`.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from walker.shards import sha256
 from .api import Localizer, LocalizerError
 from .calls import Caller
 from .episodes import DEFAULT_CONTEXTS, DEFAULT_IMAGE_SIZE, DEFAULT_SEED, PROTOCOL, EpisodeSource, EpisodeSpec
-from .pipeline import Scoring, batch_plan, drive
+from .pipeline import Job, batch_plan, execute
 from .registry import resolve
 from .results import RESULTS_VERSION, ModelInfo, PartialLog, Results, ResultsError, RunHeader, metric_info, now
 
@@ -160,32 +160,41 @@ def run(model: str, data: Path | str = "data", out: Path | str = "results", cont
     redo = [s for s in figure_specs if s.key() in log.done]  # scored before a resume: their maps are re-made
     if redo:
         parts.append(redo)
-    scoring = Scoring(loc.name, src, log, specs, parts, {s.key() for s in figure_specs}, progress)
-    caller = Caller(loc, search, chunk)
-    try:
-        drive(caller, src, parts, scoring.submit)
-        per_context = scoring.finish()
-    finally:
-        scoring.close()
-        log.close()
+    job = Job(name=loc.name, src=src, header=header, log_path=log.path, specs=specs, parts=parts,
+              figure_specs=figure_specs, generative=loc.kind == "generative", finish=_finish, t_start=t_start,
+              done_before=len(log.done), extra={"results_path": results_path, "todo": len(todo)})
+    log.close()
+    del src, log, specs, parts, todo, figure_specs, redo  # the worker has them: none stays beside the plugin
+    return execute(Caller(loc, search, chunk), job, progress)
+
+
+def _finish(job: Job, log: PartialLog, per_context: dict[str, Any], figure_maps: dict[str, Any],
+            plugin_timing: dict[str, Any]) -> Path:
+    """In the worker: results.json and the reports, then the partial log goes."""
+    specs, header = job.specs, job.header
     records = [log.done[s.key()] for s in specs]
-    total = time.perf_counter() - t_start
-    timing = {"total_s": total, "model_s": caller.model_seconds, "harness_s": total - caller.model_seconds,
-              "episodes_scored_now": len(todo), "model_s_per_episode": caller.model_seconds / max(len(todo), 1)}
-    if loc.kind == "generative":
-        timing["candidates"] = caller.stats.candidates
-        timing["candidates_per_s"] = caller.stats.candidates / caller.stats.seconds if caller.stats.seconds else None
+    todo = job.extra["todo"]
+    total = time.perf_counter() - job.t_start
+    model_s = plugin_timing["model_s"]
+    timing = {"total_s": total, "model_s": model_s, "harness_s": total - model_s, "episodes_scored_now": todo,
+              "model_s_per_episode": model_s / max(todo, 1)}
+    if job.generative:
+        timing["candidates"] = plugin_timing["candidates"]
+        timing["candidates_per_s"] = (plugin_timing["candidates"] / plugin_timing["search_s"]
+                                      if plugin_timing["search_s"] else None)
     results = Results(header=header, created=now(), versions=_versions(), metrics=metric_info(),
-                      components=_components(records), per_context={str(k): per_context[str(k)] for k in contexts},
+                      components=_components(records),
+                      per_context={str(k): per_context[str(k)] for k in header.contexts},
                       episodes=records, timing=timing)
-    _write_reports(results_path.parent, results, src, figure_specs, scoring)
+    results_path: Path = job.extra["results_path"]
+    _write_reports(results_path.parent, results, job.src, job.figure_specs, figure_maps, log)
     results.write(results_path, [log.encoded[s.key()] for s in specs])
     log.remove()
     return results_path
 
 
 def _write_reports(run_dir: Path, results: Results, src: EpisodeSource, figure_specs: list[EpisodeSpec],
-                   scoring: Scoring) -> None:
+                   figure_maps: dict[str, Any], log: PartialLog) -> None:
     from mcloc.files import write_text_atomic
 
     from .report import markdown_table, write_csv, write_figures
@@ -195,8 +204,7 @@ def _write_reports(run_dir: Path, results: Results, src: EpisodeSource, figure_s
     if figure_specs:
         _, tgt_images = src.images(figure_specs)
         write_figures(run_dir / "figures", results.header.model.name, figure_specs, tgt_images, src.poses(figure_specs),
-                      [scoring.figure_maps[s.key()] for s in figure_specs],
-                      [scoring.log.done[s.key()] for s in figure_specs])
+                      [figure_maps[s.key()] for s in figure_specs], [log.done[s.key()] for s in figure_specs])
 
 
 def _components(records: list[dict[str, Any]]) -> dict[str, bool]:

@@ -1,31 +1,44 @@
-"""The harness's pipeline: the batch plan, the plugin's own thread, the loop that feeds it, and scoring.
+"""The harness's pipeline: the batch plan, and the two sides of a run.
 
-The plugin runs in a thread of its own, one call at a time (plugins need not be thread-safe). That
-thread's frames hold the plugin, the batches it is given and, during a generative search, that search's
-own conditioning: nothing of the answer, and no frame index. The main thread loads batches ahead (in a
-loader thread, which also builds each full search's candidates), answers each search's request with that
-search's conditioning and candidates alone, and hands outputs to a scoring thread
-that validates them, scores them against the truth it loads itself, appends them to ``partial.jsonl`` and
-aggregates each context size as soon as its last episode is scored.
+The plugin runs in the calling process's own thread, one call at a time, and nothing else of the harness
+runs in that process while it works. A worker process (forked; a thread where ``fork`` is missing) does
+everything else: it loads batches ahead, answers each generative search's request for its conditioning,
+validates and scores the outputs against the truth, which only it loads, appends them to
+``partial.jsonl``, aggregates each context size as soon as its last episode is scored, and writes the
+results. Batches and outputs cross in a shared memory map; the pipe carries only small messages.
+
+Why a process: a numpy plugin releases and retakes the interpreter lock around each array operation, and
+a harness thread beside it makes it wait at each of them. Measured with ``perf/bench.py`` and
+docs/performance.md: a loading thread beside ``context_prior`` doubled its time, a loading process
+barely changed it.
 """
 
 from __future__ import annotations
 
+import mmap
+import multiprocessing as mp
+import pickle
 import threading
 from collections import deque
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
-from queue import Queue
+from dataclasses import dataclass, field
+from pathlib import Path
+from queue import Empty, Queue
 from typing import Any
 
 import numpy as np
 
+from .api import LocalizerError
 from .belief import PoseBelief
 from .calls import Caller, validate
-from .episodes import POSITION_SCALE, EpisodeSource, EpisodeSpec
+from .episodes import POSITION_SCALE, EpisodeBatch, EpisodeSource, EpisodeSpec, owned_read_only
 from .metrics import aggregate, score_batch
-from .results import PartialLog
-from .search import SEARCHED, SearchInput, conditioning_of, full_candidates, masked
+from .results import PartialLog, RunHeader
+from .search import SearchInput, SearchScores, conditioning_of, masked
+
+AHEAD = 2      # batches loaded ahead of the plugin
+_ALIGN = 64
 
 
 def batch_plan(specs: list[EpisodeSpec], batch_size: int) -> list[list[EpisodeSpec]]:
@@ -37,120 +50,341 @@ def batch_plan(specs: list[EpisodeSpec], batch_size: int) -> list[list[EpisodeSp
     return parts
 
 
-def _plugin_thread(caller: Caller, inbox: Queue, outbox: Queue, replies: Queue) -> None:
-    """Call the plugin on each batch of ``inbox``; a search asks ``outbox`` for its conditioning and waits on
-    ``replies``. Outputs and failures go to ``outbox``."""
+@dataclass
+class Job:
+    """Everything the worker needs for a run. The calling process gives it away before the plugin runs
+    (:meth:`take`): none of it, the truth included, is left in a frame that calls the plugin."""
 
-    def ask(n: int, i: int | None) -> Callable[[str], np.ndarray]:
-        def conditioning(which: str) -> np.ndarray:
-            outbox.put(("cond", n, which, i))
-            return replies.get()
-        return conditioning
+    name: str
+    src: EpisodeSource
+    header: RunHeader
+    log_path: Path
+    specs: list[EpisodeSpec]
+    parts: list[list[EpisodeSpec]]
+    figure_specs: list[EpisodeSpec]
+    generative: bool
+    finish: Callable[..., Path]     # (job, records, encoded, per_context, figure_maps, timing) -> results path
+    t_start: float
+    done_before: int = 0
+    extra: dict[str, Any] = field(default_factory=dict)
 
-    while (item := inbox.get()) is not None:
-        n, batch = item
+    def take(self) -> Job:
+        """A copy holding everything; this object is emptied."""
+        out = Job(**vars(self))
+        for k in vars(self):
+            setattr(self, k, None)
+        return out
+
+
+class _Slots:
+    """``n`` regions of ``size`` bytes in one anonymous shared memory map (inherited by a forked worker)."""
+
+    def __init__(self, n: int, size: int):
+        self.n, self.size = n, -(-size // _ALIGN) * _ALIGN
+        self.mem = mmap.mmap(-1, self.n * self.size)
+
+    def put_arrays(self, slot: int, arrays: list[np.ndarray]) -> list[tuple[int, str, tuple[int, ...]]]:
+        """Write ``arrays`` into ``slot``; their (offset, dtype, shape)."""
+        off, meta = slot * self.size, []
+        for a in arrays:
+            a = np.ascontiguousarray(a)
+            if off + a.nbytes > (slot + 1) * self.size:
+                raise ValueError("arrays larger than a slot")
+            np.frombuffer(self.mem, np.uint8, a.nbytes, off)[:] = a.reshape(-1).view(np.uint8)
+            meta.append((off, a.dtype.str, a.shape))
+            off += -(-a.nbytes // _ALIGN) * _ALIGN
+        return meta
+
+    def get_arrays(self, meta: list[tuple[int, str, tuple[int, ...]]]) -> list[np.ndarray]:
+        """Fresh arrays (owning their data) copied out of the slot."""
+        return [np.frombuffer(self.mem, np.dtype(dt), int(np.prod(shape)), off).reshape(shape).copy()
+                for off, dt, shape in meta]
+
+    def put_object(self, slot: int, obj: Any) -> tuple[Any, ...]:
+        """``obj`` pickled, its array buffers in ``slot`` (in the message itself when they do not fit)."""
+        bufs: list[pickle.PickleBuffer] = []
+        head = pickle.dumps(obj, protocol=5, buffer_callback=bufs.append)
+        raws = [b.raw() for b in bufs]
+        if sum(-(-r.nbytes // _ALIGN) * _ALIGN for r in raws) > self.size:
+            return ("inline", pickle.dumps(obj, protocol=5))
+        off, spans = slot * self.size, []
+        for r in raws:
+            self.mem[off:off + r.nbytes] = r
+            spans.append((off, r.nbytes))
+            off += -(-r.nbytes // _ALIGN) * _ALIGN
+        return ("slot", head, spans)
+
+    def get_object(self, msg: tuple[Any, ...]) -> Any:
+        if msg[0] == "inline":
+            return pickle.loads(msg[1])
+        _, head, spans = msg
+        return pickle.loads(head, buffers=[bytearray(self.mem[o:o + n]) for o, n in spans])
+
+
+def _batch_bytes(job: Job) -> int:
+    """The largest batch of the run, in bytes, as :meth:`_Slots.put_arrays` lays it out."""
+    if not job.parts:
+        return _ALIGN
+    s = job.src.image_size
+    b = max(len(p) for p in job.parts)
+    k = max(p[0].k for p in job.parts)
+    return sum(-(-n // _ALIGN) * _ALIGN for n in (b * k * 3 * s * s * 4, b * k * 5 * 8, b * 3 * s * s * 4))
+
+
+def _output_bytes(job: Job) -> int:
+    """Room for one output: every map of a batch in float64, twice over (a plugin may add its own fields)."""
+    from .grids import PITCH, YAW, Z
+
+    b = max((len(p) for p in job.parts), default=1)
+    return 2 * b * 8 * (10000 + YAW.n + Z.n + PITCH.n) + (1 << 16)
+
+
+def execute(caller: Caller, job: Job, progress: Callable[[int, int], None] | None = None) -> Path:
+    """Run the plugin of ``caller`` over ``job`` (given away to the worker); the results' path."""
+    n_parts, total, done = len(job.parts), len(job.specs), job.done_before
+    sizes = [len(p) for p in job.parts]
+    batches, outputs = _Slots(AHEAD, _batch_bytes(job)), _Slots(2, _output_bytes(job))
+    here, there = mp.Pipe()
+    worker = _start(here, there, job.take(), batches, outputs)
+    side = _PluginSide(here, batches, outputs)
+    try:
+        if progress and n_parts:
+            progress(done, total)
+        for n in range(n_parts):
+            batch = side.batch(n)
+            out = caller.output(batch, side.conditioning(n, None), lambda i, n=n: side.conditioning(n, i))
+            del batch
+            side.send_output(n, out)
+            done += sizes[n]
+            if progress:
+                progress(min(done, total), total)
+        side.send(("end", {"model_s": caller.model_seconds, "candidates": caller.stats.candidates,
+                           "search_s": caller.stats.seconds}))
+        return side.wait("done")[1]
+    except BaseException:
+        side.stop()
+        raise
+    finally:
+        worker.join(timeout=60)
+        if worker.is_alive() and hasattr(worker, "terminate"):
+            worker.terminate()
+        here.close()
+
+
+def _start(ours: Any, conn: Any, job: Job, batches: _Slots, outputs: _Slots) -> Any:
+    """The worker, forked (its memory is a copy: nothing is pickled), or a thread where fork is missing."""
+    if "fork" in mp.get_all_start_methods():
+        global _HANDOFF
+        _HANDOFF = (conn, job, batches, outputs, ours)
         try:
-            out = caller.output(batch, ask(n, None), lambda i, n=n: ask(n, i))
-        except BaseException as e:  # noqa: BLE001 - handed to the main thread, which raises it
-            outbox.put(("error", n, e))
-            return
-        outbox.put(("out", n, out))
-
-
-def drive(caller: Caller, src: EpisodeSource, parts: list[list[EpisodeSpec]],
-          on_output: Callable[[int, Any], None], ahead: int = 2) -> None:
-    """Run the plugin over ``parts``; ``on_output(n, output)`` for each part in order. Raises the plugin's error."""
-    if not parts:
-        return
-    inbox: Queue = Queue()
-    outbox: Queue = Queue()
-    replies: Queue = Queue()
-    generative = caller.loc.kind == "generative"
-    threading.Thread(target=_plugin_thread, args=(caller, inbox, outbox, replies), daemon=True,
-                     name="mcloc-plugin").start()
-    truths: dict[int, np.ndarray] = {}
-    with ThreadPoolExecutor(1, thread_name_prefix="mcloc-load") as loader:
-        def load(part: list[EpisodeSpec]) -> tuple[Any, dict[str, Any] | None]:
-            if not generative:
-                return src.batch(part), None
-            truth = src.poses(part)[:, -1]
-            prebuilt = {w: full_candidates(truth, w) for w in SEARCHED} if caller.search == "full" else {}
-            return src.batch(part), {"truth": truth, "full": prebuilt}
-
-        loads = deque(loader.submit(load, p) for p in parts[:ahead])
-        fed = 0
-
-        def feed() -> None:
-            nonlocal fed
-            if fed < len(parts):
-                batch, truth = loads.popleft().result()
-                if fed + ahead < len(parts):
-                    loads.append(loader.submit(load, parts[fed + ahead]))
-                if truth is not None:
-                    truths[fed] = truth
-                inbox.put((fed, batch))
-                fed += 1
-
-        for _ in range(ahead):
-            feed()  # batches wait in the inbox: the plugin never waits for a load
-        finished = 0
-        try:
-            while finished < len(parts):
-                msg = outbox.get()
-                if msg[0] == "cond":
-                    _, n, which, i = msg
-                    held = truths[n]
-                    if i is None:  # only this search's candidates cross into the plugin thread
-                        replies.put(SearchInput(masked(held["truth"], which), held["full"].get(which)))
-                    else:
-                        replies.put(conditioning_of(held["truth"][i:i + 1])(which))
-                elif msg[0] == "out":
-                    truths.pop(msg[1], None)
-                    on_output(msg[1], msg[2])
-                    finished += 1
-                    feed()
-                else:
-                    raise msg[2]
+            p = mp.get_context("fork").Process(target=_worker_main, name="mcloc-harness", daemon=True)
+            p.start()
         finally:
-            inbox.put(None)
-            for f in loads:
-                f.cancel()
+            _HANDOFF = None
+        conn.close()
+        return p
+    t = threading.Thread(target=_worker_main, args=((conn, job, batches, outputs, None),), name="mcloc-harness",
+                         daemon=True)
+    t.start()
+    return t
 
 
-class Scoring:
-    """Validates, scores and logs outputs in a worker thread, one batch at a time, in order; keeps the maps
-    of the figure episodes; aggregates each context size when its last episode is scored."""
+_HANDOFF: tuple[Any, ...] | None = None
 
-    def __init__(self, name: str, src: EpisodeSource, log: PartialLog, specs: list[EpisodeSpec],
-                 parts: list[list[EpisodeSpec]], figure_keys: set[str], progress: Callable[[int, int], None] | None):
-        self.name, self.src, self.log, self.specs, self.parts = name, src, log, specs, parts
-        self.figure_keys, self.progress = figure_keys, progress
+
+class _PluginSide:
+    """The calling process's end of the pipe: batches, conditioning and output slots."""
+
+    def __init__(self, conn: Any, batches: _Slots, outputs: _Slots):
+        self.conn, self.batches, self.outputs = conn, batches, outputs
+        self.waiting: dict[Any, Any] = {}
+        self.free_outputs = list(range(outputs.n))
+        self.stopped = False
+
+    def _next(self) -> tuple[Any, ...]:
+        try:
+            msg = self.conn.recv()
+        except (EOFError, OSError):
+            raise LocalizerError("the benchmark's worker process stopped unexpectedly") from None
+        if msg[0] == "error":
+            self.stopped = True
+            raise msg[1]
+        return msg
+
+    def send(self, msg: tuple[Any, ...]) -> None:
+        """Send ``msg``; if the worker has ended, raise the error it left (or say that it is gone)."""
+        try:
+            self.conn.send(msg)
+        except OSError:
+            while True:
+                self._next()  # raises the worker's error, or says that it stopped
+
+    def _take_one(self) -> None:
+        msg = self._next()
+        if msg[0] == "outfree":
+            self.free_outputs.append(msg[1])
+        else:
+            self.waiting[(msg[0], msg[1] if msg[0] == "batch" else None)] = msg
+
+    def wait(self, kind: str, n: int | None = None) -> tuple[Any, ...]:
+        while (kind, n) not in self.waiting:
+            self._take_one()
+        return self.waiting.pop((kind, n))
+
+    def batch(self, n: int) -> EpisodeBatch:
+        _, _, slot, meta, keys = self.wait("batch", n)
+        ci, cp, ti = (owned_read_only(a) for a in self.batches.get_arrays(meta))
+        self.send(("free", slot))
+        return EpisodeBatch(ci, cp, ti, keys)
+
+    def conditioning(self, n: int, i: int | None) -> Callable[[str], SearchInput]:
+        def cond(which: str) -> SearchInput:
+            self.send(("cond", n, which, i))
+            return self.wait("cond")[1]
+        return cond
+
+    def send_output(self, n: int, out: Any) -> None:
+        if not isinstance(out, PoseBelief | SearchScores):
+            validate("", out, ())  # raises, naming what came back; the caller names the plugin
+        while not self.free_outputs:
+            self._take_one()  # until the worker has copied an earlier output out of its slot
+        slot = self.free_outputs.pop()
+        self.send(("out", n, slot, self.outputs.put_object(slot, out)))
+
+    def stop(self) -> None:
+        """After a failure here: the worker scores what it was given, keeps it, and ends."""
+        if self.stopped:
+            return
+        try:
+            self.conn.send(("stop",))
+            while self._next()[0] != "done":
+                pass
+        except BaseException:  # noqa: BLE001 - the failure being raised already says what went wrong
+            pass
+
+
+def _worker_main(handoff: tuple[Any, ...] | None = None) -> None:
+    conn, job, batches, outputs, theirs = handoff if handoff is not None else _HANDOFF  # type: ignore[misc]
+    if theirs is not None:
+        theirs.close()  # the forked copy of the plugin side's end: so that its death reads as EOF here
+    try:
+        path = _Worker(conn, job, batches, outputs).serve()
+        conn.send(("done", path))
+    except BaseException as e:  # noqa: BLE001 - handed to the plugin's side, which raises it
+        for err in (e, LocalizerError(f"{type(e).__name__}: {e}")):  # the second where the first does not pickle
+            try:
+                conn.send(("error", err))
+                break
+            except Exception:  # noqa: BLE001 - the plugin's side is gone, or the error does not pickle
+                continue
+    finally:
+        conn.close()
+
+
+class _Worker:
+    """Loads ahead, scores, logs and finishes the run in its main thread; a second thread answers the plugin
+    side at once (a search's conditioning, an output copied out of its slot) so that it never waits for a
+    batch being scored."""
+
+    def __init__(self, conn: Any, job: Job, batches: _Slots, outputs: _Slots):
+        self.conn, self.job, self.batches, self.outputs = conn, job, batches, outputs
+        self.src = job.src
+        self.log = PartialLog(job.log_path, job.header)
+        self.figure_keys = {s.key() for s in job.figure_specs}
         self.figure_maps: dict[str, PoseBelief] = {}
-        self._pool = ThreadPoolExecutor(2, thread_name_prefix="mcloc-score")
-        self._pending: Future | None = None
-        self._left = {k: sum(1 for s in specs if s.k == k and s.key() not in log.done) for k in dict.fromkeys(s.k for s in specs)}
-        self._aggregates: dict[int, Future] = {}
-        for k, n in self._left.items():
-            if n == 0:
-                self._aggregate_later(k)
-        if progress and any(self._left.values()):
-            progress(len(log.done), len(specs))
+        self.left = {k: sum(1 for s in job.specs if s.k == k and s.key() not in self.log.done)
+                     for k in dict.fromkeys(s.k for s in job.specs)}
+        self.pool = ThreadPoolExecutor(1, thread_name_prefix="mcloc-aggregate")
+        self.aggregates: dict[int, Future] = {k: self._aggregate(k) for k, n in self.left.items() if n == 0}
+        self.truths: dict[int, np.ndarray] = {}
+        self.inbox: Queue = Queue()
+        self.sending = threading.Lock()
 
-    def _aggregate_later(self, k: int) -> None:
-        recs = [self.log.done[s.key()] for s in self.specs if s.k == k]
-        self._aggregates[k] = self._pool.submit(aggregate, recs)
+    def _send(self, msg: tuple[Any, ...]) -> None:
+        with self.sending:
+            self.conn.send(msg)
 
-    def submit(self, n: int, out: Any) -> None:
-        """Score part ``n``'s output after the previous part's (raises that one's error, if any)."""
-        prev, self._pending = self._pending, None
-        if prev is not None:
-            prev.result()
-        self._pending = self._pool.submit(self._score, self.parts[n], out)
+    def _aggregate(self, k: int) -> Future:
+        recs = [self.log.done[s.key()] for s in self.job.specs if s.k == k]
+        return self.pool.submit(aggregate, recs)
 
-    def _score(self, part: list[EpisodeSpec], out: Any) -> None:
+    def _receive(self) -> None:
+        """The plugin side's messages: conditioning answered here, the rest queued for the main thread."""
+        try:
+            while True:
+                msg = self.conn.recv()
+                if msg[0] == "cond":
+                    self._answer(*msg[1:])
+                    continue
+                if msg[0] == "out":
+                    _, n, slot, body = msg
+                    out = self.outputs.get_object(body)
+                    self._send(("outfree", slot))
+                    self.truths.pop(n, None)
+                    msg = ("out", n, out)
+                self.inbox.put(msg)
+                if msg[0] in ("end", "stop"):
+                    return
+        except BaseException as e:  # noqa: BLE001 - the plugin's side is gone (EOF) or sent garbage
+            self.inbox.put(("gone", e))
+
+    def serve(self) -> Path | None:
+        free, loaded, pending, timing = list(range(self.batches.n)), 0, deque(), None  # type: ignore[var-annotated]
+        parts = self.job.parts
+        threading.Thread(target=self._receive, name="mcloc-receive", daemon=True).start()
+        try:
+            while True:
+                try:
+                    msg = self.inbox.get_nowait()
+                except Empty:
+                    msg = None
+                if msg is None:
+                    if free and loaded < len(parts):
+                        self._load(loaded, free.pop())
+                        loaded += 1
+                        continue
+                    if pending:
+                        self._score(*pending.popleft())
+                        continue
+                    if timing is not None:
+                        break
+                    msg = self.inbox.get()
+                if msg[0] == "free":
+                    free.append(msg[1])
+                elif msg[0] == "out":
+                    pending.append(msg[1:])
+                elif msg[0] == "end":
+                    timing = msg[1]
+                elif msg[0] == "stop":
+                    while pending:
+                        self._score(*pending.popleft())  # keep what the plugin did before it failed
+                    return None
+                else:
+                    raise msg[1]
+            per_context = {str(k): f.result() for k, f in self.aggregates.items()}
+        finally:
+            self.pool.shutdown(wait=True)
+            self.log.close()
+        return self.job.finish(self.job, self.log, per_context, self.figure_maps, timing)
+
+    def _load(self, n: int, slot: int) -> None:
+        part = self.job.parts[n]
+        batch = self.src.batch(part)
+        meta = self.batches.put_arrays(slot, [batch.context_images, batch.context_poses, batch.target_images])
+        if self.job.generative:
+            self.truths[n] = self.src.poses(part)[:, -1]
+        self._send(("batch", n, slot, meta, batch.keys))
+
+    def _answer(self, n: int, which: str, i: int | None) -> None:
+        truth = self.truths[n]
+        inp = SearchInput(masked(truth, which)) if i is None else conditioning_of(truth[i:i + 1])(which)
+        self._send(("cond", inp))
+
+    def _score(self, n: int, out: Any) -> None:
+        part = self.job.parts[n]
         keys = tuple(s.key() for s in part)
-        belief = validate(self.name, out, keys)
-        poses = self.src.poses(part)  # the harness's own copies: nothing a plugin touched
+        belief = validate(self.job.name, out, keys)
+        poses = self.src.poses(part)
         for i, key in enumerate(keys):
             if key in self.figure_keys:
                 self.figure_maps[key] = belief.select(i)
@@ -159,26 +393,11 @@ class Scoring:
             return  # a part re-run for its figures only
         truth, ctx = poses[:, -1], poses[:, :-1]
         scores = score_batch(belief, truth, ctx, POSITION_SCALE)
-        self.log.append([{"key": part[i].key(), "k": part[i].k, "scene": part[i].scene, "context": list(part[i].context),
-                          "target": part[i].target, "truth": truth[i].tolist(), **scores[i]} for i in new])
-        if self.progress:
-            self.progress(len(self.log.done), len(self.specs))
+        self.log.append([{"key": part[i].key(), "k": part[i].k, "scene": part[i].scene,
+                          "context": list(part[i].context), "target": part[i].target, "truth": truth[i].tolist(),
+                          **scores[i]} for i in new])
         k = part[0].k
-        self._left[k] -= len(new)
-        if self._left[k] == 0:
-            self._aggregate_later(k)
+        self.left[k] -= len(new)
+        if self.left[k] == 0:
+            self.aggregates[k] = self._aggregate(k)
 
-    def finish(self) -> dict[str, dict[str, Any]]:
-        """Wait for the last batch; the aggregates per context size."""
-        if self._pending is not None:
-            self._pending.result()
-        return {str(k): f.result() for k, f in self._aggregates.items()}
-
-    def close(self) -> None:
-        """Keep what was scored (after a failure too)."""
-        if self._pending is not None:
-            try:
-                self._pending.result()
-            except Exception:  # noqa: BLE001 - the failure being raised already names the problem
-                pass
-        self._pool.shutdown(wait=True)

@@ -10,9 +10,8 @@ own ``encode`` call, so nothing of one search's conditioning reaches the other.
 4 x 4-cell blocks (625) and of 10-degree yaw blocks (36), then scores every cell of the ``refine`` best x, y
 blocks (16 cells each) and of the 4 best yaw blocks; cells not refined take their block's score. Candidates
 go to the plugin ``chunk`` per episode at a time. The harness feeds the candidates (:func:`search_scores`)
-in its plugin thread, from a full search's candidates built ahead in its loader thread
-(:func:`full_candidates`) or built chunk by chunk from the conditioning, and assembles the maps
-(:meth:`SearchScores.belief`) in its scoring thread.
+in the plugin's thread, built chunk by chunk from the conditioning, and assembles the maps
+(:meth:`SearchScores.belief`) in its worker process.
 """
 
 from __future__ import annotations
@@ -52,30 +51,15 @@ def _candidates(truth: np.ndarray, lo: int, hi: int, **cols: np.ndarray) -> np.n
     return part
 
 
-def full_candidates(truth: np.ndarray, which: str) -> np.ndarray:
-    """Every candidate of a full search (read-only): (B, 10000, 5) for ``"xy"``, (B, 360, 5) for ``"yaw"``."""
-    if which == "xy":
-        gx, gy = np.meshgrid(X.centres, Y.centres, indexing="ij")
-        c = _candidates(np.asarray(truth, dtype=np.float64), 0, gx.size, x=gx.ravel(), y=gy.ravel())
-    else:
-        c = _candidates(np.asarray(truth, dtype=np.float64), 0, YAW.n, yaw=YAW.centres)
-    c.flags.writeable = False
-    return c
-
-
 def _score(model: GenerativeLocalizer, state: Any, batch: EpisodeBatch, chunk: int, stats: SearchStats,
-           cond: np.ndarray, prebuilt: np.ndarray | None = None, **cols: np.ndarray) -> np.ndarray:
+           cond: np.ndarray, **cols: np.ndarray) -> np.ndarray:
     """log-likelihoods (B, M) of the candidates made of ``cond`` (B, 5) with ``cols`` replaced by (M,) values
-    shared by all episodes or (B, M) values per episode (or taken from ``prebuilt`` (B, M, 5), the same
-    candidates built ahead), fed ``chunk`` per episode at a time (read-only)."""
+    shared by all episodes or (B, M) values per episode, fed ``chunk`` per episode at a time (read-only)."""
     m = next(iter(cols.values())).shape[-1]
     out = np.empty((batch.size, m), dtype=np.float64)
     for s in range(0, m, chunk):
-        if prebuilt is not None:
-            part = prebuilt[:, s:s + chunk]
-        else:
-            part = _candidates(cond, s, min(s + chunk, m), **cols)
-            part.flags.writeable = False
+        part = _candidates(cond, s, min(s + chunk, m), **cols)
+        part.flags.writeable = False
         t = time.perf_counter()
         ll = np.asarray(model.log_likelihood(state, batch, part), dtype=np.float64)
         stats.seconds += time.perf_counter() - t
@@ -137,11 +121,9 @@ class SearchScores:
 
 @dataclass(frozen=True)
 class SearchInput:
-    """What one search gets: ``cond`` (B, 5), the true poses with the searched columns (x, y / yaw) set to NaN,
-    and optionally ``full``, that search's full-grid candidates built ahead (:func:`full_candidates`)."""
+    """What one search gets: ``cond`` (B, 5), the true poses with the searched columns (x, y / yaw) set to NaN."""
 
     cond: np.ndarray
-    full: np.ndarray | None = None
 
 
 Conditioning = Callable[[str], SearchInput]
@@ -155,7 +137,7 @@ def _search_xy(model: GenerativeLocalizer, batch: EpisodeBatch, inp: SearchInput
     state = _encode(model, batch, stats)
     if mode == "full":
         gx, gy = np.meshgrid(X.centres, Y.centres, indexing="ij")
-        return _score(model, state, batch, chunk, stats, cond, inp.full, x=gx.ravel(), y=gy.ravel()), None, None
+        return _score(model, state, batch, chunk, stats, cond, x=gx.ravel(), y=gy.ravel()), None, None
     b, nb = batch.size, X.n // XY_BLOCK
     bc = X.lo + (np.arange(nb) + 0.5) * XY_BLOCK * X.width
     gx, gy = np.meshgrid(bc, bc, indexing="ij")
@@ -175,7 +157,7 @@ def _search_yaw(model: GenerativeLocalizer, batch: EpisodeBatch, inp: SearchInpu
     cond = inp.cond
     state = _encode(model, batch, stats)
     if mode == "full":
-        return _score(model, state, batch, chunk, stats, cond, inp.full, yaw=YAW.centres), None, None
+        return _score(model, state, batch, chunk, stats, cond, yaw=YAW.centres), None, None
     ny = YAW.n // YAW_BLOCK
     ybc = YAW.lo + (np.arange(ny) + 0.5) * YAW_BLOCK * YAW.width
     ycoarse = _score(model, state, batch, chunk, stats, cond, yaw=ybc)

@@ -13,6 +13,8 @@ FORBIDDEN = [
     (re.compile(r"np\.load\([^)]*allow_pickle\s*=\s*True"), "np.load with allow_pickle=True"),
     (re.compile(r"weights_only\s*=\s*False"), "torch.load with weights_only=False"),
 ]
+# Unpickling allowed where the bytes never come from a file: path -> why.
+PICKLE_OK = {"benchmark/pipeline.py": "messages between the harness's own two processes, in memory"}
 
 
 def _calls(text: str, name: str) -> list[str]:
@@ -35,7 +37,7 @@ def test_no_unsafe_loading_anywhere_in_the_project() -> None:
                 continue
             text = path.read_text()
             for rx, what in FORBIDDEN:
-                if rx.search(text):
+                if rx.search(text) and not (what == "pickle load" and path.relative_to(ROOT).as_posix() in PICKLE_OK):
                     bad.append(f"{path.relative_to(ROOT)}: {what}")
             for args in _calls(text, "torch.load"):
                 if not re.search(r"weights_only\s*=\s*True", args):

@@ -1,6 +1,6 @@
 """Calling a localizer and checking what it returns; failures become errors naming the plugin and episode.
 
-Used by the harness (in its plugin thread) and by the checker, so both call plugins the same way.
+Used by the harness (in the plugin's thread) and by the checker, so both call plugins the same way.
 """
 
 from __future__ import annotations

@@ -153,8 +153,9 @@ def execute(caller: Caller, job: Job, progress: Callable[[int, int], None] | Non
         for n in range(n_parts):
             batch = side.batch(n)
             out = caller.output(batch, side.conditioning(n, None), lambda i, n=n: side.conditioning(n, i))
+            keys = batch.keys
             del batch
-            side.send_output(n, out)
+            side.send_output(n, out, caller.loc.name, keys)
             done += sizes[n]
             if progress:
                 progress(min(done, total), total)
@@ -243,9 +244,9 @@ class _PluginSide:
             return self.wait("cond")[1]
         return cond
 
-    def send_output(self, n: int, out: Any) -> None:
+    def send_output(self, n: int, out: Any, name: str, keys: tuple[str, ...]) -> None:
         if not isinstance(out, PoseBelief | SearchScores):
-            validate("", out, ())  # raises, naming what came back; the caller names the plugin
+            validate(name, out, keys)  # raises, naming what came back (it might not pickle)
         while not self.free_outputs:
             self._take_one()  # until the worker has copied an earlier output out of its slot
         slot = self.free_outputs.pop()

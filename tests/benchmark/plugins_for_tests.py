@@ -102,6 +102,13 @@ class WrongShape(DiscriminativeLocalizer):
         return PoseBelief(xy=np.zeros((batch.size, 10, 10)))
 
 
+class NotABelief(DiscriminativeLocalizer):
+    name = "not_a_belief"
+
+    def localize(self, batch: EpisodeBatch) -> Any:
+        return lambda: None  # not a PoseBelief, and it does not pickle
+
+
 class NaNs(DiscriminativeLocalizer):
     name = "nans"
 

@@ -93,6 +93,7 @@ def test_the_checker_catches_broken_plugins() -> None:
 
 @pytest.mark.parametrize("cls_name,msg", [("Raises", "raised RuntimeError: boom (episode k5-s1)"),
                                           ("WrongShape", "xy map has shape"),
+                                          ("NotABelief", "returned function, not a PoseBelief (episodes k5-s0.."),
                                           ("NaNs", "episode k5-s1: yaw map holds NaN"),
                                           ("Unnormalized", "episode k5-s0: xy map is not normalized"),
                                           ("GenerativeNaN", "episode k5-s1: log_likelihood is NaN or +inf"),

@@ -160,20 +160,17 @@ def run(model: str, data: Path | str = "data", out: Path | str = "results", cont
     redo = [s for s in figure_specs if s.key() in log.done]  # scored before a resume: their maps are re-made
     if redo:
         parts.append(redo)
-    job = Job(name=loc.name, src=src, header=header, log_path=log.path, specs=specs, parts=parts,
-              figure_specs=figure_specs, generative=loc.kind == "generative", finish=_finish, t_start=t_start,
-              done_before=len(log.done), extra={"results_path": results_path, "todo": len(todo)})
-    log.close()
+    job = Job(name=loc.name, src=src, header=header, log=log, specs=specs, parts=parts, figure_specs=figure_specs,
+              generative=loc.kind == "generative", finish=_finish, results_path=results_path, todo=len(todo),
+              t_start=t_start)
     del src, log, specs, parts, todo, figure_specs, redo  # the worker has them: none stays beside the plugin
     return execute(Caller(loc, search, chunk), job, progress)
 
 
-def _finish(job: Job, log: PartialLog, per_context: dict[str, Any], figure_maps: dict[str, Any],
-            plugin_timing: dict[str, Any]) -> Path:
+def _finish(job: Job, per_context: dict[str, Any], figure_maps: dict[str, Any], plugin_timing: dict[str, Any]) -> Path:
     """In the worker: results.json and the reports, then the partial log goes."""
-    specs, header = job.specs, job.header
+    specs, header, log, todo = job.specs, job.header, job.log, job.todo
     records = [log.done[s.key()] for s in specs]
-    todo = job.extra["todo"]
     total = time.perf_counter() - job.t_start
     model_s = plugin_timing["model_s"]
     timing = {"total_s": total, "model_s": model_s, "harness_s": total - model_s, "episodes_scored_now": todo,
@@ -186,11 +183,10 @@ def _finish(job: Job, log: PartialLog, per_context: dict[str, Any], figure_maps:
                       components=_components(records),
                       per_context={str(k): per_context[str(k)] for k in header.contexts},
                       episodes=records, timing=timing)
-    results_path: Path = job.extra["results_path"]
-    _write_reports(results_path.parent, results, job.src, job.figure_specs, figure_maps, log)
-    results.write(results_path, [log.encoded[s.key()] for s in specs])
+    _write_reports(job.results_path.parent, results, job.src, job.figure_specs, figure_maps, log)
+    results.write(job.results_path, [log.encoded[s.key()] for s in specs])
     log.remove()
-    return results_path
+    return job.results_path
 
 
 def _write_reports(run_dir: Path, results: Results, src: EpisodeSource, figure_specs: list[EpisodeSpec],

@@ -22,7 +22,7 @@ import threading
 from collections import deque
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from queue import Empty, Queue
 from typing import Any
@@ -58,15 +58,15 @@ class Job:
     name: str
     src: EpisodeSource
     header: RunHeader
-    log_path: Path
+    log: PartialLog                 # open, resumed: the worker appends to it and closes it
     specs: list[EpisodeSpec]
     parts: list[list[EpisodeSpec]]
     figure_specs: list[EpisodeSpec]
     generative: bool
-    finish: Callable[..., Path]     # (job, records, encoded, per_context, figure_maps, timing) -> results path
+    finish: Callable[..., Path]     # (job, per_context, figure_maps, plugin timing) -> results path
+    results_path: Path
+    todo: int                       # episodes scored in this run
     t_start: float
-    done_before: int = 0
-    extra: dict[str, Any] = field(default_factory=dict)
 
     def take(self) -> Job:
         """A copy holding everything; this object is emptied."""
@@ -80,7 +80,7 @@ class _Slots:
     """``n`` regions of ``size`` bytes in one anonymous shared memory map (inherited by a forked worker)."""
 
     def __init__(self, n: int, size: int):
-        self.n, self.size = n, -(-size // _ALIGN) * _ALIGN
+        self.n, self.size = n, _aligned(size)
         self.mem = mmap.mmap(-1, self.n * self.size)
 
     def put_arrays(self, slot: int, arrays: list[np.ndarray]) -> list[tuple[int, str, tuple[int, ...]]]:
@@ -92,7 +92,7 @@ class _Slots:
                 raise ValueError("arrays larger than a slot")
             np.frombuffer(self.mem, np.uint8, a.nbytes, off)[:] = a.reshape(-1).view(np.uint8)
             meta.append((off, a.dtype.str, a.shape))
-            off += -(-a.nbytes // _ALIGN) * _ALIGN
+            off += _aligned(a.nbytes)
         return meta
 
     def get_arrays(self, meta: list[tuple[int, str, tuple[int, ...]]]) -> list[np.ndarray]:
@@ -105,13 +105,13 @@ class _Slots:
         bufs: list[pickle.PickleBuffer] = []
         head = pickle.dumps(obj, protocol=5, buffer_callback=bufs.append)
         raws = [b.raw() for b in bufs]
-        if sum(-(-r.nbytes // _ALIGN) * _ALIGN for r in raws) > self.size:
+        if sum(_aligned(r.nbytes) for r in raws) > self.size:
             return ("inline", pickle.dumps(obj, protocol=5))
         off, spans = slot * self.size, []
         for r in raws:
             self.mem[off:off + r.nbytes] = r
             spans.append((off, r.nbytes))
-            off += -(-r.nbytes // _ALIGN) * _ALIGN
+            off += _aligned(r.nbytes)
         return ("slot", head, spans)
 
     def get_object(self, msg: tuple[Any, ...]) -> Any:
@@ -121,6 +121,10 @@ class _Slots:
         return pickle.loads(head, buffers=[bytearray(self.mem[o:o + n]) for o, n in spans])
 
 
+def _aligned(n: int) -> int:
+    return -(-n // _ALIGN) * _ALIGN
+
+
 def _batch_bytes(job: Job) -> int:
     """The largest batch of the run, in bytes, as :meth:`_Slots.put_arrays` lays it out."""
     if not job.parts:
@@ -128,7 +132,7 @@ def _batch_bytes(job: Job) -> int:
     s = job.src.image_size
     b = max(len(p) for p in job.parts)
     k = max(p[0].k for p in job.parts)
-    return sum(-(-n // _ALIGN) * _ALIGN for n in (b * k * 3 * s * s * 4, b * k * 5 * 8, b * 3 * s * s * 4))
+    return sum(_aligned(n) for n in (b * k * 3 * s * s * 4, b * k * 5 * 8, b * 3 * s * s * 4))
 
 
 def _output_bytes(job: Job) -> int:
@@ -141,7 +145,7 @@ def _output_bytes(job: Job) -> int:
 
 def execute(caller: Caller, job: Job, progress: Callable[[int, int], None] | None = None) -> Path:
     """Run the plugin of ``caller`` over ``job`` (given away to the worker); the results' path."""
-    n_parts, total, done = len(job.parts), len(job.specs), job.done_before
+    n_parts, total, done = len(job.parts), len(job.specs), len(job.log.done)
     sizes = [len(p) for p in job.parts]
     batches, outputs = _Slots(AHEAD, _batch_bytes(job)), _Slots(2, _output_bytes(job))
     here, there = mp.Pipe()
@@ -290,7 +294,7 @@ class _Worker:
     def __init__(self, conn: Any, job: Job, batches: _Slots, outputs: _Slots):
         self.conn, self.job, self.batches, self.outputs = conn, job, batches, outputs
         self.src = job.src
-        self.log = PartialLog(job.log_path, job.header)
+        self.log = job.log
         self.figure_keys = {s.key() for s in job.figure_specs}
         self.figure_maps: dict[str, PoseBelief] = {}
         self.left = {k: sum(1 for s in job.specs if s.k == k and s.key() not in self.log.done)
@@ -366,7 +370,7 @@ class _Worker:
         finally:
             self.pool.shutdown(wait=True)
             self.log.close()
-        return self.job.finish(self.job, self.log, per_context, self.figure_maps, timing)
+        return self.job.finish(self.job, per_context, self.figure_maps, timing)
 
     def _load(self, n: int, slot: int) -> None:
         part = self.job.parts[n]

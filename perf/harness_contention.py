@@ -20,6 +20,8 @@ import time
 from queue import Queue
 from typing import Any
 
+from plugin_work import context_prior_work
+
 from benchmark.episodes import POSITION_SCALE, EpisodeSource
 from benchmark.harness import make_localizer
 from benchmark.metrics import score_batch
@@ -55,15 +57,8 @@ def main() -> None:
     ap.add_argument("--data", required=True)
     ap.add_argument("--repeat", type=int, default=3)
     a = ap.parse_args()
-    src = EpisodeSource(a.data)
-    batches = [src.batch(p) for p in batch_plan(src.specs(), 16)[::3]]
+    work, batches = context_prior_work(a.data, 3)
     loc = make_localizer("context_prior")
-
-    def work() -> float:
-        t = time.perf_counter()
-        for b in batches:
-            loc.localize(b)  # type: ignore[attr-defined]
-        return time.perf_counter() - t
 
     inbox: Queue = Queue()
     outbox: Queue = Queue()

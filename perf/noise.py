@@ -12,11 +12,8 @@ from __future__ import annotations
 import argparse
 import statistics
 import threading
-import time
 
-from benchmark.episodes import EpisodeSource
-from benchmark.harness import make_localizer
-from benchmark.pipeline import batch_plan
+from plugin_work import context_prior_work
 
 
 def main() -> None:
@@ -24,15 +21,10 @@ def main() -> None:
     ap.add_argument("--data", required=True)
     ap.add_argument("--repeat", type=int, default=12)
     a = ap.parse_args()
-    src = EpisodeSource(a.data)
-    batches = [src.batch(p) for p in batch_plan(src.specs(), 16)[::6]]
-    loc = make_localizer("context_prior")
+    timed, _ = context_prior_work(a.data, 6)
 
     def work(out: list[float]) -> None:
-        t = time.perf_counter()
-        for b in batches:
-            loc.localize(b)  # type: ignore[attr-defined]
-        out.append(time.perf_counter() - t)
+        out.append(timed())
 
     times: dict[str, list[float]] = {"main thread": [], "second thread": []}
     for _ in range(a.repeat):

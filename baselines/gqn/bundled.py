@@ -23,6 +23,8 @@ from mcloc.files import atomic_open
 from walker.shards import sha256
 
 from . import checkpoint
+from .presets import GENERATIVE
+from .train import default_anneal
 
 WEIGHTS = Path(__file__).with_name("weights")
 LAST_ROWS = 20  # training losses on the card: the mean of the last LAST_ROWS logged iterations
@@ -34,13 +36,18 @@ def bundled_checkpoint(model: str, preset: str, folder: Path | None = None) -> P
     return p if p.is_file() else None
 
 
-def training_command(cfg: dict[str, Any]) -> str:
-    """An ``mcloc-train`` command that reproduces the run (every setting that changes the weights)."""
+def training_command(cfg: dict[str, Any], iteration: int) -> str:
+    """An ``mcloc-train`` command that trains the run's checkpoint at ``iteration`` from scratch, bit for bit:
+    every setting that changes the weights, and the sigma schedule the run fixed when it started (a run
+    continued with ``--resume --iterations N`` keeps the schedule of its first ``--iterations``)."""
     parts = [f"mcloc-train --model {cfg['model']} --preset {cfg['preset']} --data {cfg['data']}",
-             f"--out {cfg['out']} --iterations {cfg['iterations']} --batch {cfg['batch']} --lr {cfg['lr']}",
+             f"--out {cfg['out']} --iterations {iteration} --batch {cfg['batch']} --lr {cfg['lr']}",
              f"--seed {cfg['seed']} --context {cfg['context']}"]
     if cfg.get("context_min") and cfg["context_min"] != cfg["context"]:
         parts.append(f"--context-min {cfg['context_min']}")
+    anneal = cfg.get("anneal_iterations")
+    if cfg["model"] in GENERATIVE and anneal and anneal != default_anneal(iteration):
+        parts.append(f"--anneal-iterations {anneal}")
     parts.append(f"--val-scenes {cfg['val_scenes']} --precision {cfg['precision']}")
     if cfg.get("threads"):
         parts.append(f"--threads {cfg['threads']}")
@@ -97,7 +104,7 @@ def bundle(run: Path, folder: Path | None = None, dataset_command: str | None = 
     card = {"model": cfg["model"], "preset": cfg["preset"], "checkpoint": out.name, "sha256": sha256(out),
             "weights_dtype": "float16", "iterations": blob["iteration"],
             "dataset": {"command": dataset_command, "fingerprint": cfg.get("fingerprint"), "scenes": scenes},
-            "commit": _commit(), "training_command": training_command(cfg),
+            "commit": _commit(), "training_command": training_command(cfg, blob["iteration"]),
             "machine": {"platform": platform.platform(), "cpu": _cpu(), "cores": os.cpu_count(),
                         "device": cfg.get("device"), "threads": cfg.get("threads"), "torch": torch.__version__},
             **_losses(run / "log.jsonl"), "note": note}

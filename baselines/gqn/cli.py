@@ -29,6 +29,9 @@ def _fail(msg: str) -> None:
 @click.option("--context", default=20, show_default=True, type=int, help="context images per example")
 @click.option("--context-min", default=None, type=int,
               help="draw the context size per iteration from [context-min, context] [default: context]")
+@click.option("--anneal-iterations", default=0, show_default=True, type=int,
+              help="iterations over which the output sigma anneals 1.5 -> 0.3 (0: 7.5% of --iterations, the "
+                   "paper's 300K of 4M; a resumed run keeps its own)")
 @click.option("--val-scenes", default=100, show_default=True, type=int, help="train scenes held back for validation")
 @click.option("--val-every", default=500, show_default=True, type=int)
 @click.option("--checkpoint-every", default=500, show_default=True, type=int)
@@ -41,7 +44,7 @@ def _fail(msg: str) -> None:
 @click.pass_context
 def main(ctx: click.Context, model: str | None, preset: str, data: Path, out: Path | None, iterations: int,
          batch: int, lr: float, seed: int,
-         context: int, context_min: int | None, val_scenes: int, val_every: int, checkpoint_every: int,
+         context: int, context_min: int | None, anneal_iterations: int, val_scenes: int, val_every: int, checkpoint_every: int,
          log_every: int, precision: str, device: str, threads: int, resume: bool, no_progress: bool) -> None:
     """Train MODEL (gen, gen_att, disc, disc_att) and write OUT/last.pt, OUT/log.jsonl and OUT/config.json;
     the commands below bundle a trained run and draw the paper's figures from checkpoints."""
@@ -64,9 +67,12 @@ def main(ctx: click.Context, model: str | None, preset: str, data: Path, out: Pa
             _fail(f"--device {device}: no CUDA device is available here")
     if threads < 0:
         _fail(f"--threads must be >= 0, got {threads}")
+    if anneal_iterations < 0:
+        _fail(f"--anneal-iterations must be >= 0, got {anneal_iterations}")
     out = out or Path("runs") / model
     cfg = TrainConfig(model=model, preset=preset, data=str(data), out=str(out), iterations=iterations, batch=batch,
                       lr=lr, seed=seed, context=context, context_min=context_min or 0,
+                      anneal_iterations=anneal_iterations,
                       val_scenes=val_scenes, val_every=val_every, checkpoint_every=checkpoint_every,
                       log_every=log_every, precision=precision, device=device, threads=threads)
     try:

@@ -87,6 +87,11 @@ class TrainConfig:
         return {k: v for k, v in d.items() if k not in self.RESUMABLE}
 
 
+def default_anneal(iterations: int) -> int:
+    """The sigma annealing length of a run started with ``--iterations`` and no ``--anneal-iterations``."""
+    return max(1, round(PAPER_ANNEAL * iterations))
+
+
 def sigma_at(it: int, cfg: TrainConfig) -> float:
     """The output standard deviation at iteration ``it`` (0-based): linear from start to end, then constant."""
     n = max(cfg.anneal_iterations, 1)
@@ -194,7 +199,10 @@ def setup(cfg: TrainConfig, resume: bool) -> tuple[Any, torch.optim.Optimizer, i
             raise TrainError(f"--resume: {ck} does not exist (nothing to resume; drop --resume to start)")
         blob = checkpoint.load(ck, cfg.model, cfg.sizes)
         saved = blob["config"]
-        cfg.anneal_iterations = saved.get("anneal_iterations", 0)
+        given, cfg.anneal_iterations = cfg.anneal_iterations, saved.get("anneal_iterations", 0)
+        if given and given != cfg.anneal_iterations:
+            raise TrainError(f"--resume: {ck} anneals sigma over {cfg.anneal_iterations} iterations, not "
+                             f"--anneal-iterations {given} (drop the option to keep the run's own)")
         cfg_id, saved_id = cfg.identity(), {k: v for k, v in saved.items() if k not in cfg.RESUMABLE}
         cfg_id["fingerprint"] = data.fingerprint
         diff = sorted(k for k in set(cfg_id) | set(saved_id) if cfg_id.get(k) != saved_id.get(k))
@@ -206,7 +214,7 @@ def setup(cfg: TrainConfig, resume: bool) -> tuple[Any, torch.optim.Optimizer, i
     elif ck.exists():
         raise TrainError(f"{ck} exists: pass --resume to continue that run, or choose another --out")
     if not cfg.anneal_iterations:
-        cfg.anneal_iterations = max(1, round(PAPER_ANNEAL * cfg.iterations))
+        cfg.anneal_iterations = default_anneal(cfg.iterations)
     torch.manual_seed(cfg.seed)
     net = build(cfg.model, preset(cfg.preset)).to(cfg.device)
     if cfg.precision == "bf16":

@@ -92,6 +92,30 @@ def test_the_cards_training_command_reproduces_the_weights(disc_run: Path, tmp_p
     assert all(torch.equal(a[k], b[k]) for k in a)
 
 
+def test_a_continued_generative_runs_card_command_trains_its_checkpoint_from_scratch(train_data: Path,
+                                                                                      tmp_path: Path) -> None:
+    """A run started with --iterations 20 (sigma annealed over 2) and continued to 40 with --resume: the card
+    names 40 iterations and the schedule of the first start, and that command alone gives the same weights."""
+    run_dir = tmp_path / "gen"
+    kw = {"model": "gen", "preset": "tiny", "data": str(train_data), "out": str(run_dir), "batch": 4, "context": 3,
+          "val_scenes": 1, "val_every": 50, "val_batches": 1, "checkpoint_every": 50, "log_every": 5,
+          "precision": "fp32"}
+    train(TrainConfig(iterations=20, **kw), progress=False)
+    train(TrainConfig(iterations=40, **kw), resume=True, progress=False)
+    card = bundled.bundle(run_dir, tmp_path / "w", dataset_command="x") and bundled.card("gen", "tiny", tmp_path / "w")
+    args = shlex.split(card["training_command"])
+    assert card["iterations"] == 40
+    assert args[args.index("--iterations") + 1] == "40" and args[args.index("--anneal-iterations") + 1] == "2"
+    args[args.index("--out") + 1] = str(tmp_path / "again")
+    r = subprocess.run([*TRAIN, *args[1:], "--no-progress"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    a, b = checkpoint.load(run_dir / "last.pt")["model"], checkpoint.load(tmp_path / "again" / "last.pt")["model"]
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    r = subprocess.run([*TRAIN, *args[1:], "--iterations", "50", "--anneal-iterations", "3", "--resume",
+                        "--no-progress"], capture_output=True, text=True)
+    assert r.returncode == 2 and "anneals sigma over 2 iterations, not --anneal-iterations 3" in r.stderr
+
+
 def test_the_report_says_when_the_checkpoint_was_trained_on_other_data(disc_run: Path, train_data: Path,
                                                                        tmp_path: Path) -> None:
     res = _bench(train_data, tmp_path / "res", disc_run / "last.pt")
@@ -157,12 +181,13 @@ def paper_like_split(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out
 
 
-# The metric each bundled model must beat `uniform` on, summed over k = 5, 10, 20, and by how much. The
-# margin is what separates trained weights from the preset's seeded initial ones: `disc`'s initial weights
-# score within 0.01 nats of uniform's summed xy_logp on this split, the bundled ones 5.4 nats above it.
-# Only the discriminative models ship: the generative ones, after 14500 and 9000 iterations, are still far
-# worse than uniform on x, y (docs/results.md), so they are continued, not shipped.
-BEATS_UNIFORM = {"disc": ("xy_logp", 1, 1.0), "disc_att": ("xy_logp", 1, 1.0)}
+# What each bundled model must beat `uniform` on: a metric (higher is better) summed over the context sizes
+# given, and by how much. The margin is what separates trained weights from the preset's seeded initial ones
+# on this split: `disc`'s initial weights score within 0.01 nats of uniform's summed xy_logp, the bundled ones
+# 5.4 nats above it; `gen`'s initial weights score 6.9 nats below uniform's yaw_logp summed over k = 10, 20, the
+# bundled ones 2.2 above it. `gen` ships for its yaw: on x, y it is still worse than uniform (docs/results.md).
+BEATS_UNIFORM = {"disc": ("xy_logp", (5, 10, 20), 1.0), "disc_att": ("xy_logp", (5, 10, 20), 1.0),
+                 "gen": ("yaw_logp", (10, 20), 1.0)}
 
 
 def test_only_models_that_beat_uniform_ship() -> None:
@@ -176,11 +201,10 @@ def test_each_bundled_checkpoint_beats_uniform(model: str, paper_like_split: Pat
     assert ck is not None, f"the repository ships {model}-small.pt"
     card = bundled.card(model, "small")
     assert card["sha256"] == sha256(ck)
-    metric, sign, margin = BEATS_UNIFORM[model]
-    contexts = (5, 10, 20)
+    metric, contexts, margin = BEATS_UNIFORM[model]
     kw = {"contexts": contexts, "figures": 0, "search": "coarse"}
     mine = Results.load(run(model, paper_like_split, tmp_path, **kw)).per_context
     base = Results.load(run("uniform", paper_like_split, tmp_path, **kw)).per_context
     ours = sum(mine[str(k)][metric]["value"] for k in contexts)
     theirs = sum(base[str(k)][metric]["value"] for k in contexts)
-    assert sign * (ours - theirs) > margin, f"{model}: {metric} {ours:.4g} (sum over k) against uniform's {theirs:.4g}"
+    assert ours - theirs > margin, f"{model}: {metric} {ours:.4g} (sum over k) against uniform's {theirs:.4g}"

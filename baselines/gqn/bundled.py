@@ -37,21 +37,31 @@ def bundled_checkpoint(model: str, preset: str, folder: Path | None = None) -> P
 
 
 def training_command(cfg: dict[str, Any], iteration: int) -> str:
-    """An ``mcloc-train`` command that trains the run's checkpoint at ``iteration`` from scratch, bit for bit:
+    """``mcloc-train`` commands that train the run's checkpoint at ``iteration`` from scratch, bit for bit:
     every setting that changes the weights, and the sigma schedule the run fixed when it started (a run
-    continued with ``--resume --iterations N`` keeps the schedule of its first ``--iterations``)."""
-    parts = [f"mcloc-train --model {cfg['model']} --preset {cfg['preset']} --data {cfg['data']}",
-             f"--out {cfg['out']} --iterations {iteration} --batch {cfg['batch']} --lr {cfg['lr']}",
-             f"--seed {cfg['seed']} --context {cfg['context']}"]
-    if cfg.get("context_min") and cfg["context_min"] != cfg["context"]:
-        parts.append(f"--context-min {cfg['context_min']}")
-    anneal = cfg.get("anneal_iterations")
-    if cfg["model"] in GENERATIVE and anneal and anneal != default_anneal(iteration):
-        parts.append(f"--anneal-iterations {anneal}")
-    parts.append(f"--val-scenes {cfg['val_scenes']} --precision {cfg['precision']}")
-    if cfg.get("threads"):
-        parts.append(f"--threads {cfg['threads']}")
-    return " ".join(parts)
+    continued with ``--resume --iterations N`` keeps the schedule of its first ``--iterations``). A run that
+    switched between eager and compiled steps (``compile_segments``) is replayed segment by segment."""
+    segs = [s for s in cfg.get("compile_segments", [[0, bool(cfg.get("compile"))]]) if s[0] < iteration]
+    ends = [s[0] for s in segs[1:]] + [iteration]
+    cmds = []
+    for n, ((_, compiled), end) in enumerate(zip(segs, ends, strict=True)):
+        parts = [f"mcloc-train --model {cfg['model']} --preset {cfg['preset']} --data {cfg['data']}",
+                 f"--out {cfg['out']} --iterations {end} --batch {cfg['batch']} --lr {cfg['lr']}",
+                 f"--seed {cfg['seed']} --context {cfg['context']}"]
+        if cfg.get("context_min") and cfg["context_min"] != cfg["context"]:
+            parts.append(f"--context-min {cfg['context_min']}")
+        anneal = cfg.get("anneal_iterations")
+        if cfg["model"] in GENERATIVE and anneal and anneal != default_anneal(end):
+            parts.append(f"--anneal-iterations {anneal}")
+        parts.append(f"--val-scenes {cfg['val_scenes']} --precision {cfg['precision']}")
+        if cfg.get("threads"):
+            parts.append(f"--threads {cfg['threads']}")
+        if compiled:
+            parts.append("--compile")
+        if n:
+            parts.append("--resume")
+        cmds.append(" ".join(parts))
+    return " && ".join(cmds)
 
 
 def _commit() -> str | None:

@@ -39,13 +39,15 @@ def _fail(msg: str) -> None:
 @click.option("--precision", default="bf16", show_default=True, type=click.Choice(["bf16", "fp32"]))
 @click.option("--device", default="cpu", show_default=True, help="cpu or cuda[:N]")
 @click.option("--threads", default=0, show_default=True, type=int, help="PyTorch threads (0: its default)")
+@click.option("--compile", "compile_", is_flag=True,
+              help="torch.compile the training step (faster after a first compiling step; docs/models.md)")
 @click.option("--resume", is_flag=True, help="continue OUT/last.pt bit for bit (--iterations may grow)")
 @click.option("--no-progress", is_flag=True)
 @click.pass_context
 def main(ctx: click.Context, model: str | None, preset: str, data: Path, out: Path | None, iterations: int,
          batch: int, lr: float, seed: int,
          context: int, context_min: int | None, anneal_iterations: int, val_scenes: int, val_every: int, checkpoint_every: int,
-         log_every: int, precision: str, device: str, threads: int, resume: bool, no_progress: bool) -> None:
+         log_every: int, precision: str, device: str, threads: int, compile_: bool, resume: bool, no_progress: bool) -> None:
     """Train MODEL (gen, gen_att, disc, disc_att) and write OUT/last.pt, OUT/log.jsonl and OUT/config.json;
     the commands below bundle a trained run and draw the paper's figures from checkpoints."""
     from mcloc.errors import McLocError
@@ -74,7 +76,8 @@ def main(ctx: click.Context, model: str | None, preset: str, data: Path, out: Pa
                       lr=lr, seed=seed, context=context, context_min=context_min or 0,
                       anneal_iterations=anneal_iterations,
                       val_scenes=val_scenes, val_every=val_every, checkpoint_every=checkpoint_every,
-                      log_every=log_every, precision=precision, device=device, threads=threads)
+                      log_every=log_every, precision=precision, device=device, threads=threads,
+                      compile=compile_)
     try:
         rec = train(cfg, resume=resume, progress=not no_progress)
     except McLocError as e:

@@ -60,10 +60,12 @@ class TrainConfig:
     precision: str = "bf16"
     device: str = "cpu"
     threads: int = 0             # 0: PyTorch's default
+    compile: bool = False        # torch.compile the steps after the sigma annealing (resumable: compile_segments)
     sizes: dict[str, int] = field(default_factory=dict)
 
     # Keys that may differ when a run is resumed (they do not change what is computed).
-    RESUMABLE = ("iterations", "data", "out", "val_every", "checkpoint_every", "log_every", "device", "threads")
+    RESUMABLE = ("iterations", "data", "out", "val_every", "checkpoint_every", "log_every", "device", "threads",
+                 "compile")
 
     def validate(self) -> None:
         if self.model not in MODELS:
@@ -183,9 +185,10 @@ def _truncate_log(path: Path, upto: int) -> None:
     os.replace(tmp, path)
 
 
-def setup(cfg: TrainConfig, resume: bool) -> tuple[Any, torch.optim.Optimizer, int, float, TrainData]:
+def setup(cfg: TrainConfig, resume: bool,
+          ) -> tuple[Any, torch.optim.Optimizer, int, float, TrainData, list[list[Any]]]:
     """The network and optimizer (fresh from the seed, or from ``OUT/last.pt``), the start iteration, the
-    training wall time before it (seconds) and the data."""
+    training wall time before it (seconds), the data and the run's compile segments."""
     cfg.validate()
     out = Path(cfg.out)
     if out.exists() and not out.is_dir():
@@ -203,7 +206,8 @@ def setup(cfg: TrainConfig, resume: bool) -> tuple[Any, torch.optim.Optimizer, i
         if given and given != cfg.anneal_iterations:
             raise TrainError(f"--resume: {ck} anneals sigma over {cfg.anneal_iterations} iterations, not "
                              f"--anneal-iterations {given} (drop the option to keep the run's own)")
-        cfg_id, saved_id = cfg.identity(), {k: v for k, v in saved.items() if k not in cfg.RESUMABLE}
+        cfg_id, saved_id = cfg.identity(), {k: v for k, v in saved.items()
+                                            if k not in (*cfg.RESUMABLE, "compile_segments")}
         cfg_id["fingerprint"] = data.fingerprint
         diff = sorted(k for k in set(cfg_id) | set(saved_id) if cfg_id.get(k) != saved_id.get(k))
         if diff:
@@ -223,16 +227,30 @@ def setup(cfg: TrainConfig, resume: bool) -> tuple[Any, torch.optim.Optimizer, i
             net.draw.channels_last = True
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
     start, wall = 0, 0.0
+    cfg_saved = None if blob is None else blob["config"]
     if blob is not None:
         net.load_state_dict(blob["model"])
         opt.load_state_dict(blob["optimizer"])
         start = blob["iteration"]
         wall = float(blob["extra"].get("wall_s", 0.0))
-    return net, opt, start, wall, data
+    return net, opt, start, wall, data, compile_segments(cfg_saved, start, cfg.compile)
 
 
-def record_config(cfg: TrainConfig, data: TrainData) -> dict[str, Any]:
-    return {**asdict(cfg), "fingerprint": data.fingerprint}
+def compile_segments(saved: dict[str, Any] | None, start: int, compiled: bool) -> list[list[Any]]:
+    """[[first iteration, compiled], ...]: where the run switched between eager and compiled steps. Compiled
+    kernels round differently, so a run resumed with another ``--compile`` continues exactly from its
+    checkpoint but differs from one that never switched; the card's command replays the segments."""
+    if saved is None:
+        return [[0, compiled]]
+    segs = [list(x) for x in saved.get("compile_segments", [[0, bool(saved.get("compile", False))]])]
+    segs = [x for x in segs if x[0] < start] or [[0, compiled]]
+    if segs[-1][1] != compiled:
+        segs.append([start, compiled])
+    return segs
+
+
+def record_config(cfg: TrainConfig, data: TrainData, segments: list[list[Any]]) -> dict[str, Any]:
+    return {**asdict(cfg), "fingerprint": data.fingerprint, "compile_segments": segments}
 
 
 def validation(net: Any, cfg: TrainConfig, data: TrainData, sigma: float) -> dict[str, float]:
@@ -258,14 +276,21 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict
         torch.set_num_threads(cfg.threads)
     ddp = Distributed(cfg.device)
     try:
-        net, opt, start, wall_before, data = setup(cfg, resume)
+        net, opt, start, wall_before, data, segments = setup(cfg, resume)
         if cfg.batch % ddp.world:
             raise TrainError(f"--batch {cfg.batch} must be divisible by the {ddp.world} processes")
         out = Path(cfg.out)
-        conf = record_config(cfg, data)
+        conf = record_config(cfg, data, segments)
         model = net
         if ddp.world > 1:
             model = torch.nn.parallel.DistributedDataParallel(net)
+        compiled = None
+        if cfg.compile:
+            # one graph per context size (--context-min draws several); the annealing steps, each with another
+            # sigma (a constant of the graph), run eagerly
+            torch._dynamo.config.cache_size_limit = max(torch._dynamo.config.cache_size_limit,
+                                                        cfg.context - cfg.context_min + 9)
+            compiled = torch.compile(model, dynamic=False)
         log_path = out / LOG
         if ddp.main:
             out.mkdir(parents=True, exist_ok=True)
@@ -289,8 +314,9 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict
                     noise = [n[lo:hi] for n in _noise(cfg, net, it, cfg.batch)]
                 t_data = time.perf_counter() - t0
                 sigma = sigma_at(it, cfg)
+                step = compiled if compiled is not None and it >= cfg.anneal_iterations else model
                 with _autocast(cfg):
-                    loss, stats = losses(model, cfg.model, b, sigma, noise)
+                    loss, stats = losses(step, cfg.model, b, sigma, noise)
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
                 opt.step()
@@ -299,6 +325,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict
                 if done % cfg.log_every == 0 or done == cfg.iterations or done % cfg.val_every == 0:
                     stats = ddp.mean(stats)  # every process takes this branch at the same iterations
                     rec = {"iteration": done, **stats, "sigma": sigma, "lr": opt.param_groups[0]["lr"], "k": k,
+                           "compiled": step is compiled,
                            "iter_s": dt, "data_s": t_data, "wall_s": time.perf_counter() - t_start}
                     if done % cfg.val_every == 0 or done == cfg.iterations:
                         rec.update(validation(net, cfg, data, sigma))

@@ -131,6 +131,38 @@ def test_same_seed_same_checkpoint_and_resume_continues_exactly(train_data: Path
     assert not all(torch.equal(wa[k], other[k]) for k in wa)
 
 
+def test_compiled_steps_compute_the_eager_loss_and_a_switch_is_recorded_and_replayed(train_data: Path,
+                                                                                     tmp_path: Path) -> None:
+    """4 eager iterations, then 4 compiled ones with --resume: the compiled losses match an all-eager run's,
+    the run records where it switched, and the card's two commands replay it bit for bit. A compiled run steps
+    eagerly while sigma anneals (a new sigma each step would compile a new graph)."""
+    from baselines.gqn import bundled
+
+    kw = {"model": "gen", "iterations": 8, "checkpoint_every": 4, "log_every": 1, "anneal_iterations": 2}
+    train(_cfg(train_data, tmp_path / "eager", **kw), progress=False)
+    train(_cfg(train_data, tmp_path / "mixed", **{**kw, "iterations": 4}), progress=False)
+    train(_cfg(train_data, tmp_path / "mixed", **kw, compile=True), resume=True, progress=False)
+    eager, mixed = ([json.loads(x) for x in (tmp_path / r / "log.jsonl").read_text().splitlines()]
+                    for r in ("eager", "mixed"))
+    assert [r["compiled"] for r in mixed] == [False] * 4 + [True] * 4
+    fresh = tmp_path / "fresh"
+    train(_cfg(train_data, fresh, **{**kw, "iterations": 3}, compile=True), progress=False)
+    rows = [json.loads(x) for x in (fresh / "log.jsonl").read_text().splitlines()]
+    assert [(r["compiled"], r["sigma"] > 0.3) for r in rows] == [(False, True), (False, True), (True, False)]
+    np.testing.assert_allclose([r["loss"] for r in mixed], [r["loss"] for r in eager], rtol=1e-4)
+    blob = checkpoint.load(tmp_path / "mixed" / "last.pt")
+    assert blob["config"]["compile_segments"] == [[0, False], [4, True]]
+    cmd = bundled.training_command({**blob["config"], "out": str(tmp_path / "again")}, 8)
+    first, second = cmd.split(" && ")
+    assert "--iterations 4" in first and "--compile" not in first
+    assert "--iterations 8" in second and second.endswith("--compile --resume")
+    for c in (first, second):
+        r = subprocess.run([*TRAIN, *c.split()[1:], "--no-progress"], capture_output=True, text=True)
+        assert r.returncode == 0, r.stderr
+    wa, wb = _weights(tmp_path / "mixed" / "last.pt"), _weights(tmp_path / "again" / "last.pt")
+    assert all(torch.equal(wa[k], wb[k]) for k in wa)
+
+
 def test_resume_after_sigkill_is_bit_exact(train_data: Path, tmp_path: Path) -> None:
     args = ["--model", "disc", "--preset", "tiny", "--data", str(train_data), "--batch", "4", "--context", "3",
             "--val-scenes", "1", "--val-every", "1000", "--checkpoint-every", "5", "--log-every", "5",

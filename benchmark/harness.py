@@ -22,7 +22,7 @@ from .api import Localizer, LocalizerError
 from .calls import Caller
 from .episodes import DEFAULT_CONTEXTS, DEFAULT_IMAGE_SIZE, DEFAULT_SEED, PROTOCOL, EpisodeSource, EpisodeSpec
 from .pipeline import Job, batch_plan, execute
-from .registry import resolve
+from .registry import GROUP, resolve
 from .results import RESULTS_VERSION, ModelInfo, PartialLog, Results, ResultsError, RunHeader, metric_info, now
 
 
@@ -44,10 +44,17 @@ def _versions() -> dict[str, str]:
 
 def _package_of(cls: type) -> tuple[str | None, str | None]:
     """The installed distribution providing ``cls``'s module, and its version (None for a loose file)."""
-    from importlib.metadata import PackageNotFoundError, packages_distributions, version
+    from importlib.metadata import PackageNotFoundError, entry_points, packages_distributions, version
 
     top = cls.__module__.split(".")[0]
-    dists = packages_distributions().get(top)
+    # a registered plugin's entry point names its distribution (fast): the one naming this class, else one
+    # from the same top-level package
+    mine = f"{cls.__module__}:{cls.__qualname__}"
+    same = [ep for ep in entry_points(group=GROUP) if ep.dist is not None and ep.value.split(".")[0].split(":")[0] == top]
+    if same:
+        ep = next((e for e in same if e.value == mine), same[0])
+        return ep.dist.name, ep.dist.version
+    dists = packages_distributions().get(top)  # reads every installed distribution's file list (~0.1 s)
     if not dists:
         return None, None
     try:

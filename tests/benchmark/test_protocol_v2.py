@@ -4,6 +4,7 @@ exact, strict and comparable."""
 from __future__ import annotations
 
 import dataclasses
+import importlib.metadata
 import json
 import os
 import shutil
@@ -241,6 +242,7 @@ def test_results_carry_the_schema_and_tables_refuse_mixed_runs(bench_data: Path,
     res = Results.load(a)
     assert res.header.protocol == "mcloc-loc-v2" and res.header.model.target == "baselines.uniform:Uniform"
     assert res.header.model.package == "mcloc" and res.metrics["xy_logp"]["higher_is_better"] is True
+    assert res.header.model.package_version == importlib.metadata.version("mcloc")
     assert res.metrics["xy_mse"]["higher_is_better"] is False and res.created[:4].isdigit()
     r = subprocess.run([*BENCH, "table", str(a), str(b)], capture_output=True, text=True)
     assert r.returncode == 0 and "| context_prior |" in r.stdout
@@ -305,3 +307,13 @@ def test_prebuilt_full_search_candidates_score_as_built_on_the_fly(bench_data: P
     want = score_batch(belief, poses[:, -1], poses[:, :-1], src.describe()["position_scale"])
     assert [g["xy_logp_true"] for g in got] == pytest.approx([w["xy_logp_true"] for w in want], abs=1e-9)
     assert [g["yaw_est"] for g in got] == [w["yaw_est"] for w in want]
+
+
+def test_the_package_of_a_plugin_class_is_its_distribution_or_none() -> None:
+    from baselines.nearest_view import NearestView
+    from benchmark.harness import _package_of
+
+    assert _package_of(NearestView) == ("mcloc", importlib.metadata.version("mcloc"))
+    assert _package_of(np.ndarray) == ("numpy", np.__version__)      # no entry point: found by its files
+    loose = type("Loose", (), {"__module__": "mcloc_plugin_123"})     # a file.py:Class plugin
+    assert _package_of(loose) == (None, None)

@@ -220,8 +220,9 @@ def test_checkpoint_refusals_are_one_line_errors_with_exit_2(train_data: Path, t
                         '{"preset": "tiny"}', "--checkpoint", str(cut), "--data", str(train_data), "--out",
                         str(tmp_path / "res")], capture_output=True, text=True)
     assert r.returncode == 2 and "not a readable checkpoint" in r.stderr and "Traceback" not in r.stderr
-    r = subprocess.run([sys.executable, "-m", "benchmark.cli", "run", "--model", "gen", "--data", str(train_data),
-                        "--out", str(tmp_path / "res")], capture_output=True, text=True)
+    r = subprocess.run([sys.executable, "-m", "benchmark.cli", "run", "--model", "gen", "--config",
+                        '{"preset": "tiny"}', "--data", str(train_data), "--out", str(tmp_path / "res")],
+                       capture_output=True, text=True)  # no checkpoint ships for the tiny preset
     assert r.returncode == 2 and "mcloc-train --model gen" in r.stderr
 
 

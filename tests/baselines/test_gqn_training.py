@@ -140,15 +140,17 @@ def test_compiled_steps_compute_the_eager_loss_and_a_switch_is_recorded_and_repl
 
     kw = {"model": "gen", "iterations": 8, "checkpoint_every": 4, "log_every": 1, "anneal_iterations": 2}
     train(_cfg(train_data, tmp_path / "eager", **kw), progress=False)
-    train(_cfg(train_data, tmp_path / "mixed", **{**kw, "iterations": 4}), progress=False)
-    train(_cfg(train_data, tmp_path / "mixed", **kw, compile=True), resume=True, progress=False)
+    # the run and its replay each in fresh processes, so that nothing of this one (threads, compiled graphs)
+    # differs between them
+    args = ["--model", "gen", "--preset", "tiny", "--data", str(train_data), "--out", str(tmp_path / "mixed"),
+            "--batch", "4", "--context", "3", "--val-scenes", "1", "--val-every", "50", "--checkpoint-every", "4",
+            "--log-every", "1", "--precision", "fp32", "--anneal-iterations", "2", "--no-progress"]
+    for extra in (["--iterations", "4"], ["--iterations", "8", "--compile", "--resume"]):
+        r = subprocess.run([*TRAIN, *args, *extra], capture_output=True, text=True)
+        assert r.returncode == 0, r.stderr
     eager, mixed = ([json.loads(x) for x in (tmp_path / r / "log.jsonl").read_text().splitlines()]
                     for r in ("eager", "mixed"))
     assert [r["compiled"] for r in mixed] == [False] * 4 + [True] * 4
-    fresh = tmp_path / "fresh"
-    train(_cfg(train_data, fresh, **{**kw, "iterations": 3}, compile=True), progress=False)
-    rows = [json.loads(x) for x in (fresh / "log.jsonl").read_text().splitlines()]
-    assert [(r["compiled"], r["sigma"] > 0.3) for r in rows] == [(False, True), (False, True), (True, False)]
     np.testing.assert_allclose([r["loss"] for r in mixed], [r["loss"] for r in eager], rtol=1e-4)
     blob = checkpoint.load(tmp_path / "mixed" / "last.pt")
     assert blob["config"]["compile_segments"] == [[0, False], [4, True]]
@@ -161,6 +163,10 @@ def test_compiled_steps_compute_the_eager_loss_and_a_switch_is_recorded_and_repl
         assert r.returncode == 0, r.stderr
     wa, wb = _weights(tmp_path / "mixed" / "last.pt"), _weights(tmp_path / "again" / "last.pt")
     assert all(torch.equal(wa[k], wb[k]) for k in wa)
+    fresh = tmp_path / "fresh"
+    train(_cfg(train_data, fresh, **{**kw, "iterations": 3}, compile=True), progress=False)
+    rows = [json.loads(x) for x in (fresh / "log.jsonl").read_text().splitlines()]
+    assert [(r["compiled"], r["sigma"] > 0.3) for r in rows] == [(False, True), (False, True), (True, False)]
 
 
 def test_resume_after_sigkill_is_bit_exact(train_data: Path, tmp_path: Path) -> None:

@@ -187,7 +187,7 @@ def paper_like_split(tmp_path_factory: pytest.TempPathFactory) -> Path:
 # 5.4 nats above it; `gen`'s initial weights score 6.9 nats below uniform's yaw_logp summed over k = 10, 20, the
 # bundled ones 2.2 above it; `gen_att`'s initial weights 17.0 below uniform's yaw_logp summed over k = 5, 10, 20,
 # the bundled ones 1.05 above it. The generative models ship for their yaw: on x, y they are still worse than
-# uniform (docs/results.md).
+# uniform (docs/results.md). perf/bundled_margins.py measures these margins.
 BEATS_UNIFORM = {"disc": ("xy_logp", (5, 10, 20), 1.0), "disc_att": ("xy_logp", (5, 10, 20), 1.0),
                  "gen": ("yaw_logp", (10, 20), 1.0), "gen_att": ("yaw_logp", (5, 10, 20), 0.5)}
 

@@ -16,7 +16,10 @@ import multiprocessing as mp
 import platform
 import resource
 import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
 
 import numpy as np
 
@@ -49,6 +52,40 @@ def conv_peak() -> dict[str, float]:
     return out
 
 
+def plugin(model: str, preset: str) -> Any:
+    """The benchmark plugin of ``model`` at ``preset`` (bf16 with channels_last, seeded initial weights)."""
+    from baselines.learned import Disc, DiscAtt, Gen, GenAtt
+
+    return {"gen": Gen, "gen_att": GenAtt, "disc": Disc, "disc_att": DiscAtt}[model](config={"preset": preset})
+
+
+def random_batch(g: Any) -> SimpleNamespace:
+    """A training batch of random data drawn from generator ``g``: 36 x (20 context + 1 target) at 32 x 32, with
+    the fields :func:`baselines.gqn.train.losses` reads."""
+    import torch
+
+    return SimpleNamespace(context_images=torch.rand(36, 20, 3, 32, 32, generator=g),
+                           context_poses=torch.randn(36, 20, 7, generator=g),
+                           target_image=torch.rand(36, 3, 32, 32, generator=g),
+                           target_pose=torch.randn(36, 7, generator=g),
+                           target_cells=torch.zeros(36, 4, dtype=torch.long))
+
+
+def per_model(measure: Callable[..., None], presets: list[str], models: list[str],
+              *args: Any) -> Iterator[tuple[str, str, dict[str, Any]]]:
+    """(preset, model, record) for each preset and model: ``measure(model, preset, *args, queue)`` run in a
+    fresh spawned process, which puts its record on the queue."""
+    ctx = mp.get_context("spawn")
+    q = ctx.Queue()
+    for preset in presets:
+        for model in models:
+            p = ctx.Process(target=measure, args=(model, preset, *args, q))
+            p.start()
+            rec = q.get()
+            p.join()
+            yield preset, model, rec
+
+
 def _flops(fn) -> float:
     from torch.utils.flop_counter import FlopCounterMode
 
@@ -61,20 +98,17 @@ def measure(model: str, preset: str, candidates: int, threads: int, q: mp.Queue)
     import torch
 
     from baselines.gqn.models import GENERATIVE, DiscriminativeGQN
-    from baselines.learned import Disc, DiscAtt, Gen, GenAtt
     from benchmark.checker import synthetic_batch
 
     if threads:
         torch.set_num_threads(threads)
-    cls = {"gen": Gen, "gen_att": GenAtt, "disc": Disc, "disc_att": DiscAtt}[model]
-    plug = cls(config={"preset": preset})
+    plug = plugin(model, preset)
     net = plug.net.train()
     params = sum(p.numel() for p in net.parameters())
     opt = torch.optim.Adam(net.parameters(), 5e-4)
     g = torch.Generator().manual_seed(0)
-    ci, cp = torch.rand(36, 20, 3, 32, 32, generator=g), torch.randn(36, 20, 7, generator=g)
-    t, tp = torch.rand(36, 3, 32, 32, generator=g), torch.randn(36, 7, generator=g)
-    cells = torch.zeros(36, 4, dtype=torch.long)
+    b = random_batch(g)
+    ci, cp, t, tp, cells = b.context_images, b.context_poses, b.target_image, b.target_pose, b.target_cells
 
     def step() -> None:
         with torch.autocast("cpu", torch.bfloat16):
@@ -119,33 +153,25 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=0)
     ap.add_argument("--out", type=Path, default=None)
     a = ap.parse_args()
-    ctx = mp.get_context("spawn")
-    q = ctx.Queue()
-    p = ctx.Process(target=lambda: None)
     peak = conv_peak()
     print(f"conv throughput: fp32 {peak['fp32_gflops']:.0f} GFLOP/s, bf16 channels_last {peak['bf16_gflops']:.0f} GFLOP/s")
     rows = []
-    for preset in a.presets:
-        for model in a.models:
-            p = ctx.Process(target=measure, args=(model, preset, a.candidates, a.threads, q))
-            p.start()
-            rec = q.get()
-            p.join()
-            tf = rec["train_gflop_per_iter"] / rec["train_iter_s"]
-            rec["train_gflops"] = tf
-            rec["train_frac_bf16_peak"] = tf / peak["bf16_gflops"]
-            rec["train_frac_fp32_peak"] = tf / peak["fp32_gflops"]
-            if "candidates_per_s" in rec:
-                sf = rec["candidates_per_s"] * rec["gflop_per_candidate"]
-                rec["search_gflops"] = sf
-                rec["search_frac_bf16_peak"] = sf / peak["bf16_gflops"]
-            rows.append(rec)
-            speed = (f"{rec['candidates_per_s']:.0f} candidates/s ({rec['gflop_per_candidate']:.3f} GFLOP each)"
-                     if "candidates_per_s" in rec else
-                     f"{rec['episodes_per_s']:.0f} episodes/s ({rec['gflop_per_episode']:.3f} GFLOP each)")
-            print(f"{preset:6s} {model:9s} {rec['params'] / 1e6:6.2f}M params  train {rec['train_iter_s']:.3f} s/it "
-                  f"({rec['train_gflop_per_iter']:.0f} GFLOP, {tf:.0f} GFLOP/s = {rec['train_frac_bf16_peak']:.0%} of bf16 "
-                  f"peak)  {speed}  peak RSS {rec['peak_rss_mb']:.0f} MB", flush=True)
+    for preset, model, rec in per_model(measure, a.presets, a.models, a.candidates, a.threads):
+        tf = rec["train_gflop_per_iter"] / rec["train_iter_s"]
+        rec["train_gflops"] = tf
+        rec["train_frac_bf16_peak"] = tf / peak["bf16_gflops"]
+        rec["train_frac_fp32_peak"] = tf / peak["fp32_gflops"]
+        if "candidates_per_s" in rec:
+            sf = rec["candidates_per_s"] * rec["gflop_per_candidate"]
+            rec["search_gflops"] = sf
+            rec["search_frac_bf16_peak"] = sf / peak["bf16_gflops"]
+        rows.append(rec)
+        speed = (f"{rec['candidates_per_s']:.0f} candidates/s ({rec['gflop_per_candidate']:.3f} GFLOP each)"
+                 if "candidates_per_s" in rec else
+                 f"{rec['episodes_per_s']:.0f} episodes/s ({rec['gflop_per_episode']:.3f} GFLOP each)")
+        print(f"{preset:6s} {model:9s} {rec['params'] / 1e6:6.2f}M params  train {rec['train_iter_s']:.3f} s/it "
+              f"({rec['train_gflop_per_iter']:.0f} GFLOP, {tf:.0f} GFLOP/s = {rec['train_frac_bf16_peak']:.0%} of bf16 "
+              f"peak)  {speed}  peak RSS {rec['peak_rss_mb']:.0f} MB", flush=True)
     if a.out:
         a.out.parent.mkdir(parents=True, exist_ok=True)
         a.out.write_text(json.dumps({"machine": platform.processor() or platform.machine(), "conv": peak,

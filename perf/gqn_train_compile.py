@@ -12,39 +12,26 @@ from __future__ import annotations
 import argparse
 import json
 import multiprocessing as mp
+import sys
 import time
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).parent))
 
-def _best(fn, reps: int) -> float:
-    ts = []
-    for _ in range(reps):
-        t0 = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t0)
-    return min(ts)
+from gqn_speed import best_time, per_model, plugin, random_batch  # noqa: E402
 
 
 def measure(model: str, preset: str, threads: int, rounds: int, q: mp.Queue) -> None:
     import torch
 
     from baselines.gqn.train import losses
-    from baselines.learned import Disc, DiscAtt, Gen, GenAtt
 
     if threads:
         torch.set_num_threads(threads)
-    plug = {"gen": Gen, "gen_att": GenAtt, "disc": Disc, "disc_att": DiscAtt}[model](config={"preset": preset})
-    net = plug.net.train()
+    net = plugin(model, preset).net.train()
     opt = torch.optim.Adam(net.parameters(), 5e-4)
     g = torch.Generator().manual_seed(0)
-
-    class B:  # the fields losses() reads
-        context_images = torch.rand(36, 20, 3, 32, 32, generator=g)
-        context_poses = torch.randn(36, 20, 7, generator=g)
-        target_image = torch.rand(36, 3, 32, 32, generator=g)
-        target_pose = torch.randn(36, 7, generator=g)
-        target_cells = torch.zeros(36, 4, dtype=torch.long)
-
+    b = random_batch(g)
     generative = model.startswith("gen")
     noise = [torch.randn(36, net.sizes.z_channels, 8, 8, generator=g) for _ in range(net.sizes.layers)] \
         if generative else False
@@ -53,7 +40,7 @@ def measure(model: str, preset: str, threads: int, rounds: int, q: mp.Queue) -> 
     def step(m):
         def run() -> None:
             with torch.autocast("cpu", torch.bfloat16):
-                loss, _ = losses(m, model, B, 0.3, noise)
+                loss, _ = losses(m, model, b, 0.3, noise)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
@@ -65,8 +52,8 @@ def measure(model: str, preset: str, threads: int, rounds: int, q: mp.Queue) -> 
     step(net)()
     eager, comp = [], []
     for _ in range(rounds):
-        eager.append(_best(step(net), 3))
-        comp.append(_best(step(compiled), 3))
+        eager.append(best_time(step(net), 3, warm=False))
+        comp.append(best_time(step(compiled), 3, warm=False))
     q.put({"model": model, "preset": preset, "threads": threads, "eager_s": min(eager), "compiled_s": min(comp),
            "speedup": min(eager) / min(comp), "first_compiled_step_s": first})
 
@@ -79,18 +66,11 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--out", type=Path, default=None)
     a = ap.parse_args()
-    ctx = mp.get_context("spawn")
-    q = ctx.Queue()
     rows = []
-    for preset in a.presets:
-        for model in a.models:
-            p = ctx.Process(target=measure, args=(model, preset, a.threads, a.rounds, q))
-            p.start()
-            r = q.get()
-            p.join()
-            rows.append(r)
-            print(f"{preset:6s} {model:9s} eager {r['eager_s']:.3f} s  compiled {r['compiled_s']:.3f} s  "
-                  f"{r['speedup']:.2f}x  (first compiled step {r['first_compiled_step_s']:.0f} s)", flush=True)
+    for preset, model, r in per_model(measure, a.presets, a.models, a.threads, a.rounds):
+        rows.append(r)
+        print(f"{preset:6s} {model:9s} eager {r['eager_s']:.3f} s  compiled {r['compiled_s']:.3f} s  "
+              f"{r['speedup']:.2f}x  (first compiled step {r['first_compiled_step_s']:.0f} s)", flush=True)
     if a.out:
         a.out.write_text(json.dumps({"threads": a.threads, "rows": rows}, indent=1) + "\n")
 

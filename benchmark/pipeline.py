@@ -35,7 +35,7 @@ from .calls import Caller, validate
 from .episodes import POSITION_SCALE, EpisodeBatch, EpisodeSource, EpisodeSpec, owned_read_only
 from .metrics import aggregate, score_batch
 from .results import PartialLog, RunHeader
-from .search import SearchInput, SearchScores, conditioning_of, masked
+from .search import SearchInput, SearchScores, masked
 
 AHEAD = 2      # batches loaded ahead of the plugin
 _ALIGN = 64
@@ -381,9 +381,8 @@ class _Worker:
         self._send(("batch", n, slot, meta, batch.keys))
 
     def _answer(self, n: int, which: str, i: int | None) -> None:
-        truth = self.truths[n]
-        inp = SearchInput(masked(truth, which)) if i is None else conditioning_of(truth[i:i + 1])(which)
-        self._send(("cond", inp))
+        truth = self.truths[n] if i is None else self.truths[n][i:i + 1]
+        self._send(("cond", SearchInput(masked(truth, which))))
 
     def _score(self, n: int, out: Any) -> None:
         part = self.job.parts[n]

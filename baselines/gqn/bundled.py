@@ -24,7 +24,7 @@ from walker.shards import sha256
 
 from . import checkpoint
 from .presets import GENERATIVE
-from .train import default_anneal
+from .train import default_anneal, recorded_segments
 
 WEIGHTS = Path(__file__).with_name("weights")
 LAST_ROWS = 20  # training losses on the card: the mean of the last LAST_ROWS logged iterations
@@ -41,7 +41,7 @@ def training_command(cfg: dict[str, Any], iteration: int) -> str:
     every setting that changes the weights, and the sigma schedule the run fixed when it started (a run
     continued with ``--resume --iterations N`` keeps the schedule of its first ``--iterations``). A run that
     switched between eager and compiled steps (``compile_segments``) is replayed segment by segment."""
-    segs = [s for s in cfg.get("compile_segments", [[0, bool(cfg.get("compile"))]]) if s[0] < iteration]
+    segs = [s for s in recorded_segments(cfg) if s[0] < iteration]
     ends = [s[0] for s in segs[1:]] + [iteration]
     cmds = []
     for n, ((_, compiled), end) in enumerate(zip(segs, ends, strict=True)):

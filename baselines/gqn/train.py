@@ -227,13 +227,12 @@ def setup(cfg: TrainConfig, resume: bool,
             net.draw.channels_last = True
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
     start, wall = 0, 0.0
-    cfg_saved = None if blob is None else blob["config"]
     if blob is not None:
         net.load_state_dict(blob["model"])
         opt.load_state_dict(blob["optimizer"])
         start = blob["iteration"]
         wall = float(blob["extra"].get("wall_s", 0.0))
-    return net, opt, start, wall, data, compile_segments(cfg_saved, start, cfg.compile)
+    return net, opt, start, wall, data, compile_segments(None if blob is None else blob["config"], start, cfg.compile)
 
 
 def compile_segments(saved: dict[str, Any] | None, start: int, compiled: bool) -> list[list[Any]]:
@@ -242,11 +241,16 @@ def compile_segments(saved: dict[str, Any] | None, start: int, compiled: bool) -
     checkpoint but differs from one that never switched; the card's command replays the segments."""
     if saved is None:
         return [[0, compiled]]
-    segs = [list(x) for x in saved.get("compile_segments", [[0, bool(saved.get("compile", False))]])]
-    segs = [x for x in segs if x[0] < start] or [[0, compiled]]
+    segs = [x for x in recorded_segments(saved) if x[0] < start] or [[0, compiled]]
     if segs[-1][1] != compiled:
         segs.append([start, compiled])
     return segs
+
+
+def recorded_segments(saved: dict[str, Any]) -> list[list[Any]]:
+    """The compile segments a checkpoint's config records (one eager or compiled segment for a run that
+    predates them)."""
+    return [list(x) for x in saved.get("compile_segments", [[0, bool(saved.get("compile", False))]])]
 
 
 def record_config(cfg: TrainConfig, data: TrainData, segments: list[list[Any]]) -> dict[str, Any]:

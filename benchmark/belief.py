@@ -83,7 +83,8 @@ class PoseBelief:
             flat = a.reshape(batch, -1)
             m = flat.max(axis=1)  # NaN and +inf propagate into the maximum: one pass finds them
             with np.errstate(invalid="ignore", over="ignore"):
-                total = np.exp(flat - np.where(np.isfinite(m), m, 0.0)[:, None]).sum(axis=1) * np.exp(m)
+                tmp = np.subtract(flat, np.where(np.isfinite(m), m, 0.0)[:, None])
+                total = np.exp(tmp, out=tmp).sum(axis=1) * np.exp(m)  # one temporary, reused
             off = np.nonzero(~np.isfinite(total) | (np.abs(total - 1.0) > atol))[0]
             if off.size:
                 ep = int(off[0])

@@ -74,11 +74,32 @@ def estimate_cells(belief_map: np.ndarray, comp: str) -> np.ndarray:
     b = lp.shape[0]
     flat = lp.reshape(b, -1)
     tied = flat == flat.max(axis=1, keepdims=True)
+    cell = tied.argmax(axis=1)  # the only tied cell, where there is one
+    multi = np.flatnonzero(np.count_nonzero(tied, axis=1) > 1)
+    if multi.size:
+        cell[multi] = _tie_break(tied[multi], comp)
+    return np.stack(np.divmod(cell, Y.n), axis=1) if comp == "xy" else cell
+
+
+@functools.lru_cache(maxsize=1)
+def _xy_order() -> tuple[np.ndarray, np.ndarray]:
+    """The x, y cells' distance to the grid's centre (squared, in cells; exact in float64) and the flat cells
+    in the order of the tie rule: nearest the centre first, then by index."""
+    ci, cj = np.divmod(np.arange(X.n * Y.n), Y.n)
+    cost = (ci - (X.n - 1) / 2) ** 2 + (cj - (Y.n - 1) / 2) ** 2
+    return cost, np.argsort(cost, kind="stable")
+
+
+def _tie_break(tied: np.ndarray, comp: str) -> np.ndarray:
+    """The flat cell that the tie rule of :func:`estimate_cells` picks in each row of ``tied`` (B, cells)."""
     if comp == "xy":
-        ci, cj = np.divmod(np.arange(X.n * Y.n), Y.n)
-        cost = (ci - (X.n - 1) / 2) ** 2 + (cj - (Y.n - 1) / 2) ** 2
-        cell = np.argmin(np.where(tied, cost, np.inf), axis=1)
-        return np.stack(np.divmod(cell, Y.n), axis=1)
+        cost, order = _xy_order()
+        near = tied[:, order[:256]]  # the 256 cells nearest the centre settle most ties (a flat map's at once)
+        cell = order[near.argmax(axis=1)]
+        far = np.flatnonzero(~near.any(axis=1))
+        if far.size:
+            cell[far] = np.argmin(np.where(tied[far], cost, np.inf), axis=1)
+        return cell
     grid = GRIDS[comp]
     if comp == "yaw":
         ang = np.radians(grid.centres)
@@ -86,7 +107,7 @@ def estimate_cells(belief_map: np.ndarray, comp: str) -> np.ndarray:
         mean = np.where(np.hypot(s, c) > 1e-9 * tied.sum(1), np.degrees(np.arctan2(s, c)), 0.0)
         cost = np.abs(wrap_degrees(grid.centres[None] - mean[:, None]))
     else:
-        cost = np.broadcast_to(np.abs(np.arange(grid.n) - (grid.n - 1) / 2), flat.shape)
+        cost = np.broadcast_to(np.abs(np.arange(grid.n) - (grid.n - 1) / 2), tied.shape)
     return np.argmin(np.where(tied, cost, np.inf), axis=1)
 
 

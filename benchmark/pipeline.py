@@ -29,6 +29,8 @@ from typing import Any
 
 import numpy as np
 
+from mcloc.memory import keep_freed_memory
+
 from .api import LocalizerError
 from .belief import PoseBelief
 from .calls import Caller, validate
@@ -118,7 +120,9 @@ class _Slots:
         if msg[0] == "inline":
             return pickle.loads(msg[1])
         _, head, spans = msg
-        return pickle.loads(head, buffers=[bytearray(self.mem[o:o + n]) for o, n in spans])
+        with memoryview(self.mem) as view:
+            bufs = [bytearray(view[o:o + n]) for o, n in spans]  # one copy each (a slice of the map is a copy)
+        return pickle.loads(head, buffers=bufs)
 
 
 def _aligned(n: int) -> int:
@@ -145,6 +149,7 @@ def _output_bytes(job: Job) -> int:
 
 def execute(caller: Caller, job: Job, progress: Callable[[int, int], None] | None = None) -> Path:
     """Run the plugin of ``caller`` over ``job`` (given away to the worker); the results' path."""
+    keep_freed_memory()  # before the fork: both processes keep their freed temporaries (mcloc/memory.py)
     n_parts, total, done = len(job.parts), len(job.specs), len(job.log.done)
     sizes = [len(p) for p in job.parts]
     batches, outputs = _Slots(AHEAD, _batch_bytes(job)), _Slots(2, _output_bytes(job))

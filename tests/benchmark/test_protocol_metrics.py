@@ -84,6 +84,22 @@ def test_uniform_scores_the_analytic_log_probabilities(bench_data: Path, tmp_pat
         assert ep["z_est"] == pytest.approx(-0.01) and ep["pitch_est"] == 4.5
 
 
+def test_ties_go_to_the_cell_nearest_the_centre_wherever_the_tied_cells_lie() -> None:
+    from benchmark.metrics import estimate_cells
+
+    xy = np.full((4, 100, 100), -np.inf)
+    xy[0, 3, 97] = 0.0                                  # one maximum, far from the centre: it is the estimate
+    xy[1, [49, 50, 60], [50, 49, 60]] = 0.0             # ties near the centre: the lower index of the two nearest
+    xy[2, [0, 2, 99], [0, 99, 1]] = 0.0                 # ties all far out: (2, 99) and (99, 1) are nearer than (0, 0)
+    xy[3] = 0.0                                         # flat
+    assert estimate_cells(xy, "xy").tolist() == [[3, 97], [49, 50], [2, 99], [49, 49]]
+    yaw = np.full((3, 360), -np.inf)
+    yaw[0, [10, 20, 30]] = 0.0                          # circular mean 20 degrees after the grid's start: cell 20
+    yaw[1, [0, 358]] = 0.0                              # across the wrap: both 1 degree from their mean, 179.5
+    yaw[2] = 0.0                                        # flat: nearest 0 degrees, cell 179 (-0.5) before 180
+    assert estimate_cells(yaw, "yaw").tolist() == [20, 0, 179]
+
+
 def test_generative_grid_search_finds_the_truth_full_and_coarse(bench_data: Path, tmp_path: Path) -> None:
     for mode in ("full", "coarse"):
         res = json.loads(run(f"{PLUGINS}:OracleGenerative", bench_data, out=tmp_path / mode, search=mode,

@@ -8,7 +8,9 @@ minor page faults per call are printed:
 - ``temporaries``: ``np.exp(a - m).sum(axis=1)`` on a 16 x 10000 float64 map (1.28 MB), two temporaries
   of its size per call: the shape of a belief check or a normalization written the plain numpy way;
 - ``nearest_view``: ``NearestView.log_likelihood`` on a k = 20 batch of 16 episodes, 2048 candidates each
-  (its temporaries about 15 MB), the call the full generative search makes 5 times per batch.
+  (its temporaries about 15 MB), the call the full generative search makes 5 times per batch;
+- ``train_disc`` / ``train_gen``: one ``mcloc-train`` step (bf16, Adam) of the ``small`` preset on a random
+  batch of 36, one thread.
 """
 
 from __future__ import annotations
@@ -18,6 +20,34 @@ import json
 import subprocess
 import sys
 import time
+from pathlib import Path
+from typing import Any
+
+sys.path.insert(0, str(Path(__file__).parent))
+
+
+def _train_step(model: str) -> Any:
+    import torch
+    from gqn_speed import plugin, random_batch
+
+    from baselines.gqn.train import losses
+
+    torch.set_num_threads(1)
+    net = plugin(model, "small").net.train()
+    opt = torch.optim.Adam(net.parameters(), 5e-4)
+    g = torch.Generator().manual_seed(0)
+    b = random_batch(g)
+    noise = [torch.randn(36, net.sizes.z_channels, 8, 8, generator=g) for _ in range(net.sizes.layers)] \
+        if model.startswith("gen") else False
+
+    def step() -> None:
+        with torch.autocast("cpu", torch.bfloat16):
+            loss, _ = losses(net, model, b, 0.3, noise)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+    step()
+    return step
 
 
 def _child(what: str, keep: bool, data: str, n: int) -> dict[str, float]:
@@ -35,6 +65,8 @@ def _child(what: str, keep: bool, data: str, n: int) -> dict[str, float]:
 
         def call() -> None:
             np.exp(a - m).sum(axis=1)
+    elif what.startswith("train_"):
+        call = _train_step(what[len("train_"):])
     else:
         from benchmark.episodes import EpisodeSource
         from benchmark.harness import make_localizer
@@ -71,7 +103,7 @@ def main() -> None:
         return
     print("| call | glibc default ms | faults/call | keep_freed_memory ms | faults/call | ratio |")
     print("|---|---|---|---|---|---|")
-    for what, n in (("temporaries", 200), ("nearest_view", 20)):
+    for what, n in (("temporaries", 200), ("nearest_view", 20), ("train_disc", 8), ("train_gen", 8)):
         res: dict[str, list[dict[str, float]]] = {"0": [], "1": []}
         for i in range(a.repeat):
             for keep in ("01" if i % 2 == 0 else "10"):

@@ -292,9 +292,9 @@ def _worker_main(handoff: tuple[Any, ...] | None = None) -> None:
 
 
 class _Worker:
-    """Loads ahead, scores, logs and finishes the run in its main thread; a second thread answers the plugin
-    side at once (a search's conditioning, an output copied out of its slot) so that it never waits for a
-    batch being scored."""
+    """Scores, logs and finishes the run in its main thread; a loader thread fills the free batch slots in
+    order, and a receiving thread answers the plugin side at once (a search's conditioning, an output copied
+    out of its slot) so that it never waits for a batch being scored."""
 
     def __init__(self, conn: Any, job: Job, batches: _Slots, outputs: _Slots):
         self.conn, self.job, self.batches, self.outputs = conn, job, batches, outputs
@@ -308,6 +308,9 @@ class _Worker:
         self.aggregates: dict[int, Future] = {k: self._aggregate(k) for k, n in self.left.items() if n == 0}
         self.truths: dict[int, np.ndarray] = {}
         self.inbox: Queue = Queue()
+        self.free_slots: Queue = Queue()
+        for slot in range(batches.n):
+            self.free_slots.put(slot)
         self.sending = threading.Lock()
 
     def _send(self, msg: tuple[Any, ...]) -> None:
@@ -339,9 +342,10 @@ class _Worker:
             self.inbox.put(("gone", e))
 
     def serve(self) -> Path | None:
-        free, loaded, pending, timing = list(range(self.batches.n)), 0, deque(), None  # type: ignore[var-annotated]
-        parts = self.job.parts
+        pending, timing = deque(), None  # type: ignore[var-annotated]
         threading.Thread(target=self._receive, name="mcloc-receive", daemon=True).start()
+        loader = threading.Thread(target=self._loader, name="mcloc-load", daemon=True)
+        loader.start()
         try:
             while True:
                 try:
@@ -349,10 +353,6 @@ class _Worker:
                 except Empty:
                     msg = None
                 if msg is None:
-                    if free and loaded < len(parts):
-                        self._load(loaded, free.pop())
-                        loaded += 1
-                        continue
                     if pending:
                         self._score(*pending.popleft())
                         continue
@@ -360,7 +360,7 @@ class _Worker:
                         break
                     msg = self.inbox.get()
                 if msg[0] == "free":
-                    free.append(msg[1])
+                    self.free_slots.put(msg[1])
                 elif msg[0] == "out":
                     pending.append(msg[1:])
                 elif msg[0] == "end":
@@ -373,9 +373,23 @@ class _Worker:
                     raise msg[1]
             per_context = {str(k): f.result() for k, f in self.aggregates.items()}
         finally:
+            self.free_slots.put(None)  # the loader ends (it has loaded everything, or the run failed)
+            loader.join()
             self.pool.shutdown(wait=True)
             self.log.close()
         return self.job.finish(self.job, per_context, self.figure_maps, timing)
+
+    def _loader(self) -> None:
+        """Loads the batches in order into the free batch slots, beside the scoring (the copies and the
+        conversion run outside the interpreter lock, so the two overlap on a second core)."""
+        try:
+            for n in range(len(self.job.parts)):
+                slot = self.free_slots.get()
+                if slot is None:
+                    return
+                self._load(n, slot)
+        except BaseException as e:  # noqa: BLE001 - the main thread raises it
+            self.inbox.put(("gone", e))
 
     def _load(self, n: int, slot: int) -> None:
         part = self.job.parts[n]

@@ -2,9 +2,9 @@
 
 The plugin runs in the calling process's own thread, one call at a time, and nothing else of the harness
 runs in that process while it works. A worker process (forked; a thread where ``fork`` is missing) does
-everything else: it loads batches ahead, answers each generative search's request for its conditioning,
-validates and scores the outputs against the truth, which only it loads, appends them to
-``partial.jsonl``, aggregates each context size as soon as its last episode is scored, and writes the
+everything else: it loads batches ahead (in a thread of its own), answers each generative search's request
+for its conditioning, validates and scores the outputs against the truth, which only it loads, appends them
+to ``partial.jsonl``, aggregates each context size as soon as its last episode is scored, and writes the
 results. Batches and outputs cross in a shared memory map; the pipe carries only small messages.
 
 Why a process: a numpy plugin releases and retakes the interpreter lock around each array operation, and

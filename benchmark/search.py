@@ -45,9 +45,8 @@ def _candidates(truth: np.ndarray, lo: int, hi: int, **cols: np.ndarray) -> np.n
     """Candidates lo..hi (B, hi - lo, 5): the truth (B, 5) with the given columns replaced by (M,) values
     shared by all episodes or (B, M) values per episode."""
     part = np.empty((truth.shape[0], hi - lo, 5), dtype=np.float64)
-    part[:] = truth[:, None, :]
-    for k, v in cols.items():
-        part[:, :, _COLUMN[k]] = v[..., lo:hi]
+    for name, c in _COLUMN.items():  # each column written once
+        part[:, :, c] = cols[name][..., lo:hi] if name in cols else truth[:, c:c + 1]
     return part
 
 

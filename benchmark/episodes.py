@@ -156,22 +156,27 @@ class EpisodeSource:
               episodes: int | None = None) -> list[EpisodeSpec]:
         return episode_specs(self.n_scenes, self.frames, contexts, seed, episodes)
 
-    def _images(self, scenes: np.ndarray, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _images(self, scenes: np.ndarray, frames: np.ndarray,
+                out: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
         """float32 images (B, n - 1, 3, S, S) and (B, 3, S, S) of ``frames`` (B, n) of ``scenes`` (B,): all but
-        the last frame of each row, and the last."""
+        the last frame of each row, and the last (written into ``out`` where given)."""
         from .cache import split_cache, to_float
 
+        ctx_out, tgt_out = out if out is not None else (None, None)
         size, full = self.image_size, self.data.config.size
         if self.use_cache and full % size == 0:
             if self._cache is None:
                 self._cache = split_cache(self.data, self.fingerprint, self.split, size)
             sums = np.asarray(self._cache[scenes[:, None], frames])
-            return to_float(sums[:, :-1], full // size), to_float(sums[:, -1], full // size)
+            return to_float(sums[:, :-1], full // size, ctx_out), to_float(sums[:, -1], full // size, tgt_out)
         from walker.torch_data import downscale  # imports torch: only off the cached path
 
         imgs = np.stack([downscale(self.data.scene(self.split, int(s), frames=f).images, size).numpy()
                          for s, f in zip(scenes, frames, strict=True)])
-        return np.ascontiguousarray(imgs[:, :-1]), np.ascontiguousarray(imgs[:, -1])
+        if out is None:
+            return np.ascontiguousarray(imgs[:, :-1]), np.ascontiguousarray(imgs[:, -1])
+        ctx_out[:], tgt_out[:] = imgs[:, :-1], imgs[:, -1]
+        return ctx_out, tgt_out
 
     @staticmethod
     def _index(specs: list[EpisodeSpec]) -> tuple[np.ndarray, np.ndarray]:
@@ -188,8 +193,20 @@ class EpisodeSource:
         """Context (B, k, 3, S, S) and target (B, 3, S, S) float32 images."""
         return self._images(*self._index(specs))
 
-    def batch(self, specs: list[EpisodeSpec]) -> EpisodeBatch:
-        """What the plugin gets for ``specs`` (same k): read-only images, context poses and keys."""
+    def batch_shapes(self, specs: list[EpisodeSpec]) -> list[tuple[np.dtype, tuple[int, ...]]]:
+        """The dtypes and shapes of a batch's context images, context poses and target images."""
+        b, k, s = len(specs), specs[0].k, self.image_size
+        return [(np.dtype(np.float32), (b, k, 3, s, s)), (np.dtype(np.float64), (b, k, 5)),
+                (np.dtype(np.float32), (b, 3, s, s))]
+
+    def batch(self, specs: list[EpisodeSpec], out: list[np.ndarray] | None = None) -> EpisodeBatch:
+        """What the plugin gets for ``specs`` (same k): read-only images, context poses and keys; with ``out``
+        (arrays of :meth:`batch_shapes`), written into those and left writable, for the harness to copy."""
+        if out is not None:
+            ctx, poses, tgt = out
+            self._images(*self._index(specs), out=(ctx, tgt))
+            poses[:] = self.poses(specs)[:, :-1]
+            return EpisodeBatch(ctx, poses, tgt, tuple(s.key() for s in specs))
         context, target = self.images(specs)  # fresh arrays, held by nobody else: no copy is needed
         context, target = np.asarray(context, dtype=np.float32), np.asarray(target, dtype=np.float32)
         poses = np.ascontiguousarray(self.poses(specs)[:, :-1])  # a copy: the slice's base holds the truth

@@ -85,17 +85,19 @@ class _Slots:
         self.n, self.size = n, _aligned(size)
         self.mem = mmap.mmap(-1, self.n * self.size)
 
-    def put_arrays(self, slot: int, arrays: list[np.ndarray]) -> list[tuple[int, str, tuple[int, ...]]]:
-        """Write ``arrays`` into ``slot``; their (offset, dtype, shape)."""
-        off, meta = slot * self.size, []
-        for a in arrays:
-            a = np.ascontiguousarray(a)
-            if off + a.nbytes > (slot + 1) * self.size:
+    def views(self, slot: int, shapes: list[tuple[np.dtype, tuple[int, ...]]]
+              ) -> tuple[list[np.ndarray], list[tuple[int, str, tuple[int, ...]]]]:
+        """Writable arrays of the given dtypes and shapes laid out one after another in ``slot``, and their
+        (offset, dtype, shape) for :meth:`get_arrays`."""
+        off, arrays, meta = slot * self.size, [], []
+        for dt, shape in shapes:
+            n = int(np.prod(shape)) * dt.itemsize
+            if off + n > (slot + 1) * self.size:
                 raise ValueError("arrays larger than a slot")
-            np.frombuffer(self.mem, np.uint8, a.nbytes, off)[:] = a.reshape(-1).view(np.uint8)
-            meta.append((off, a.dtype.str, a.shape))
-            off += _aligned(a.nbytes)
-        return meta
+            arrays.append(np.frombuffer(self.mem, dt, int(np.prod(shape)), off).reshape(shape))
+            meta.append((off, dt.str, shape))
+            off += _aligned(n)
+        return arrays, meta
 
     def get_arrays(self, meta: list[tuple[int, str, tuple[int, ...]]]) -> list[np.ndarray]:
         """Fresh arrays (owning their data) copied out of the slot."""
@@ -130,7 +132,7 @@ def _aligned(n: int) -> int:
 
 
 def _batch_bytes(job: Job) -> int:
-    """The largest batch of the run, in bytes, as :meth:`_Slots.put_arrays` lays it out."""
+    """The largest batch of the run, in bytes, as :meth:`_Slots.views` lays it out."""
     if not job.parts:
         return _ALIGN
     s = job.src.image_size
@@ -393,8 +395,9 @@ class _Worker:
 
     def _load(self, n: int, slot: int) -> None:
         part = self.job.parts[n]
-        batch = self.src.batch(part)
-        meta = self.batches.put_arrays(slot, [batch.context_images, batch.context_poses, batch.target_images])
+        arrays, meta = self.batches.views(slot, self.src.batch_shapes(part))
+        batch = self.src.batch(part, out=arrays)  # straight into the slot
+        del arrays
         if self.job.generative:
             self.truths[n] = self.src.poses(part)[:, -1]
         self._send(("batch", n, slot, meta, batch.keys))

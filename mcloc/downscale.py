@@ -16,9 +16,10 @@ def block_sums(images: np.ndarray, size: int) -> np.ndarray:
     return np.ascontiguousarray(x.transpose(0, 3, 1, 2))
 
 
-def to_float(sums: np.ndarray, factor: int) -> np.ndarray:
-    """Block sums of ``factor`` x ``factor`` blocks -> float32 images in [0, 1] (the block means)."""
-    return np.multiply(sums, np.float32(1.0 / (factor * factor * 255.0)), dtype=np.float32)  # one pass
+def to_float(sums: np.ndarray, factor: int, out: np.ndarray | None = None) -> np.ndarray:
+    """Block sums of ``factor`` x ``factor`` blocks -> float32 images in [0, 1] (the block means), into ``out``
+    where given."""
+    return np.multiply(sums, np.float32(1.0 / (factor * factor * 255.0)), dtype=np.float32, out=out)  # one pass
 
 
 def to_uint8(sums: np.ndarray, factor: int) -> np.ndarray:

@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from mcloc.memory import keep_freed_memory
+from mcloc.memory import keep_freed_memory, release_free_memory
 
 from .api import LocalizerError
 from .belief import PoseBelief
@@ -156,6 +156,7 @@ def execute(caller: Caller, job: Job, progress: Callable[[int, int], None] | Non
     sizes = [len(p) for p in job.parts]
     batches, outputs = _Slots(AHEAD, _batch_bytes(job)), _Slots(2, _output_bytes(job))
     here, there = mp.Pipe()
+    release_free_memory()  # so that the pages the plugin reuses are not copied on write after the fork
     worker = _start(here, there, job.take(), batches, outputs)
     side = _PluginSide(here, batches, outputs)
     try:

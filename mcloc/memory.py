@@ -24,17 +24,34 @@ MMAP_BYTES = 32 << 20
 _done = False
 
 
+def _libc() -> ctypes.CDLL | None:
+    if platform.system() != "Linux" or platform.libc_ver()[0] != "glibc":
+        return None
+    try:
+        return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+    except OSError:
+        return None
+
+
 def keep_freed_memory() -> bool:
     """Set glibc's trim and mmap thresholds for this process (and the processes it forks afterwards);
     True where they were set, False where the C library is not glibc. Idempotent."""
     global _done
     if _done:
         return True
-    if platform.system() != "Linux" or platform.libc_ver()[0] != "glibc":
-        return False
-    try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
-    except OSError:
+    libc = _libc()
+    if libc is None:
         return False
     _done = bool(libc.mallopt(M_MMAP_THRESHOLD, MMAP_BYTES)) and bool(libc.mallopt(M_TRIM_THRESHOLD, TRIM_BYTES))
     return _done
+
+
+def release_free_memory() -> bool:
+    """Hand the heap's free pages back to the kernel now (``malloc_trim(0)``, glibc only); True where some
+    were released.
+
+    Called just before a fork: pages still mapped then are shared copy-on-write with the child, and each
+    one the parent reuses afterwards is copied on its first write (a page fault and 4 KiB copied); pages
+    released are mapped afresh instead, once, and then kept (:func:`keep_freed_memory`)."""
+    libc = _libc()
+    return bool(libc is not None and libc.malloc_trim(0))

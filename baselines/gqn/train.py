@@ -22,7 +22,6 @@ import numpy as np
 import torch
 
 from mcloc.errors import McLocError
-from mcloc.memory import keep_freed_memory
 
 from . import checkpoint
 from .data import Batch, TrainData
@@ -279,7 +278,6 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict
 
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
-    keep_freed_memory()  # a step's activations reuse the last step's pages (perf/malloc_trim.py)
     ddp = Distributed(cfg.device)
     try:
         net, opt, start, wall_before, data, segments = setup(cfg, resume)

@@ -128,7 +128,8 @@ class WalkDataset:
         key = "poses_raw" if raw else "poses"
         if not names:
             return np.zeros((0, self.config.frames, 5), np.float64 if raw else np.float32)
-        return np.concatenate([self._arrays(name)[key] for name in names])
+        # one dataset per shard, not all of its small arrays
+        return np.concatenate([self._small[n][key] if n in self._small else self._file(n)[key][()] for n in names])
 
     def world(self, split: str, i: int) -> Any:
         """The scene's world, regenerated from its metadata (to re-render or check a frame)."""

@@ -202,16 +202,13 @@ class EpisodeSource:
     def batch(self, specs: list[EpisodeSpec], out: list[np.ndarray] | None = None) -> EpisodeBatch:
         """What the plugin gets for ``specs`` (same k): read-only images, context poses and keys; with ``out``
         (arrays of :meth:`batch_shapes`), written into those and left writable, for the harness to copy."""
-        if out is not None:
-            ctx, poses, tgt = out
-            self._images(*self._index(specs), out=(ctx, tgt))
-            poses[:] = self.poses(specs)[:, :-1]
-            return EpisodeBatch(ctx, poses, tgt, tuple(s.key() for s in specs))
-        context, target = self.images(specs)  # fresh arrays, held by nobody else: no copy is needed
-        context, target = np.asarray(context, dtype=np.float32), np.asarray(target, dtype=np.float32)
-        poses = np.ascontiguousarray(self.poses(specs)[:, :-1])  # a copy: the slice's base holds the truth
-        return EpisodeBatch(owned_read_only(context), owned_read_only(poses), owned_read_only(target),
-                            tuple(s.key() for s in specs))
+        arrays = out if out is not None else [np.empty(shape, dt) for dt, shape in self.batch_shapes(specs)]
+        ctx, poses, tgt = arrays
+        self._images(*self._index(specs), out=(ctx, tgt))
+        poses[:] = self.poses(specs)[:, :-1]  # a copy: the slice's base holds the truth
+        if out is None:  # fresh arrays, held by nobody else: read-only without a copy
+            ctx, poses, tgt = (owned_read_only(a) for a in arrays)
+        return EpisodeBatch(ctx, poses, tgt, tuple(s.key() for s in specs))
 
     def describe(self) -> dict[str, Any]:
         return {"root": str(self.root.resolve()), "fingerprint": self.fingerprint, "split": self.split,

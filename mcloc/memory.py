@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import functools
 import platform
 
 M_TRIM_THRESHOLD = -1
@@ -21,9 +22,8 @@ TRIM_BYTES = 256 << 20
 MMAP_BYTES = 32 << 20
 """Blocks at least this large are mapped on their own (and unmapped when freed); glibc's largest setting."""
 
-_done = False
 
-
+@functools.cache
 def _libc() -> ctypes.CDLL | None:
     if platform.system() != "Linux" or platform.libc_ver()[0] != "glibc":
         return None
@@ -33,17 +33,13 @@ def _libc() -> ctypes.CDLL | None:
         return None
 
 
+@functools.cache
 def keep_freed_memory() -> bool:
     """Set glibc's trim and mmap thresholds for this process (and the processes it forks afterwards);
     True where they were set, False where the C library is not glibc. Idempotent."""
-    global _done
-    if _done:
-        return True
     libc = _libc()
-    if libc is None:
-        return False
-    _done = bool(libc.mallopt(M_MMAP_THRESHOLD, MMAP_BYTES)) and bool(libc.mallopt(M_TRIM_THRESHOLD, TRIM_BYTES))
-    return _done
+    return libc is not None and bool(libc.mallopt(M_MMAP_THRESHOLD, MMAP_BYTES)) \
+        and bool(libc.mallopt(M_TRIM_THRESHOLD, TRIM_BYTES))
 
 
 def release_free_memory() -> bool:

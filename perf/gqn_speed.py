@@ -71,6 +71,33 @@ def random_batch(g: Any) -> SimpleNamespace:
                            target_cells=torch.zeros(36, 4, dtype=torch.long))
 
 
+def train_step(model: str, preset: str) -> tuple[Any, Callable[[Any], Callable[[], None]]]:
+    """The ``preset`` network of ``model`` in training mode, and ``step_of(module)``: a function that runs one
+    ``mcloc-train`` step of ``module`` (that network, or a compiled copy of it) on a fixed random batch of 36:
+    bf16 autocast, the training loss (fixed noise for the generative models), Adam."""
+    import torch
+
+    from baselines.gqn.train import losses
+
+    net = plugin(model, preset).net.train()
+    opt = torch.optim.Adam(net.parameters(), 5e-4)
+    g = torch.Generator().manual_seed(0)
+    b = random_batch(g)
+    noise = [torch.randn(36, net.sizes.z_channels, 8, 8, generator=g) for _ in range(net.sizes.layers)] \
+        if model.startswith("gen") else False
+
+    def step_of(m: Any) -> Callable[[], None]:
+        def run() -> None:
+            with torch.autocast("cpu", torch.bfloat16):
+                loss, _ = losses(m, model, b, 0.3, noise)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+        return run
+
+    return net, step_of
+
+
 def per_model(measure: Callable[..., None], presets: list[str], models: list[str],
               *args: Any) -> Iterator[tuple[str, str, dict[str, Any]]]:
     """(preset, model, record) for each preset and model: ``measure(model, preset, *args, queue)`` run in a

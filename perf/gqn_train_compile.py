@@ -18,33 +18,16 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
 
-from gqn_speed import best_time, per_model, plugin, random_batch  # noqa: E402
+from gqn_speed import best_time, per_model, train_step  # noqa: E402
 
 
 def measure(model: str, preset: str, threads: int, rounds: int, q: mp.Queue) -> None:
     import torch
 
-    from baselines.gqn.train import losses
-
     if threads:
         torch.set_num_threads(threads)
-    net = plugin(model, preset).net.train()
-    opt = torch.optim.Adam(net.parameters(), 5e-4)
-    g = torch.Generator().manual_seed(0)
-    b = random_batch(g)
-    generative = model.startswith("gen")
-    noise = [torch.randn(36, net.sizes.z_channels, 8, 8, generator=g) for _ in range(net.sizes.layers)] \
-        if generative else False
+    net, step = train_step(model, preset)
     compiled = torch.compile(net, dynamic=False)
-
-    def step(m):
-        def run() -> None:
-            with torch.autocast("cpu", torch.bfloat16):
-                loss, _ = losses(m, model, b, 0.3, noise)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-        return run
 
     t0 = time.perf_counter()
     step(compiled)()

@@ -28,24 +28,11 @@ sys.path.insert(0, str(Path(__file__).parent))
 
 def _train_step(model: str) -> Any:
     import torch
-    from gqn_speed import plugin, random_batch
-
-    from baselines.gqn.train import losses
+    from gqn_speed import train_step
 
     torch.set_num_threads(1)
-    net = plugin(model, "small").net.train()
-    opt = torch.optim.Adam(net.parameters(), 5e-4)
-    g = torch.Generator().manual_seed(0)
-    b = random_batch(g)
-    noise = [torch.randn(36, net.sizes.z_channels, 8, 8, generator=g) for _ in range(net.sizes.layers)] \
-        if model.startswith("gen") else False
-
-    def step() -> None:
-        with torch.autocast("cpu", torch.bfloat16):
-            loss, _ = losses(net, model, b, 0.3, noise)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
+    net, step_of = train_step(model, "small")
+    step = step_of(net)
     step()
     return step
 

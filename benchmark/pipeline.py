@@ -91,12 +91,12 @@ class _Slots:
         (offset, dtype, shape) for :meth:`get_arrays`."""
         off, arrays, meta = slot * self.size, [], []
         for dt, shape in shapes:
-            n = int(np.prod(shape)) * dt.itemsize
-            if off + n > (slot + 1) * self.size:
+            count = int(np.prod(shape))
+            if off + count * dt.itemsize > (slot + 1) * self.size:
                 raise ValueError("arrays larger than a slot")
-            arrays.append(np.frombuffer(self.mem, dt, int(np.prod(shape)), off).reshape(shape))
+            arrays.append(np.frombuffer(self.mem, dt, count, off).reshape(shape))
             meta.append((off, dt.str, shape))
-            off += _aligned(n)
+            off += _aligned(count * dt.itemsize)
         return arrays, meta
 
     def get_arrays(self, meta: list[tuple[int, str, tuple[int, ...]]]) -> list[np.ndarray]:

@@ -205,6 +205,16 @@ def _start(ours: Any, conn: Any, job: Job, batches: _Slots, outputs: _Slots) -> 
 _HANDOFF: tuple[Any, ...] | None = None
 
 
+def one_blas_thread() -> None:
+    """Keep this process's BLAS (and OpenMP) to one thread. In the forked worker: its only BLAS call, the
+    bootstrap's matrix product, would otherwise wake a pool of BLAS threads that spin on after the call,
+    on the cores the plugin computes on (docs/performance.md). Not in the thread fallback: the limit is
+    per process, and the plugin's is its own."""
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(1)
+
+
 class _PluginSide:
     """The calling process's end of the pipe: batches, conditioning and output slots."""
 
@@ -280,6 +290,7 @@ def _worker_main(handoff: tuple[Any, ...] | None = None) -> None:
     conn, job, batches, outputs, theirs = handoff if handoff is not None else _HANDOFF  # type: ignore[misc]
     if theirs is not None:
         theirs.close()  # the forked copy of the plugin side's end: so that its death reads as EOF here
+        one_blas_thread()
     try:
         path = _Worker(conn, job, batches, outputs).serve()
         conn.send(("done", path))

@@ -63,3 +63,44 @@ def test_a_worker_that_dies_is_a_clear_error(bench_data: Path, tmp_path: Path) -
     with pytest.raises(LocalizerError, match="worker process stopped unexpectedly"):
         run(f"{__file__}:_WorkerKiller", bench_data, out=tmp_path, figures=0, batch_size=2)
     assert not mp.active_children()
+
+
+def _blas_threads() -> int:
+    from threadpoolctl import threadpool_info
+
+    return max((p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"), default=0)
+
+
+class _BlasWatcher(DiscriminativeLocalizer):
+    """Logs, at each call, how many threads BLAS may use in the plugin's process."""
+
+    name = "blas_watcher"
+    default_config = {"log": ""}
+
+    def localize(self, batch: EpisodeBatch) -> PoseBelief:
+        with open(self.config["log"], "a") as f:
+            f.write(f"{_blas_threads()}\n")
+        return PoseBelief.uniform(batch.size)
+
+
+def _child_blas_threads(q: mp.Queue) -> None:
+    from benchmark.pipeline import one_blas_thread
+
+    one_blas_thread()
+    q.put(_blas_threads())
+
+
+@pytest.mark.skipif(_blas_threads() < 2, reason="BLAS runs one thread here anyway")
+def test_the_worker_keeps_blas_to_one_thread_and_the_plugin_keeps_its_own(bench_data: Path,
+                                                                           tmp_path: Path) -> None:
+    # The worker's bootstrap product would wake spinning BLAS threads beside the plugin (docs/performance.md).
+    before, log = _blas_threads(), tmp_path / "blas.txt"
+    run(f"{__file__}:_BlasWatcher", bench_data, out=tmp_path, figures=0, config={"log": str(log)})
+    assert {int(n) for n in log.read_text().split()} == {before}
+    assert _blas_threads() == before
+    q = mp.get_context("fork").Queue()
+    p = mp.get_context("fork").Process(target=_child_blas_threads, args=(q,))
+    p.start()
+    assert q.get(timeout=30) == 1
+    p.join()
+    assert _blas_threads() == before

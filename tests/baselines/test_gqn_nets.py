@@ -192,3 +192,29 @@ def test_compiled_scoring_matches_eager() -> None:
         a = eager.log_likelihood(eager.encode(batch), batch, cands)
         b = comp.log_likelihood(comp.encode(batch), batch, cands)
         assert b.shape == cands.shape[:2] and np.allclose(b, a, rtol=RTOL, atol=ATOL)
+
+
+@pytest.mark.parametrize("model", ["gen", "gen_att"])
+def test_the_first_layers_zero_state_shortcut_changes_nothing(model: str) -> None:
+    """run() takes the first layer's convolutions of the all-zero initial states as their biases: the ELBO,
+    the prior samples and every trainable weight's gradient are those of the full convolutions."""
+    net = _f64(model)
+    ci, cp, t, tp = _ep64(2, 3)
+    noise = [torch.randn(2, TINY.z_channels, 8, 8, dtype=torch.float64) for _ in range(TINY.layers)]
+    got = []
+    for zero_start in (True, False):
+        net.draw.zero_start = zero_start
+        net.zero_grad()
+        ll, kl = net(ci, cp, t, tp, 0.3, noise=noise)
+        (ll - kl.sum(1)).sum().backward()
+        with torch.no_grad():
+            elbo = _gen_out(net, ci, cp, t, tp)
+            sample = net.sample(ci, cp, tp, generator=torch.Generator().manual_seed(1))
+        got.append((elbo, sample, {n: p.grad.clone() for n, p in net.named_parameters() if p.grad is not None}))
+    (e1, s1, g1), (e2, s2, g2) = got
+    assert torch.allclose(e1, e2, rtol=0, atol=1e-10) and torch.allclose(s1, s2, rtol=0, atol=1e-12)
+    assert g1.keys() == g2.keys() and len(g1) > 10
+    for n in g1:
+        assert torch.allclose(g1[n], g2[n], rtol=1e-9, atol=1e-12), n
+    first = net.draw.layers[0]
+    assert not first.inf.weight.requires_grad and not first.prior.weight.requires_grad

@@ -257,5 +257,5 @@ def test_two_gloo_processes_match_one_with_the_same_global_batch(train_data: Pat
     a, b = _weights(tmp_path / "one" / "last.pt"), _weights(tmp_path / "two" / "last.pt")
     start = build("gen_att", TINY).state_dict()
     assert any(not torch.allclose(a[k], start[k]) for k in a)
-    for k in a:
-        assert torch.allclose(a[k], b[k], rtol=1e-4, atol=1e-6), k
+    for k in a:  # the gradients' sums run in another order: a few 1e-6 apart after 6 Adam steps, of moves of 0.1-0.7
+        assert torch.allclose(a[k], b[k], rtol=1e-4, atol=1e-5), k

@@ -84,6 +84,14 @@ def _eps(noise: bool | list[torch.Tensor], i: int, like: torch.Tensor,
     return torch.randn(like.shape, generator=generator, device=like.device)
 
 
+def _bias_map(conv: nn.Conv2d, like: torch.Tensor, channels: int | None = None) -> torch.Tensor:
+    """What ``conv`` gives on an all-zero input shaped as ``like`` (rows and 8 x 8 of it): its bias, in
+    ``like``'s dtype, at every position."""
+    c = conv.out_channels if channels is None else channels
+    b = conv.bias.to(like.dtype)[None, :, None, None]
+    return b.expand(like.shape[0], c, like.shape[2], like.shape[3])
+
+
 class DrawLayer(nn.Module):
     def __init__(self, sizes: Sizes, cond_channels: int | None, value_dim: int | None, key_dim: int | None):
         super().__init__()
@@ -112,9 +120,12 @@ class Draw(nn.Module):
         self.sizes = sizes
         self.factor = image_size // CANVAS
         self.layers = nn.ModuleList(DrawLayer(sizes, cond_channels, value_dim, key_dim) for _ in range(sizes.layers))
+        for w in (self.layers[0].inf.weight, self.layers[0].prior.weight):
+            w.requires_grad_(False)  # they multiply the zero initial states only: never trained, and unused
         self.out = nn.Conv2d(sizes.hidden, 3 * self.factor ** 2, 1)
         self.record: list[torch.Tensor] | None = None   # set to a list to collect attention weights per layer
         self.channels_last = False
+        self.zero_start = True  # the first layer's convolutions of the zero states taken as their biases (run())
 
     def prepare(self, cond: Condition, target: torch.Tensor | None = None) -> Prepared:
         """Per-episode bias terms; ``target`` (B, 3, S, S) for the ELBO."""
@@ -158,10 +169,12 @@ class Draw(nn.Module):
         for i, layer in enumerate(self.layers):
             bias = self._biases(layer, i, p, h_g, v, m)
             bg, be = bias[:, :, : 4 * hsz], bias[:, :, 4 * hsz:]
-            mp, sp = wide(layer.prior(h_g)).chunk(2, 1)
+            first = i == 0 and self.zero_start  # the states are still zero: a convolution of them is its bias
+            mp, sp = wide(_bias_map(layer.prior, h_g) if first else layer.prior(h_g)).chunk(2, 1)
             sp = _std(sp)
             if target is not None:
-                ge = layer.inf(torch.cat([h_e, h_g], 1)).unflatten(0, (-1, m)) + be + p.image_bias[i][:, None]
+                ge = (_bias_map(layer.inf, h_g, 4 * hsz) if first else layer.inf(torch.cat([h_e, h_g], 1)))
+                ge = ge.unflatten(0, (-1, m)) + be + p.image_bias[i][:, None]
                 h_e, c_e = _lstm(ge.flatten(0, 1), c_e)
                 mq, sq = wide(layer.posterior(h_e)).chunk(2, 1)
                 sq = _std(sq)
@@ -172,7 +185,12 @@ class Draw(nn.Module):
             else:
                 z = mp + sp * _eps(noise, i, mp, generator) if noise is not False else mp
             zs.append(z)
-            gg = layer.gen(torch.cat([h_g, z], 1)).unflatten(0, (-1, m)) + bg
+            if first:
+                w = layer.gen.weight[:, hsz:]  # the z channels' part; h_g's is multiplied by zero
+                gg = F.conv2d(z.to(h_g.dtype), w, layer.gen.bias, padding=layer.gen.padding)
+            else:
+                gg = layer.gen(torch.cat([h_g, z], 1))
+            gg = gg.unflatten(0, (-1, m)) + bg
             h_g, c_g = _lstm(gg.flatten(0, 1), c_g)
             u = u + layer.canvas(h_g)
         with torch.autocast(u.device.type, enabled=False):  # the output layer in full precision: it sets the ELBO

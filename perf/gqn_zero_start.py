@@ -14,7 +14,6 @@ import argparse
 import time
 
 import numpy as np
-
 from gqn_speed import _flops, plugin, train_step
 
 
@@ -44,7 +43,7 @@ def main() -> None:
             gf, cand, it = {}, {True: [], False: []}, {True: [], False: []}
             for on in (True, False):
                 plug.net.draw.zero_start = on
-                gf[on] = _flops(lambda: plug.log_likelihood(state, batch, few)) / 64 / 1e9
+                gf[on] = _flops(lambda: plug.log_likelihood(state, batch, few)) / 64 / 1e9  # noqa: B023
                 plug.log_likelihood(state, batch, poses)  # warm
                 net.draw.zero_start = on
                 step()

@@ -33,7 +33,6 @@ def theirs(repo: Path, chunk: int, bf16: bool) -> tuple[Callable[[], None], floa
     """One call scoring ``chunk`` candidates with the public generator, and its GFLOP per candidate."""
     sys.path.insert(0, str(repo))
     from gqn.generator import GeneratorNetwork  # type: ignore[import-not-found]
-
     from gqn_speed import _flops
 
     torch.manual_seed(0)

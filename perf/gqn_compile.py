@@ -15,7 +15,7 @@ import numpy as np
 
 
 def main() -> None:
-    from gqn_speed import best_time  # perf/ is on the path when this script runs
+    from gqn_speed import best_time, candidate_poses  # perf/ is on the path when this script runs
 
     from baselines.learned import Gen, GenAtt
     from benchmark.checker import synthetic_batch
@@ -26,10 +26,8 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=None)
     a = ap.parse_args()
     batch, _ = synthetic_batch(2, 20)
-    rng = np.random.default_rng(0)
     m = a.candidates
-    poses = np.stack([rng.uniform(-1, 1, (2, m)), rng.uniform(-1, 1, (2, m)), np.zeros((2, m)),
-                      rng.uniform(-180, 180, (2, m)), np.zeros((2, m))], -1)
+    poses = candidate_poses(m)
     rows = []
     for preset in a.presets:
         for cls in (Gen, GenAtt):

@@ -52,6 +52,15 @@ def conv_peak() -> dict[str, float]:
     return out
 
 
+def candidate_poses(m: int, episodes: int = 2, seed: int = 0) -> np.ndarray:
+    """(episodes, m, 5) random candidate poses for a search call: x, y uniform over the grid's [-1, 1], yaw
+    uniform, z and pitch 0."""
+    rng = np.random.default_rng(seed)
+    shape = (episodes, m)
+    return np.stack([rng.uniform(-1, 1, shape), rng.uniform(-1, 1, shape), np.zeros(shape),
+                     rng.uniform(-180, 180, shape), np.zeros(shape)], -1)
+
+
 def plugin(model: str, preset: str) -> Any:
     """The benchmark plugin of ``model`` at ``preset`` (bf16 with channels_last, seeded initial weights)."""
     from baselines.learned import Disc, DiscAtt, Gen, GenAtt
@@ -154,10 +163,7 @@ def measure(model: str, preset: str, candidates: int, threads: int, q: mp.Queue)
     net.eval()
     batch, _ = synthetic_batch(2, 20)
     if model in GENERATIVE:
-        rng = np.random.default_rng(0)
-        poses = np.stack([rng.uniform(-1, 1, (2, candidates)), rng.uniform(-1, 1, (2, candidates)),
-                          np.zeros((2, candidates)), rng.uniform(-180, 180, (2, candidates)),
-                          np.zeros((2, candidates))], -1)
+        poses = candidate_poses(candidates)
         state = plug.encode(batch)
         dt = best_time(lambda: plug.log_likelihood(state, batch, poses), 2)
         rec["candidates_per_s"] = 2 * candidates / dt

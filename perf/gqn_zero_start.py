@@ -13,8 +13,7 @@ from __future__ import annotations
 import argparse
 import time
 
-import numpy as np
-from gqn_speed import _flops, plugin, train_step
+from gqn_speed import _flops, candidate_poses, plugin, train_step
 
 
 def main() -> None:
@@ -27,10 +26,8 @@ def main() -> None:
     from benchmark.checker import synthetic_batch
 
     batch, _ = synthetic_batch(2, 20)
-    rng = np.random.default_rng(0)
     n = a.candidates
-    poses = np.stack([rng.uniform(-1, 1, (2, n)), rng.uniform(-1, 1, (2, n)), np.zeros((2, n)),
-                      rng.uniform(-180, 180, (2, n)), np.zeros((2, n))], -1)
+    poses = candidate_poses(n)
     print("| preset | model | GFLOP/candidate off / on | candidates/s off | on | on/off | train s/it off | on | off/on |")
     print("|---|---|---|---|---|---|---|---|---|")
     for preset in a.presets:

@@ -25,7 +25,6 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-import numpy as np
 import torch
 
 
@@ -48,21 +47,19 @@ def theirs(repo: Path, chunk: int, bf16: bool) -> tuple[Callable[[], None], floa
             ll = torch.distributions.Normal(mu.float(), 0.3).log_prob(x.float()).flatten(1).sum(1)
             (ll - kl.float().flatten(1).sum(1)).numpy()
 
-    with torch.no_grad():
-        few = GeneratorNetwork(x_dim=3, v_dim=7, r_dim=64, z_dim=64, h_dim=128, L=8).eval()
-        gflop = _flops(lambda: few(x[:4], v[:4], r[:4])) / 4 / 1e9
+    with torch.no_grad():  # the same network on 4 rows (no autocast: the count does not depend on it)
+        gflop = _flops(lambda: gen(x[:4], v[:4], r[:4])) / 4 / 1e9
     return call, gflop
 
 
 def ours(compiled: bool, candidates: int) -> Callable[[], None]:
+    from gqn_speed import candidate_poses
+
     from baselines.learned import Gen
     from benchmark.checker import synthetic_batch
 
     batch, _ = synthetic_batch(2, 20)
-    rng = np.random.default_rng(0)
-    m = candidates
-    poses = np.stack([rng.uniform(-1, 1, (2, m)), rng.uniform(-1, 1, (2, m)), np.zeros((2, m)),
-                      rng.uniform(-180, 180, (2, m)), np.zeros((2, m))], -1)
+    poses = candidate_poses(candidates)
     plug = Gen(config={"preset": "paper", "compile": compiled})
     state = plug.encode(batch)
     return lambda: plug.log_likelihood(state, batch, poses)

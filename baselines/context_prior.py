@@ -20,6 +20,7 @@ from .maps import mixture_belief
 class ContextPrior(DiscriminativeLocalizer):
     name = "context_prior"
     default_config = {"sigma_xy": 0.08, "sigma_z": 0.05, "kappa_yaw": 2.0, "sigma_pitch": 8.0, "floor": 0.01}
+    positive_config = ("sigma_xy", "sigma_z", "kappa_yaw", "sigma_pitch")
 
     def localize(self, batch: EpisodeBatch) -> PoseBelief:
         c = self.config

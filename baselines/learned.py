@@ -57,8 +57,14 @@ class _Learned:
             self.sizes = preset(self.config["preset"])
         except ValueError as e:
             raise LocalizerError(f"{self.name}: {e}") from None
-        if self.config["precision"] not in ("bf16", "fp32"):
-            raise LocalizerError(f"{self.name}: precision must be bf16 or fp32, got {self.config['precision']!r}")
+        from mcloc.precision import resolve
+
+        if self.config["precision"] == "fp64":
+            raise LocalizerError(f"{self.name}: precision must be auto, bf16 or fp32, got 'fp64'")
+        try:  # the run records what auto chose on this machine
+            self.config["precision"] = resolve(self.config["precision"], self.device)
+        except ValueError as e:
+            raise LocalizerError(f"{self.name}: {e}") from None
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(int(self.config["seed"]))
             self.net = build(self.name, self.sizes)
@@ -97,7 +103,7 @@ class _Learned:
 
 
 class _Generative(_Learned, GenerativeLocalizer):
-    default_config: ClassVar[dict[str, Any]] = {"preset": "small", "precision": "bf16", "seed": 0, "rows": 1024,
+    default_config: ClassVar[dict[str, Any]] = {"preset": "small", "precision": "auto", "seed": 0, "rows": 1024,
                                                 "compile": False}
 
     def __init__(self, config: dict[str, Any] | None = None, device: str = "cpu"):
@@ -171,7 +177,7 @@ class _Generative(_Learned, GenerativeLocalizer):
 
 
 class _Discriminative(_Learned, DiscriminativeLocalizer):
-    default_config: ClassVar[dict[str, Any]] = {"preset": "small", "precision": "bf16", "seed": 0}
+    default_config: ClassVar[dict[str, Any]] = {"preset": "small", "precision": "auto", "seed": 0}
 
     def __init__(self, config: dict[str, Any] | None = None, device: str = "cpu"):
         super().__init__(config, device)

@@ -31,6 +31,7 @@ class NearestImage(DiscriminativeLocalizer):
     name = "nearest_image"
     default_config = {"temperature": 0.05, "sigma_xy": 0.06, "sigma_z": 0.05, "kappa_yaw": 8.0,
                       "sigma_pitch": 6.0, "floor": 0.01, "cells": 8}
+    positive_config = ("temperature", "sigma_xy", "sigma_z", "kappa_yaw", "sigma_pitch", "cells")
 
     def localize(self, batch: EpisodeBatch) -> PoseBelief:
         c = self.config

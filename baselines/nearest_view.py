@@ -23,6 +23,7 @@ from benchmark.grids import wrap_degrees
 class NearestView(GenerativeLocalizer):
     name = "nearest_view"
     default_config = {"sigma": 3.0, "yaw_weight": 0.5, "pitch_weight": 0.2, "distance_scale": 0.05}
+    positive_config = ("sigma", "distance_scale")
 
     def encode(self, batch: EpisodeBatch) -> Any:
         # Per episode and context image: squared pixel distance to the target (the only image terms needed).

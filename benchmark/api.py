@@ -13,6 +13,7 @@ methods a kind requires are abstract, so an incomplete plugin fails when it is c
 from __future__ import annotations
 
 import difflib
+import math
 import re
 from abc import ABC, abstractmethod
 from pathlib import Path
@@ -27,6 +28,8 @@ from .episodes import EpisodeBatch
 
 KINDS = ("discriminative", "generative")
 
+
+DEFAULT_MAX_CANDIDATES = 32768  # candidates per log_likelihood call unless a plugin says otherwise
 
 class LocalizerError(McLocError):
     """A localizer is misdeclared, misconfigured, or failed; the message names it (and the episode)."""
@@ -43,7 +46,21 @@ def merge_config(defaults: dict[str, Any], config: dict[str, Any] | None, owner:
             hints.append(repr(k) + (f" (did you mean {close[0]!r}?)" if close else ""))
         raise LocalizerError(f"{owner}: unknown config key(s) {', '.join(hints)}; "
                              f"valid keys: {', '.join(sorted(defaults)) or '(none)'}")
+    for k, v in config.items():
+        d = defaults[k]
+        same = type(v) is type(d) or (type(d) is float and type(v) is int)
+        if d is not None and not same:
+            raise LocalizerError(f"{owner}: config key {k!r} must be {type(d).__name__} like its default {d!r}, "
+                                 f"got {v!r}")
     return {**defaults, **config}
+
+
+def check_positive(config: dict[str, Any], keys: tuple[str, ...], owner: str) -> None:
+    """Each of ``keys`` must be a finite number > 0."""
+    for k in keys:
+        v = config[k]
+        if not (isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) and v > 0):
+            raise LocalizerError(f"{owner}: config key {k!r} must be a finite number > 0, got {v!r}")
 
 
 NAME_RE = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]*$")
@@ -63,6 +80,8 @@ class Localizer(ABC):  # noqa: B024 - its kinds below declare the abstract metho
     kind: ClassVar[str] = ""
     default_config: ClassVar[dict[str, Any]] = {}
     devices: ClassVar[tuple[str, ...]] = ("cpu",)
+    positive_config: ClassVar[tuple[str, ...]] = ()
+    """Config keys that must be finite numbers > 0 (checked when the plugin is built)."""
     requires_checkpoint: ClassVar[bool] = False
     """True for a learned model: the benchmark refuses to score it without ``--checkpoint`` or a
     :meth:`default_checkpoint` (its untrained weights still serve the conformance checker)."""
@@ -79,6 +98,7 @@ class Localizer(ABC):  # noqa: B024 - its kinds below declare the abstract metho
         if device not in self.devices and device.split(":")[0] not in self.devices:
             raise LocalizerError(f"{owner} does not run on {device!r}; it supports {', '.join(self.devices)}")
         self.config = merge_config(dict(self.default_config), config, owner)
+        check_positive(self.config, self.positive_config, owner)
         self.device = device
 
     def load_checkpoint(self, path: Path) -> None:
@@ -109,7 +129,7 @@ class GenerativeLocalizer(Localizer):
     """Scores candidate poses by the likelihood of the target image."""
 
     kind: ClassVar[str] = "generative"
-    max_candidates: ClassVar[int] = 32768
+    max_candidates: ClassVar[int] = DEFAULT_MAX_CANDIDATES
     """The most candidates (episodes x candidates per episode) one ``log_likelihood`` call receives."""
 
     def encode(self, batch: EpisodeBatch) -> Any:

@@ -5,10 +5,14 @@ Used by the harness (in the plugin's thread) and by the checker, so both call pl
 
 from __future__ import annotations
 
+import contextlib
+import signal
+import threading
 import time
+from collections.abc import Iterator
 from typing import Any
 
-from .api import GenerativeLocalizer, Localizer, LocalizerError
+from .api import DEFAULT_MAX_CANDIDATES, GenerativeLocalizer, Localizer, LocalizerError
 from .belief import BeliefError, PoseBelief
 from .episodes import EpisodeBatch
 from .search import Conditioning, SearchScores, SearchStats, search_scores
@@ -25,11 +29,20 @@ def _span(keys: tuple[str, ...]) -> str:
     return keys[0] if len(keys) == 1 else f"{keys[0]}..{keys[-1]}"
 
 
-class Caller:
-    """Calls one localizer on batches (a generative one through the grid search) and times the calls."""
+class CallTimeout(BaseException):
+    """Raised in the plugin's thread when a call outlives ``--call-timeout`` (a BaseException, so that a
+    plugin's ``except Exception`` does not swallow it)."""
 
-    def __init__(self, loc: Localizer, search: str = "full", chunk: int | None = None):
+
+class Caller:
+    """Calls one localizer on batches (a generative one through the grid search) and times the calls.
+    ``call_timeout``: seconds each batch's output may take (one ``localize`` call, or one batch's grid search);
+    past it the call is stopped (SIGALRM, in the main thread) and becomes the plugin's error."""
+
+    def __init__(self, loc: Localizer, search: str = "full", chunk: int | None = None,
+                 call_timeout: float | None = None):
         self.loc, self.search, self._chunk = loc, search, chunk
+        self.call_timeout = call_timeout
         self.model_seconds = 0.0
         self.stats = SearchStats()
 
@@ -37,7 +50,7 @@ class Caller:
         """Candidates per episode per call: ``chunk`` if given, else what the plugin's ``max_candidates`` allows."""
         if self._chunk is not None:
             return self._chunk
-        return max(1, int(getattr(self.loc, "max_candidates", 32768)) // max(batch_size, 1))
+        return max(1, int(getattr(self.loc, "max_candidates", DEFAULT_MAX_CANDIDATES)) // max(batch_size, 1))
 
     def _call(self, batch: EpisodeBatch, conditioning: Conditioning | None) -> PoseBelief | SearchScores:
         if isinstance(self.loc, GenerativeLocalizer):
@@ -58,17 +71,47 @@ class Caller:
     def output(self, batch: EpisodeBatch, conditioning: Any = None, subset: Any = None) -> PoseBelief | SearchScores:
         """The plugin's output for ``batch``. If it raises, its episodes are retried one by one to name the
         one that fails; ``subset(i)`` gives episode i's conditioning for that."""
+        name = self.loc.name
         try:
-            return self._call(batch, conditioning)
+            with self._limit():
+                return self._call(batch, conditioning)
+        except CallTimeout:
+            raise LocalizerError(f"plugin {name!r} took longer than --call-timeout {self.call_timeout:g} s on "
+                                 f"episodes {_span(batch.keys)}; the episodes scored before are kept: rerun the same "
+                                 "command to resume (with a longer --call-timeout)") from None
+        except (SystemExit, KeyboardInterrupt) as e:
+            raise LocalizerError(f"plugin {name!r} raised {type(e).__name__}({e}) on episodes {_span(batch.keys)}: a "
+                                 "plugin must not exit or interrupt the run (if you pressed Ctrl-C, rerun the same "
+                                 "command to resume)") from None
         except Exception as e:
             culprit = self._find_failing(batch, subset)
-            raise LocalizerError(f"plugin {self.loc.name!r} {_what(e)} (episode {culprit})") from e
+            raise LocalizerError(f"plugin {name!r} {_what(e)} (episode {culprit})") from e
+
+    @contextlib.contextmanager
+    def _limit(self) -> Iterator[None]:
+        if not self.call_timeout:
+            yield
+            return
+        if threading.current_thread() is not threading.main_thread():
+            raise LocalizerError("--call-timeout needs the plugin to run in the main thread")
+
+        def alarm(signum: int, frame: Any) -> None:
+            raise CallTimeout
+
+        old = signal.signal(signal.SIGALRM, alarm)
+        signal.setitimer(signal.ITIMER_REAL, float(self.call_timeout))
+        try:
+            yield
+        finally:
+            signal.setitimer(signal.ITIMER_REAL, 0)
+            signal.signal(signal.SIGALRM, old)
 
     def _find_failing(self, batch: EpisodeBatch, subset: Any) -> str:
         for i in range(batch.size):
             try:
-                self._call(batch.subset([i]), subset(i) if subset else None)
-            except Exception:  # noqa: BLE001 - we are looking for the episode that fails
+                with self._limit():
+                    self._call(batch.subset([i]), subset(i) if subset else None)
+            except (Exception, CallTimeout, SystemExit):  # noqa: BLE001 - we are looking for the episode that fails
                 return batch.keys[i]
         return f"{_span(batch.keys)} (only together)"
 

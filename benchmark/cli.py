@@ -37,15 +37,20 @@ def _contexts(s: str) -> tuple[int, ...]:
         _fail(f"--contexts must be comma-separated integers, got {s!r}")
     if not ks or any(k < 1 for k in ks):
         _fail(f"--contexts must be positive integers, got {s!r}")
+    if len(set(ks)) != len(ks):
+        _fail(f"--contexts names a context size twice: {s!r}")
     return ks
 
 
 def _config(s: str | None) -> dict:
     if not s:
         return {}
+    def no_constant(c: str) -> None:
+        raise ValueError(f"{c} is not a number JSON allows")
+
     try:
-        v = json.loads(Path(s[1:]).read_text() if s.startswith("@") else s)
-    except (json.JSONDecodeError, OSError) as e:
+        v = json.loads(Path(s[1:]).read_text() if s.startswith("@") else s, parse_constant=no_constant)
+    except (ValueError, OSError) as e:
         _fail(f"--config: {e}")
     if not isinstance(v, dict):
         _fail("--config must be a JSON object (or @file.json)")
@@ -83,10 +88,13 @@ def main() -> None:
 @click.option("--seed", type=int, default=0, show_default=True, help="protocol seed (keep 0 to compare with others)")
 @click.option("--figures", type=int, default=4, show_default=True, help="Figure-4 plots for the first N episodes")
 @click.option("--no-cache", is_flag=True, help="decode frames every time instead of using the downscaled cache")
+@click.option("--call-timeout", type=float, default=None,
+              help="seconds one batch's plugin output may take; past it the run stops with the plugin's error "
+                   "(rerun to resume) [default: no limit]")
 @click.option("--quiet", is_flag=True)
 def run_cmd(model: str, data: Path, contexts: str, episodes: int | None, device: str, checkpoint: Path | None,
             config: str | None, out: Path, batch_size: int, search: str, seed: int, figures: int, no_cache: bool,
-            quiet: bool) -> None:
+            call_timeout: float | None, quiet: bool) -> None:
     """Score a localizer on the test split at each context size (the default command)."""
 
     from .harness import run
@@ -96,7 +104,7 @@ def run_cmd(model: str, data: Path, contexts: str, episodes: int | None, device:
     try:
         path = run(model, data, out=out, contexts=_contexts(contexts), episodes=episodes, device=device,
                    checkpoint=checkpoint, config=_config(config), batch_size=batch_size, search=search, seed=seed,
-                   figures=figures, use_cache=not no_cache, progress=progress)
+                   figures=figures, use_cache=not no_cache, progress=progress, call_timeout=call_timeout)
     except McLocError as e:
         progress.close()
         _fail(str(e))
@@ -147,15 +155,45 @@ def validate_cmd(model: str, config: str | None, device: str, quick: bool) -> No
               "or search modes (each row says how it differs)")
 def table_cmd(results: tuple[Path, ...], out: Path | None, allow_mixed: bool) -> None:
     """Merge results.json files into the paper's Table 1 layout (rows models, columns context sizes)."""
+    from mcloc.files import write_text_atomic
+
     from .report import merge_tables
 
+    if out is not None:
+        _check_table_out(out, results)
     try:
         text = merge_tables(list(results), allow_mixed=allow_mixed)
     except McLocError as e:
         _fail(str(e))
     click.echo(text)
     if out:
-        out.write_text(text)
+        try:
+            write_text_atomic(out, text + "\n")
+        except OSError as e:
+            _fail(f"--out {out}: cannot write the table ({e.strerror or e})")
+
+
+def _check_table_out(out: Path, inputs: tuple[Path, ...]) -> None:
+    """Refuse an ``--out`` that would destroy something: an input, a results file, a folder, a device."""
+    if out.resolve() in {p.resolve() for p in inputs}:
+        _fail(f"--out {out} is one of the results files being merged; write the table elsewhere")
+    if out.is_dir():
+        _fail(f"--out {out} is a folder; give a file name such as {out / 'table.md'}")
+    if out.exists() and not out.is_file():
+        _fail(f"--out {out} is not a regular file")
+    if out.name == "results.json" or (out.is_file() and _is_results(out)):
+        _fail(f"--out {out} holds (or is named as) a benchmark results file; the table is Markdown: use e.g. table.md")
+    if not out.parent.is_dir():
+        _fail(f"--out {out}: the folder {out.parent} does not exist")
+
+
+def _is_results(path: Path) -> bool:
+    try:
+        with open(path, "rb") as f:
+            head = f.read(4096)
+        return head.lstrip().startswith(b"{") and b'"header"' in head
+    except OSError:
+        return False
 
 
 if __name__ == "__main__":

@@ -116,25 +116,14 @@ class EpisodeBatch:
                    dtype=np.float64)), read_only(np.asarray(target_images, dtype=np.float32)), tuple(keys))
 
 
-def dataset_fingerprint(root: Path | str) -> str:
-    """A short hash of the dataset's manifest checksums: results name the exact data they were scored on."""
-    import hashlib
-
-    from walker.shards import load_manifest
-
-    man = load_manifest(Path(root))
-    return hashlib.sha256("".join(s["sha256"] for s in man["shards"]).encode()).hexdigest()[:16]
-
-
 class EpisodeSource:
     """Loads episodes from a dataset's split (the test split for the benchmark), after checking its shards
-    against the manifest (:func:`benchmark.cache.verified`)."""
+    against the manifest (:func:`walker.checks.verify_split`)."""
 
     def __init__(self, root: Path | str, image_size: int = DEFAULT_IMAGE_SIZE, split: str = "test",
                  use_cache: bool = True):
+        from walker.checks import dataset_fingerprint, verify_split
         from walker.reader import WalkDataset
-
-        from .cache import verify_split
 
         self.root = Path(root)
         self.data = WalkDataset(root)
@@ -147,7 +136,7 @@ class EpisodeSource:
         if self.image_size < 1 or self.image_size > self.data.config.size:
             raise EpisodeError(f"image size must be in [1, {self.data.config.size}], got {image_size}")
         self.fingerprint = dataset_fingerprint(root)
-        verify_split(self.data, split, self.fingerprint)
+        verify_split(self.data, split)
         self.use_cache = use_cache
         self._cache: np.ndarray | None = None
         self._raw = self.data.split_poses(split, raw=True).astype(np.float64)
@@ -160,7 +149,8 @@ class EpisodeSource:
                 out: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
         """float32 images (B, n - 1, 3, S, S) and (B, 3, S, S) of ``frames`` (B, n) of ``scenes`` (B,): all but
         the last frame of each row, and the last (written into ``out`` where given)."""
-        from .cache import split_cache, to_float
+        from mcloc.downscale import to_float
+        from walker.checks import split_cache
 
         ctx_out, tgt_out = out if out is not None else (None, None)
         size, full = self.image_size, self.data.config.size

@@ -9,13 +9,16 @@ already scored. How the work flows between the plugin and the harness's worker p
 from __future__ import annotations
 
 import inspect
+import math
 import platform
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from mcloc.errors import McLocError
+from mcloc.files import folder_lock
 from walker.shards import sha256
 
 from .api import Localizer, LocalizerError
@@ -96,7 +99,17 @@ def make_localizer(model: str, config: dict[str, Any] | None = None, device: str
     return loc
 
 
-def _check_args(data: Path, out: Path, batch_size: int, episodes: int | None, search: str, figures: int) -> None:
+def _check_args(data: Path, out: Path, batch_size: int, episodes: int | None, search: str, figures: int,
+                seed: int = DEFAULT_SEED, contexts: tuple[int, ...] = DEFAULT_CONTEXTS,
+                call_timeout: float | None = None) -> None:
+    if not 0 <= seed < 2**63:
+        raise BenchError(f"--seed must be in [0, 2^63), got {seed}")
+    if not contexts or any(k < 1 for k in contexts):
+        raise BenchError(f"--contexts must be positive integers, got {','.join(map(str, contexts))}")
+    if len(set(contexts)) != len(contexts):
+        raise BenchError(f"--contexts names a context size twice: {','.join(map(str, contexts))}")
+    if call_timeout is not None and not (call_timeout > 0 and math.isfinite(call_timeout)):
+        raise BenchError(f"--call-timeout must be a positive number of seconds, got {call_timeout}")
     if batch_size < 1:
         raise BenchError(f"--batch-size must be >= 1, got {batch_size}")
     if episodes is not None and episodes < 1:
@@ -127,9 +140,6 @@ def _header(model: str, loc: Localizer, src: EpisodeSource, seed: int, contexts:
 
 def _open_run(run_dir: Path, header: RunHeader) -> tuple[Path, PartialLog | None]:
     """results.json's path, and the partial log to resume (None when the same run is already finished)."""
-    if run_dir.exists() and not run_dir.is_dir():
-        raise BenchError(f"--out: {run_dir} is a file, not a folder")
-    run_dir.mkdir(parents=True, exist_ok=True)
     results_path = run_dir / "results.json"
     if results_path.exists():
         try:
@@ -149,21 +159,60 @@ def run(model: str, data: Path | str = "data", out: Path | str = "results", cont
         episodes: int | None = None, device: str = "cpu", checkpoint: Path | str | None = None,
         config: dict[str, Any] | None = None, batch_size: int = 16, search: str = "full", seed: int = DEFAULT_SEED,
         image_size: int = DEFAULT_IMAGE_SIZE, figures: int = 4, chunk: int | None = None, use_cache: bool = True,
-        progress: Callable[[int, int], None] | None = None) -> Path:
-    """Benchmark ``model`` on ``data``'s test split; returns the path of ``results.json``."""
+        progress: Callable[[int, int], None] | None = None, call_timeout: float | None = None) -> Path:
+    """Benchmark ``model`` on ``data``'s test split; returns the path of ``results.json``. ``call_timeout``:
+    seconds one batch's plugin output may take, past which the run stops with the plugin's error (resumable)."""
     data = Path(data)
-    _check_args(data, Path(out), batch_size, episodes, search, figures)
+    _check_args(data, Path(out), batch_size, episodes, search, figures, seed, tuple(contexts), call_timeout)
     t_start = time.perf_counter()
     loc = make_localizer(model, config, device, checkpoint)
-    src = EpisodeSource(data, image_size=image_size, use_cache=use_cache)
-    specs = src.specs(tuple(contexts), seed, episodes)
-    header = _header(model, loc, src, seed, tuple(contexts), episodes, image_size, search)
-    results_path, log = _open_run(Path(out) / loc.name, header)
+    run_dir = Path(out) / loc.name
+    _make_folder(run_dir)
+    with folder_lock(run_dir, "mcloc-bench run"):
+        # nothing of the episodes is a local of this frame, which stays on the stack beside the plugin
+        return _run_locked(model, loc, run_dir, _Args(data, tuple(contexts), episodes, seed, image_size, use_cache,
+                                                      figures, batch_size, search, chunk, call_timeout), progress,
+                           t_start)
+
+
+@dataclass(frozen=True)
+class _Args:
+    """What :func:`run` was asked, handed to the locked part."""
+
+    data: Path
+    contexts: tuple[int, ...]
+    episodes: int | None
+    seed: int
+    image_size: int
+    use_cache: bool
+    figures: int
+    batch_size: int
+    search: str
+    chunk: int | None
+    call_timeout: float | None
+
+
+def _make_folder(run_dir: Path) -> None:
+    if run_dir.exists() and not run_dir.is_dir():
+        raise BenchError(f"--out: {run_dir} is a file, not a folder")
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise BenchError(f"--out: cannot create {run_dir} ({e.strerror or e})") from None
+
+
+def _run_locked(model: str, loc: Localizer, run_dir: Path, a: _Args, progress: Callable[[int, int], None] | None,
+                t_start: float) -> Path:
+    contexts, figures, search = a.contexts, a.figures, a.search
+    src = EpisodeSource(a.data, image_size=a.image_size, use_cache=a.use_cache)
+    specs = src.specs(contexts, a.seed, a.episodes)
+    header = _header(model, loc, src, a.seed, contexts, a.episodes, a.image_size, search)
+    results_path, log = _open_run(run_dir, header)
     if log is None:
         return results_path
     todo = [s for s in specs if s.key() not in log.done]
     figure_specs = [s for s in specs if s.k == max(contexts)][:figures]
-    parts = batch_plan(todo, batch_size)
+    parts = batch_plan(todo, a.batch_size)
     redo = [s for s in figure_specs if s.key() in log.done]  # scored before a resume: their maps are re-made
     if redo:
         parts.append(redo)
@@ -171,7 +220,9 @@ def run(model: str, data: Path | str = "data", out: Path | str = "results", cont
               generative=loc.kind == "generative", finish=_finish, results_path=results_path, todo=len(todo),
               t_start=t_start)
     del src, log, specs, parts, todo, figure_specs, redo  # the worker has them: none stays beside the plugin
-    return execute(Caller(loc, search, chunk), job, progress)
+    caller = Caller(loc, search, a.chunk, a.call_timeout)
+    del a
+    return execute(caller, job, progress)
 
 
 def _finish(job: Job, per_context: dict[str, Any], figure_maps: dict[str, Any], plugin_timing: dict[str, Any]) -> Path:

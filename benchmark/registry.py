@@ -9,6 +9,7 @@ when, and only when, that name is asked for (``mcloc-bench ls`` shows the confli
 from __future__ import annotations
 
 import difflib
+import hashlib
 import importlib
 import importlib.util
 import sys
@@ -40,6 +41,13 @@ def available() -> dict[str, str]:
     return {n: t[0] for n, t in registered().items() if len(t) == 1}
 
 
+def plugin_module_name(path: Path) -> str:
+    """The module name a plugin file is imported under: a function of its resolved path alone, the same in every
+    process (it is part of a run's identity, so a rerun resumes; Python's ``hash`` of a string is not)."""
+    digest = hashlib.sha256(str(path.resolve()).encode()).hexdigest()[:16]
+    return f"mcloc_plugin_{digest}"
+
+
 def _load_target(target: str) -> type:
     mod_part, _, attr = target.rpartition(":")
     if not mod_part or not attr:
@@ -48,9 +56,10 @@ def _load_target(target: str) -> type:
         path = Path(mod_part)
         if not path.is_file():
             raise LocalizerError(f"model {target!r}: no file {path}")
-        mod_name = f"mcloc_plugin_{abs(hash(str(path.resolve())))}"
+        mod_name = plugin_module_name(path)
         spec = importlib.util.spec_from_file_location(mod_name, path)
-        assert spec is not None and spec.loader is not None
+        if spec is None or spec.loader is None or path.suffix != ".py":
+            raise LocalizerError(f"model {target!r}: {path} is not a Python file (expected path/to/file.py:Class)")
         module = importlib.util.module_from_spec(spec)
         sys.modules[mod_name] = module
         try:

@@ -4,14 +4,13 @@ wait, and the checks that an output folder can be used as asked."""
 from __future__ import annotations
 
 import contextlib
-import fcntl
 import json
 import os
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 from mcloc.errors import McLocError
+from mcloc.files import folder_lock
 
 from .config import GenConfig
 from .scene_file import SUFFIX as SCENE_SUFFIX
@@ -52,19 +51,9 @@ def config_diff(a: dict[str, Any], cfg: GenConfig) -> str:
     return "; ".join(diffs[:5])
 
 
-@contextlib.contextmanager
-def lock(work: Path) -> Iterator[None]:
-    f = open(work / "lock", "w")
-    try:
-        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except BlockingIOError as e:
-        f.close()
-        raise GenError(f"another mcloc-gen is writing into {work.parent}") from e
-    try:
-        yield
-    finally:
-        fcntl.flock(f, fcntl.LOCK_UN)
-        f.close()
+def lock(work: Path) -> contextlib.AbstractContextManager[None]:
+    """The generation's lock on its work folder (one mcloc-gen per --out)."""
+    return folder_lock(work, "mcloc-gen", "lock", shown=work.parent)
 
 
 def scene_path(work: Path, i: int) -> Path:

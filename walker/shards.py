@@ -125,9 +125,32 @@ def load_manifest(root: Path) -> dict[str, Any]:
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
         raise ShardError(f"{p} cannot be read ({e}); it is truncated or not a manifest: regenerate the dataset "
                          "(re-run the same mcloc-gen command) or fetch it again") from None
-    if not isinstance(man, dict) or not isinstance(man.get("shards"), list) or "splits" not in man:
+    if not isinstance(man, dict) or not isinstance(man.get("shards"), list) or not isinstance(man.get("splits"), dict):
         raise ShardError(f"{p} is not an mcloc-gen manifest (no shards or splits)")
+    check_shard_names(man, p)
     return man
+
+
+def check_shard_names(man: dict[str, Any], where: Path) -> None:
+    """Every shard is a plain file name inside the dataset folder (no folder part: an absolute path, ``..`` or
+    ``/dev/zero`` is refused), listed once, and every split names only listed shards."""
+    names = []
+    for s in man["shards"]:
+        name = s.get("file") if isinstance(s, dict) else None
+        if not isinstance(name, str) or not name or name in (".", "..") or Path(name).name != name or "\\" in name:
+            raise ShardError(f"{where}: shard file {name!r} is not a plain file name inside the dataset folder")
+        if not isinstance(s.get("sha256"), str) or not isinstance(s.get("scenes"), list):
+            raise ShardError(f"{where}: shard {name!r} has no sha256 or scenes entry")
+        names.append(name)
+    if len(set(names)) != len(names):
+        raise ShardError(f"{where}: a shard is listed twice")
+    for split, info in man["splits"].items():
+        shards = info.get("shards") if isinstance(info, dict) else None
+        if not isinstance(shards, list):
+            raise ShardError(f"{where}: split {split!r} lists no shards")
+        missing = [x for x in shards if x not in names]
+        if missing:
+            raise ShardError(f"{where}: split {split!r} names shard {missing[0]!r}, which the shards list lacks")
 
 
 @dataclass(frozen=True)

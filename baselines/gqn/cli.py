@@ -8,6 +8,8 @@ from typing import Any
 
 import click
 
+from mcloc.precision import CHOICES
+
 from .presets import MODELS, PRESETS
 
 
@@ -36,7 +38,9 @@ def _fail(msg: str) -> None:
 @click.option("--val-every", default=500, show_default=True, type=int)
 @click.option("--checkpoint-every", default=500, show_default=True, type=int)
 @click.option("--log-every", default=10, show_default=True, type=int)
-@click.option("--precision", default="bf16", show_default=True, type=click.Choice(["bf16", "fp32"]))
+@click.option("--precision", default="auto", show_default=True, type=click.Choice(list(CHOICES)),
+              help="auto: bf16 where the device computes it natively (CUDA, AMX, AVX-512 BF16), else fp32; "
+                   "the run records the choice")
 @click.option("--device", default="cpu", show_default=True, help="cpu or cuda[:N]")
 @click.option("--threads", default=0, show_default=True, type=int, help="PyTorch threads (0: its default)")
 @click.option("--compile", "compile_", is_flag=True,

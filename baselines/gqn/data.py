@@ -1,6 +1,6 @@
 """Training batches from a one-off 32 x 32 cache of the train split, in the episode frame the benchmark uses.
 
-The cache is the benchmark's own (:func:`benchmark.cache.split_cache`: exact uint16 block sums, memory-mapped,
+The cache is the benchmark's own (:func:`walker.checks.split_cache`: exact uint16 block sums, memory-mapped,
 built once per dataset fingerprint), so training images are bit-identical to the images the benchmark hands a
 plugin. A batch is a pure function of (seed, iteration): which scenes and frames it holds does not depend on
 earlier batches, the number of processes or a resume. The last ``val_scenes`` scenes of the train split are held
@@ -15,9 +15,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from benchmark.cache import split_cache, to_float, verify_split
-from benchmark.episodes import dataset_fingerprint
+from mcloc.downscale import to_float
 from mcloc.errors import McLocError
+from walker.checks import dataset_fingerprint, split_cache, verify_split
 from walker.labels import EPISODE_POSITION_SCALE, episode_frame, to_model_vector
 from walker.reader import WalkDataset
 
@@ -44,10 +44,10 @@ class Batch:
                      self.target_pose[lo:hi], self.target_cells[lo:hi], self.scenes[lo:hi], self.frames[lo:hi],
                      self.poses5[lo:hi])
 
-    def to(self, device: torch.device | str) -> Batch:
-        t = [x.to(device) for x in (self.context_images, self.context_poses, self.target_image, self.target_pose,
-                                    self.target_cells)]
-        return Batch(*t, self.scenes, self.frames, self.poses5)
+    def to(self, device: torch.device | str, dtype: torch.dtype = torch.float32) -> Batch:
+        """On ``device``, the images and poses as ``dtype`` (the cells stay int64)."""
+        t = [x.to(device, dtype) for x in (self.context_images, self.context_poses, self.target_image, self.target_pose)]
+        return Batch(*t, self.target_cells.to(device), self.scenes, self.frames, self.poses5)
 
 
 class TrainData:
@@ -64,8 +64,11 @@ class TrainData:
             raise DataError(f"--data {root}: the {split} split has {n} scene(s); training needs at least 2")
         if self.data.config.size % image_size:
             raise DataError(f"image size {image_size} does not divide the dataset's {self.data.config.size}")
-        verify_split(self.data, split, self.fingerprint)
-        self.val_scenes = min(int(val_scenes), n // 2)
+        verify_split(self.data, split)
+        if not 0 <= int(val_scenes) <= n // 2:
+            raise DataError(f"--val-scenes {val_scenes}: the {split} split of {root} has {n} scenes, so at most "
+                            f"{n // 2} can be held back for validation (and at least 0)")
+        self.val_scenes = int(val_scenes)
         self.n_train = n - self.val_scenes
         self.frames = self.data.config.frames
         self.factor = self.data.config.size // image_size

@@ -87,7 +87,8 @@ class DiscriminativeGQN(nn.Module):
         super().__init__()
         self.sizes = sizes
         self.context = Context(sizes, attention)
-        self.loc = Localization(sizes, **self.context.dims())
+        shared = self.context.net.key_net if attention and sizes.att_match else None
+        self.loc = Localization(sizes, **self.context.dims(), encoder=shared)
 
     def forward(self, images: torch.Tensor, poses7: torch.Tensor, target: torch.Tensor) -> dict[str, torch.Tensor]:
         c = self.context(images, poses7)

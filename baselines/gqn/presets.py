@@ -20,6 +20,7 @@ class Sizes:
     mlp_hidden: int = 256    # hidden units of the per-map 3-layer MLPs (not in the appendix)
     att_layers: int = 10     # disc_att: recurrent attention layers between layers 5 and 6
     att_mlp: int = 64        # disc_att: the 3-layer MLP on each attention read
+    att_match: int = 0       # disc_att: 0 the appendix's reader; 1 the matching reader (docs/models.md, "matching")
 
     def to_dict(self) -> dict[str, int]:
         return asdict(self)

@@ -22,6 +22,8 @@ import numpy as np
 import torch
 
 from mcloc.errors import McLocError
+from mcloc.files import folder_lock, write_text_atomic
+from mcloc.precision import resolve
 
 from . import checkpoint
 from .data import Batch, TrainData
@@ -57,7 +59,7 @@ class TrainConfig:
     val_batches: int = 4
     checkpoint_every: int = 500
     log_every: int = 10
-    precision: str = "bf16"
+    precision: str = "auto"      # mcloc.precision: auto is bf16 where the device computes it natively, else fp32
     device: str = "cpu"
     threads: int = 0             # 0: PyTorch's default
     compile: bool = False        # torch.compile the steps after the sigma annealing (resumable: compile_segments)
@@ -79,8 +81,10 @@ class TrainConfig:
             self.context_min = self.context
         if not 1 <= self.context_min <= self.context:
             raise TrainError(f"--context-min must be in [1, --context={self.context}], got {self.context_min}")
-        if self.precision not in ("bf16", "fp32"):
-            raise TrainError(f"--precision must be bf16 or fp32, got {self.precision!r}")
+        try:
+            self.precision = resolve(self.precision, self.device)
+        except ValueError as e:
+            raise TrainError(f"--{e}") from None
         if not self.lr > 0:
             raise TrainError(f"--lr must be > 0, got {self.lr}")
 
@@ -108,7 +112,7 @@ def context_at(it: int, cfg: TrainConfig) -> int:
 
 def _noise(cfg: TrainConfig, net: Any, it: int, n: int, validation: bool = False) -> list[torch.Tensor]:
     g = torch.Generator().manual_seed(cfg.seed * 1_000_003 + it * 2 + int(validation))
-    return [torch.randn((n, *net.latent_shape()), generator=g) for _ in range(net.sizes.layers)]
+    return [torch.randn((n, *net.latent_shape()), generator=g).to(dtype_of(cfg)) for _ in range(net.sizes.layers)]
 
 
 class Distributed:
@@ -162,6 +166,16 @@ def losses(net: Any, model: str, b: Batch, sigma: float, noise: list[torch.Tenso
     return loss, stats
 
 
+def grad_norm(net: torch.nn.Module) -> float:
+    """The L2 norm of the parameters' gradients, summed in float64."""
+    return math.sqrt(sum(float(p.grad.double().pow(2).sum()) for p in net.parameters() if p.grad is not None))
+
+
+def dtype_of(cfg: TrainConfig) -> torch.dtype:
+    """The weights' and inputs' dtype: float64 for ``fp64``, else float32 (bf16 is autocast over fp32 weights)."""
+    return torch.float64 if cfg.precision == "fp64" else torch.float32
+
+
 def _autocast(cfg: TrainConfig) -> torch.autocast:
     dev = torch.device(cfg.device).type
     return torch.autocast(dev, dtype=torch.bfloat16, enabled=cfg.precision == "bf16")
@@ -180,9 +194,7 @@ def _truncate_log(path: Path, upto: int) -> None:
         if rec.get("iteration", 0) > upto:
             break
         keep.append(line)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text("".join(x + "\n" for x in keep))
-    os.replace(tmp, path)
+    write_text_atomic(path, "".join(x + "\n" for x in keep))
 
 
 def setup(cfg: TrainConfig, resume: bool,
@@ -220,7 +232,7 @@ def setup(cfg: TrainConfig, resume: bool,
     if not cfg.anneal_iterations:
         cfg.anneal_iterations = default_anneal(cfg.iterations)
     torch.manual_seed(cfg.seed)
-    net = build(cfg.model, preset(cfg.preset)).to(cfg.device)
+    net = build(cfg.model, preset(cfg.preset)).to(cfg.device, dtype=dtype_of(cfg))
     if cfg.precision == "bf16":
         net = net.to(memory_format=torch.channels_last)
         if hasattr(net, "draw"):
@@ -263,7 +275,7 @@ def validation(net: Any, cfg: TrainConfig, data: TrainData, sigma: float) -> dic
     acc: dict[str, float] = {}
     with torch.no_grad(), _autocast(cfg):
         for j in range(cfg.val_batches):
-            b = data.batch(cfg.seed, j, cfg.batch, cfg.context, validation=True).to(cfg.device)
+            b = data.batch(cfg.seed, j, cfg.batch, cfg.context, validation=True).to(cfg.device, dtype_of(cfg))
             noise = _noise(cfg, net, j, cfg.batch, validation=True) if cfg.model in GENERATIVE else False
             _, s = losses(net, cfg.model, b, sigma, noise)
             for k, v in s.items():
@@ -273,7 +285,22 @@ def validation(net: Any, cfg: TrainConfig, data: TrainData, sigma: float) -> dic
 
 
 def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict[str, Any]:
-    """Train to ``cfg.iterations``; returns the last logged record. Writes ``OUT/last.pt`` and ``OUT/log.jsonl``."""
+    """Train to ``cfg.iterations``; returns the last logged record. Writes ``OUT/last.pt`` and ``OUT/log.jsonl``.
+    One run per ``OUT`` at a time: the main process holds ``OUT/.lock``."""
+    out = Path(cfg.out)
+    if out.exists() and not out.is_dir():
+        raise TrainError(f"--out {out} is a file, not a folder")
+    if int(os.environ.get("RANK", "0")) != 0:
+        return _train(cfg, resume, progress)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise TrainError(f"--out {out}: cannot create the folder ({e.strerror or e})") from None
+    with folder_lock(out, "mcloc-train"):
+        return _train(cfg, resume, progress)
+
+
+def _train(cfg: TrainConfig, resume: bool, progress: bool) -> dict[str, Any]:
     from tqdm import tqdm
 
     if cfg.threads:
@@ -312,7 +339,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict
             for it in range(start, cfg.iterations):
                 t0 = time.perf_counter()
                 k = context_at(it, cfg)
-                b = data.batch(cfg.seed, it, cfg.batch, k).slice(lo, hi).to(cfg.device)
+                b = data.batch(cfg.seed, it, cfg.batch, k).slice(lo, hi).to(cfg.device, dtype_of(cfg))
                 noise: list[torch.Tensor] | bool = False
                 if cfg.model in GENERATIVE:
                     noise = [n[lo:hi] for n in _noise(cfg, net, it, cfg.batch)]
@@ -327,6 +354,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict
                 dt = time.perf_counter() - t0
                 done = it + 1
                 if done % cfg.log_every == 0 or done == cfg.iterations or done % cfg.val_every == 0:
+                    stats["grad_norm"] = grad_norm(net)    # after DDP's all-reduce: the global batch's gradient
                     stats = ddp.mean(stats)  # every process takes this branch at the same iterations
                     rec = {"iteration": done, **stats, "sigma": sigma, "lr": opt.param_groups[0]["lr"], "k": k,
                            "compiled": step is compiled,

@@ -17,10 +17,11 @@ import torch
 from baselines.gqn import bundled, checkpoint
 from baselines.gqn.presets import PRESETS
 from baselines.gqn.train import TrainConfig, train
-from benchmark.episodes import EpisodeBatch, dataset_fingerprint
+from benchmark.episodes import EpisodeBatch
 from benchmark.harness import BenchError, run
 from benchmark.report import markdown_table
 from benchmark.results import Results
+from walker.checks import dataset_fingerprint
 from walker.shards import sha256
 
 TRAIN = [sys.executable, "-m", "baselines.gqn.cli"]

@@ -245,9 +245,13 @@ def test_a_checkpoint_scores_in_the_benchmark(train_data: Path, tmp_path: Path) 
 
 
 def test_two_gloo_processes_match_one_with_the_same_global_batch(train_data: Path, tmp_path: Path) -> None:
+    """In float64 the two sides differ only by the order of the gradients' sums: |error| <= n * 2^-53 * the sum
+    of |terms|, about 1e-14 here. Adam's step has a derivative in the gradient of at most lr / eps = 5e4, so six
+    steps move a weight by at most ~1e-8 apart (bound 1e-7 with room), while one process's own half-batch
+    gradient (no averaging) or a summed one (2x the global gradient) differs by far more."""
     args = ["--model", "gen_att", "--preset", "tiny", "--data", str(train_data), "--batch", "4", "--context", "3",
-            "--val-scenes", "1", "--val-every", "1000", "--iterations", "6", "--precision", "fp32", "--no-progress",
-            "--threads", "1"]
+            "--val-scenes", "1", "--val-every", "1000", "--iterations", "6", "--log-every", "1", "--precision",
+            "fp64", "--no-progress", "--threads", "1"]
     subprocess.run([*TRAIN, *args, "--out", str(tmp_path / "one")], check=True, capture_output=True)
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     r = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port",
@@ -256,6 +260,11 @@ def test_two_gloo_processes_match_one_with_the_same_global_batch(train_data: Pat
     assert r.returncode == 0, r.stderr[-2000:]
     a, b = _weights(tmp_path / "one" / "last.pt"), _weights(tmp_path / "two" / "last.pt")
     start = build("gen_att", TINY).state_dict()
-    assert any(not torch.allclose(a[k], start[k]) for k in a)
-    for k in a:  # the gradients' sums run in another order: a few 1e-6 apart after 6 Adam steps, of moves of 0.1-0.7
-        assert torch.allclose(a[k], b[k], rtol=1e-4, atol=1e-5), k
+    assert all(v.dtype == torch.float64 for v in a.values() if v.is_floating_point())
+    assert any(not torch.allclose(a[k], start[k].double()) for k in a)
+    for k in a:
+        assert torch.allclose(a[k], b[k], rtol=0, atol=1e-7), (k, float((a[k] - b[k]).abs().max()))
+    # the logged gradient norm is the global batch's: a sum over processes instead of the mean would double it
+    logs = [[json.loads(x) for x in (tmp_path / d / "log.jsonl").read_text().splitlines()] for d in ("one", "two")]
+    g1, g2 = ([r["grad_norm"] for r in log] for log in logs)
+    assert len(g1) == 6 and np.allclose(g1, g2, rtol=1e-9, atol=0), (g1, g2)

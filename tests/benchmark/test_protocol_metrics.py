@@ -116,7 +116,7 @@ def test_block_sums_are_the_box_average() -> None:
     import torch
     import torch.nn.functional as F
 
-    from benchmark.cache import block_sums, to_float
+    from mcloc.downscale import block_sums, to_float
 
     img = np.random.default_rng(0).integers(0, 256, (2, 128, 128, 3), dtype=np.uint8)
     ours = to_float(block_sums(img, 32), 4)

@@ -199,7 +199,7 @@ def test_a_corrupted_shard_is_refused_by_name_and_no_cache_temp_is_left(bench_da
                        capture_output=True, text=True)
     assert r.returncode == 2 and "is corrupted" in r.stderr
     # A cache build that fails leaves no temporary file behind.
-    import benchmark.cache as cache
+    import walker.checks as cache
 
     cache_root = tmp_path / "cache"
     monkeypatch.setenv("MCLOC_CACHE", str(cache_root))

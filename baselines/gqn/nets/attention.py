@@ -9,6 +9,7 @@ the 4 x 4 cells of the key CNN's 8 x 8 map, one patch per key.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -16,9 +17,12 @@ import torch.nn.functional as F
 from torch import nn
 
 from ..presets import Sizes
-from .layers import ConvStack, wide
+from .layers import ConvStack, full_precision, wide
 
 PATCH, STRIDE = 8, 4
+POSITION_GAIN = 5.0       # x, y, z in the matching reader's values: 1 / the episodes' positional spread
+PATCH_VALUES = 3 * PATCH * PATCH  # the leading entries of a value: the patch's pixels
+MATCH_TEMPERATURE = 30.0  # the matching reader's initial logit scale (learned)
 
 
 def key_spec(w: int) -> list[tuple[int, int, int]]:
@@ -38,6 +42,9 @@ class PatchDictionary(nn.Module):
     def __init__(self, sizes: Sizes, image_size: int = 32):
         super().__init__()
         self.key_net = ConvStack(3, key_spec(sizes.width), last_relu=False)
+        # the matching reader's values carry positions scaled to the trajectories' spread (about 0.2 per episode)
+        gain = POSITION_GAIN if sizes.att_match else 1.0
+        self.register_buffer("pose_gain", torch.tensor([gain] * 3 + [1.0] * 4), persistent=False)
         self.key_dim = self.key_net.out_channels
         self.grid = image_size // STRIDE
         self.value_dim = 3 * PATCH * PATCH + 7 + 2 + self.key_dim
@@ -48,6 +55,7 @@ class PatchDictionary(nn.Module):
     def forward(self, images: torch.Tensor, poses7: torch.Tensor) -> Dictionary:
         """Context (B, K, 3, S, S), (B, K, 7) -> a dictionary of N = K * (S / 4)^2 entries per scene."""
         b, k = images.shape[:2]
+        poses7 = poses7 * self.pose_gain.to(poses7.dtype)
         flat = images.flatten(0, 1)
         keys = self.key_net(flat).flatten(2).transpose(1, 2)                       # (BK, P, Dk)
         p = keys.shape[1]
@@ -69,10 +77,46 @@ class Reader(nn.Module):
         """Softmax weights (B, M, N) for states (B * M, C, 8, 8), M = ``per_scene`` states per scene (fp32)."""
         q = wide(self.query(state).mean((2, 3)))                                 # (BM, Dk)
         q = q.unflatten(0, (-1, per_scene))                                        # (B, M, Dk)
-        return torch.softmax(torch.bmm(q, wide(d.keys).transpose(1, 2)), -1)
+        with full_precision(q):
+            return torch.softmax(torch.bmm(q, wide(d.keys).transpose(1, 2)), -1)
 
     def forward(self, state: torch.Tensor, d: Dictionary, per_scene: int) -> tuple[torch.Tensor, torch.Tensor]:
         """The read (B * M, Dv) and its weights (B, M, N)."""
         w = self.weights(state, d, per_scene)
         read = torch.bmm(w.to(d.values.dtype), d.values)                            # (B, M, Dv)
+        return read.flatten(0, 1), w
+
+
+class MatchReader(nn.Module):
+    """The matching reader (``att_match``): one query per location of the 8 x 8 state instead of one spatial
+    mean, and one learned projection applied to both the queries and the keys, whose key CNN is the target's
+    own encoder, so that a patch seen in the target and in a context image gives the same vector; both have
+    the scene's mean key removed (at initialization the keys are 99% bias) and their cosine is scaled by a
+    learned temperature. A copied patch thus scores the maximum from the first step on, and the
+    gradient has a match to sharpen rather than a saddle to leave (docs/models.md, "matching")."""
+
+    def __init__(self, state_channels: int, key_dim: int):
+        super().__init__()
+        # the state is in the key space when it has the key's width (the shared encoder's output and its updates)
+        self.state = nn.Identity() if state_channels == key_dim else nn.Conv2d(state_channels, key_dim, 1)
+        self.project = nn.Linear(key_dim, key_dim)              # shared by queries and keys
+        self.log_temperature = nn.Parameter(torch.tensor(math.log(MATCH_TEMPERATURE)))
+
+    def weights(self, state: torch.Tensor, d: Dictionary, per_scene: int) -> torch.Tensor:
+        """Softmax weights (B, M * 64, N) for states (B * M, C, 8, 8): every location of each state (fp32)."""
+        q = self.project(self.state(state).flatten(2).transpose(1, 2))      # (BM, 64, Dk)
+        q = q.flatten(0, 1).unflatten(0, (-1, per_scene * q.shape[1]))      # (B, M * 64, Dk)
+        k = wide(self.project(d.keys))
+        mean = k.mean(1, keepdim=True)           # the scene's mean key: what every patch shares (biases, sky)
+        qn = F.normalize(wide(q) - mean, dim=-1)
+        kn = F.normalize(k - mean, dim=-1)
+        with full_precision(qn):
+            logits = torch.bmm(qn, kn.transpose(1, 2)) * self.log_temperature.exp().float()
+            return torch.softmax(logits, -1)
+
+    def forward(self, state: torch.Tensor, d: Dictionary, per_scene: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """The reads (B * M * 64, Dv - 192), one per state location, and the weights (B, M * 64, N)."""
+        w = self.weights(state, d, per_scene)
+        values = d.values[..., PATCH_VALUES:]    # pose, patch coordinates, key: the patch's pixels are not read
+        read = torch.bmm(w.to(values.dtype), values)
         return read.flatten(0, 1), w

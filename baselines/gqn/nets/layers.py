@@ -35,3 +35,9 @@ def broadcast(v: torch.Tensor, h: int, w: int) -> torch.Tensor:
 def wide(t: torch.Tensor) -> torch.Tensor:
     """At least fp32 (sums, softmax and likelihoods stay in fp32 under bf16 autocast; fp64 stays fp64)."""
     return t if t.dtype == torch.float64 else t.float()
+
+
+def full_precision(t: torch.Tensor) -> torch.autocast:
+    """A region where autocast is off on ``t``'s device, so that matrix products run in the inputs' dtype (fp32)
+    and not in bf16 (autocast casts ``bmm`` inputs down whatever their dtype)."""
+    return torch.autocast(t.device.type, enabled=False)

@@ -11,10 +11,11 @@ from torch import nn
 from benchmark.grids import PITCH, YAW, X, Y, Z
 
 from ..presets import Sizes
-from .attention import Dictionary, Reader
+from .attention import PATCH_VALUES, Dictionary, MatchReader, Reader
 from .layers import ConvStack, broadcast, wide
 
 MAPS = {"xy": X.n * Y.n, "z": Z.n, "yaw": YAW.n, "pitch": PITCH.n}
+POSE_READ = 9   # per matching layer, what the heads see of its read: pose 7-vector, patch displacement (2)
 
 
 def query_spec(w: int) -> list[tuple[int, int, int]]:
@@ -34,52 +35,81 @@ def mlp(cin: int, hidden: int, cout: int) -> nn.Sequential:
 
 class AttentionLayer(nn.Module):
     """One recurrent attention layer of disc_att: query from the state, read, a 3-layer MLP on the read, the
-    result concatenated to the state and mixed back to the state's width (1 x 1 conv)."""
+    result concatenated to the state and mixed back to the state's width (1 x 1 conv). The appendix's reader
+    reads once per state, broadcast over its locations; the matching reader (``match``) reads at every
+    location, with that location's coordinates beside its read. ``forward`` returns the new state and the
+    weights averaged over the layer's queries (B, 1, N)."""
 
-    def __init__(self, channels: int, key_dim: int, value_dim: int, width: int):
+    def __init__(self, channels: int, key_dim: int, value_dim: int, width: int, match: bool = False):
         super().__init__()
-        self.reader = Reader(channels, key_dim)
-        self.mlp = mlp(value_dim, width, width)
+        self.match = match
+        self.reader = MatchReader(channels, key_dim) if match else Reader(channels, key_dim)
+        self.mlp = mlp(value_dim - PATCH_VALUES + 2 if match else value_dim, width, width)
         self.update = nn.Sequential(nn.Conv2d(channels + width, channels, 1), nn.ReLU())
 
     def forward(self, s: torch.Tensor, d: Dictionary) -> tuple[torch.Tensor, torch.Tensor]:
         read, w = self.reader(s, d, 1)
-        a = self.mlp(read)
-        return self.update(torch.cat([s, broadcast(a.to(s.dtype), s.shape[2], s.shape[3])], 1)), w
+        h, wd = s.shape[2], s.shape[3]
+        if not self.match:
+            a = self.mlp(read)
+            return self.update(torch.cat([s, broadcast(a.to(s.dtype), h, wd)], 1)), w
+        coords = location_coords(h, wd, read.dtype, read.device).repeat(s.shape[0], 1)
+        a = self.mlp(torch.cat([read, coords], 1))                                # (B * 64, width)
+        a = a.unflatten(0, (s.shape[0], h * wd)).transpose(1, 2).unflatten(2, (h, wd))
+        # the heads' direct view of the read: the pose read, and how far the read patch lies from its query,
+        # each averaged over the locations
+        pose = torch.cat([read[:, :7], read[:, 7:9] - coords], 1).unflatten(0, (s.shape[0], h * wd)).mean(1)
+        self.pose_read = pose
+        return self.update(torch.cat([s, a.to(s.dtype)], 1)), w.mean(1, keepdim=True)
+
+
+def location_coords(h: int, w: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    """(h * w, 2) row and column centres in [-1, 1], row-major (the patch dictionary's own coordinates)."""
+    r = (torch.arange(h, dtype=dtype, device=device) + 0.5) / h * 2 - 1
+    c = (torch.arange(w, dtype=dtype, device=device) + 0.5) / w * 2 - 1
+    rows, cols = torch.meshgrid(r, c, indexing="ij")
+    return torch.stack([rows.flatten(), cols.flatten()], -1)
 
 
 class Localization(nn.Module):
     def __init__(self, sizes: Sizes, cond_channels: int | None = None, key_dim: int | None = None,
-                 value_dim: int | None = None):
+                 value_dim: int | None = None, encoder: nn.Module | None = None):
+        """``encoder``: the target's CNN, when it is shared with the context's keys (the matching reader)."""
         super().__init__()
         w = sizes.width
-        self.query = ConvStack(3, query_spec(w))
+        self.query = encoder if encoder is not None else ConvStack(3, query_spec(w))
         c = self.query.out_channels
         if value_dim is not None:
-            self.attention = nn.ModuleList(AttentionLayer(c, key_dim, value_dim, sizes.att_mlp)
+            self.attention = nn.ModuleList(AttentionLayer(c, key_dim, value_dim, sizes.att_mlp, bool(sizes.att_match))
                                            for _ in range(sizes.att_layers))
             cin = c
         else:
             self.attention = None
             cin = c + cond_channels
         self.second = ConvStack(cin, second_spec(w, sizes.loc_kernel), last_relu=False)
-        self.heads = nn.ModuleDict({name: mlp(64, sizes.mlp_hidden, n) for name, n in MAPS.items()})
+        self.pose_inputs = POSE_READ * sizes.att_layers if value_dim is not None and sizes.att_match else 0
+        self.heads = nn.ModuleDict({name: mlp(64 + self.pose_inputs, sizes.mlp_hidden, n) for name, n in MAPS.items()})
         self.record: list[torch.Tensor] | None = None
 
     def forward(self, target: torch.Tensor, representation: torch.Tensor | None = None,
                 dictionary: Dictionary | None = None) -> dict[str, torch.Tensor]:
         """Log-probability maps (fp32): xy (B, 100, 100) [x cell, y cell], z (B, 100), yaw (B, 360), pitch (B, 50)."""
         s = self.query(target)
+        reads = []
         if self.attention is not None:
             for layer in self.attention:
                 s, wts = layer(s, dictionary)
                 if self.record is not None:
                     self.record.append(wts.detach())
+                if layer.match:
+                    reads.append(layer.pose_read)
         else:
             s = torch.cat([s, representation.to(s.dtype)], 1)
         f = self.second(s).flatten(2)                                     # (B, 4, 64)
+        extra = torch.cat(reads, 1).to(f.dtype) if reads else None
         out = {}
         for i, (name, head) in enumerate(self.heads.items()):
-            out[name] = torch.log_softmax(wide(head(f[:, i])), -1)
+            x = f[:, i] if extra is None else torch.cat([f[:, i], extra], 1)
+            out[name] = torch.log_softmax(wide(head(x)), -1)
         out["xy"] = out["xy"].unflatten(1, (X.n, Y.n))
         return out

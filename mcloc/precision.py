@@ -1,0 +1,45 @@
+"""The compute precision of the learned models, chosen per machine.
+
+bf16 autocast pays off only where the hardware computes bf16 natively: a CUDA device, or an x86 CPU with AMX
+(``amx_bf16``) or AVX-512 BF16 (``avx512_bf16``). Elsewhere (an AVX2-only EPYC, say) PyTorch emulates it and
+bf16 runs about 3-4x slower than fp32 (docs/models.md), so ``auto`` picks fp32 there. ``fp64`` exists for
+checks that must hold by construction (the DDP test), not for speed.
+"""
+
+from __future__ import annotations
+
+import functools
+from pathlib import Path
+
+CHOICES = ("auto", "bf16", "fp32", "fp64")
+NATIVE_BF16_FLAGS = ("amx_bf16", "avx512_bf16")
+
+
+@functools.cache
+def cpu_flags() -> frozenset[str]:
+    """The CPU feature flags Linux reports (empty where /proc/cpuinfo is absent)."""
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return frozenset()
+    for line in text.splitlines():
+        if line.startswith("flags"):
+            return frozenset(line.partition(":")[2].split())
+    return frozenset()
+
+
+def native_bf16(device: str = "cpu") -> bool:
+    """Whether ``device`` computes bf16 natively (CUDA, or a CPU with AMX or AVX-512 BF16)."""
+    if device.split(":")[0] == "cuda":
+        return True
+    return any(f in cpu_flags() for f in NATIVE_BF16_FLAGS)
+
+
+def resolve(precision: str, device: str = "cpu") -> str:
+    """``auto`` -> ``bf16`` where :func:`native_bf16`, else ``fp32``; a named precision is returned as given.
+    Raises ValueError for anything outside :data:`CHOICES`."""
+    if precision not in CHOICES:
+        raise ValueError(f"precision must be one of {', '.join(CHOICES)}, got {precision!r}")
+    if precision == "auto":
+        return "bf16" if native_bf16(device) else "fp32"
+    return precision

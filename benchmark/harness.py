@@ -92,7 +92,9 @@ def make_localizer(model: str, config: dict[str, Any] | None = None, device: str
         if checkpoint is None and cls.requires_checkpoint:
             raise BenchError(cls.checkpoint_help())
     elif not Path(checkpoint).is_file():
-        raise BenchError(f"--checkpoint {checkpoint} does not exist")
+        why = "is a folder, not a checkpoint file" if Path(checkpoint).is_dir() else (
+            "is not a regular file" if Path(checkpoint).exists() else "does not exist")
+        raise BenchError(f"--checkpoint {checkpoint} {why}")
     if checkpoint is not None:
         loc.load_checkpoint(Path(checkpoint))
         loc.checkpoint_path = Path(checkpoint)

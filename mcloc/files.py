@@ -56,3 +56,36 @@ def folder_lock(folder: Path | str, who: str, name: str = ".lock", shown: Path |
     finally:
         fcntl.flock(f, fcntl.LOCK_UN)
         f.close()
+
+
+class OutputError(McLocError):
+    """An output path that cannot be written as asked."""
+
+
+def check_output_file(path: Path | str, suffix: str | None = None) -> Path:
+    """``path`` as an output file: with ``suffix`` (e.g. ``.png``) when given, not a folder, not a device or other
+    non-regular file (a rename over it would replace it). Raises :class:`OutputError` naming the problem."""
+    path = Path(path)
+    if suffix and path.suffix.lower() != suffix:
+        raise OutputError(f"--out {path}: the file must end in {suffix} (it is written as {suffix[1:].upper()})")
+    if path.is_dir():
+        raise OutputError(f"--out {path} is a folder; give a file name")
+    if path.exists() and not path.is_file():
+        raise OutputError(f"--out {path} is not a regular file")
+    return path
+
+
+def save_figure(fig: Any, path: Path | str) -> Path:
+    """Write a matplotlib figure as PNG to ``path`` crash-safely (checked by :func:`check_output_file`)."""
+    import io
+
+    path = check_output_file(path, ".png")
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with atomic_open(path, "wb") as f:
+            f.write(buf.getvalue())
+    except OSError as e:
+        raise OutputError(f"--out {path}: cannot write ({e.strerror or e})") from None
+    return path

@@ -25,7 +25,7 @@ from typing import Any
 
 from .backends import run_dask, run_local, scene_task
 from .config import GenConfig
-from .job import GenError, check_out, config_diff, config_record, lock, same_config, scene_path
+from .job import check_fits, GenError, check_out, config_diff, config_record, lock, same_config, scene_path
 from .scene import REJECT_REASONS
 from .scene_file import load_scene, save_scene
 from .shards import (
@@ -87,6 +87,7 @@ def generate(cfg: GenConfig, out: Path | str, workers: int | None = None, backen
     workers = (os.cpu_count() or 1) if workers is None else workers
     if workers < 1:
         raise GenError(f"--workers must be >= 1, got {workers}")
+    check_fits(cfg, out, 1 if backend == "dask" else workers)
     check_out(out)
     t0 = time.perf_counter()
     summary = Summary(scenes=cfg.scenes, rejected=dict.fromkeys(REJECT_REASONS, 0))

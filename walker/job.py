@@ -23,6 +23,37 @@ class GenError(McLocError):
     """Bad input or an output folder that cannot be used as asked (the CLI exits with code 2)."""
 
 
+# The smallest share of the raw frame bytes a shard takes on disk (gzip of rendered worlds; the paper's data:
+# about 20%): an estimate below it would refuse datasets that fit.
+MIN_DISK_SHARE = 0.05
+
+
+def check_fits(cfg: GenConfig, out: Path, workers: int) -> None:
+    """Refuse, before any work, a dataset whose frames cannot fit the disk under ``out`` or whose per-scene
+    buffers (one sequence of frames per worker, twice) cannot fit the memory available now."""
+    import shutil
+
+    import psutil
+
+    frame = cfg.size * cfg.size * 3
+    per_scene = cfg.frames * frame
+    need_mem = 2 * per_scene * workers
+    avail = psutil.virtual_memory().available
+    if need_mem > avail:
+        raise GenError(f"{cfg.frames} frames of {cfg.size} x {cfg.size} need about {need_mem / 2**30:.1f} GiB of "
+                       f"memory for {workers} worker(s) (one sequence each, twice); {avail / 2**30:.1f} GiB is "
+                       "available: use fewer --frames, a smaller --size or fewer --workers")
+    disk = cfg.scenes * per_scene * MIN_DISK_SHARE
+    probe = out
+    while not probe.exists() and probe != probe.parent:
+        probe = probe.parent
+    free = shutil.disk_usage(probe).free
+    if disk > free:
+        raise GenError(f"{cfg.scenes} scenes of {cfg.frames} frames at {cfg.size} x {cfg.size} need at least "
+                       f"{disk / 2**30:.1f} GiB on disk (at {MIN_DISK_SHARE:.0%} of the raw frames after "
+                       f"compression); {free / 2**30:.1f} GiB is free under {probe}")
+
+
 def check_out(out: Path) -> None:
     if out.exists() and not out.is_dir():
         raise GenError(f"--out {out} exists and is not a folder")

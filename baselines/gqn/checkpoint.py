@@ -39,7 +39,9 @@ def load(path: Path | str, model: str | None = None, sizes: dict[str, int] | Non
     """The checkpoint's contents (``config`` and ``extra`` decoded); refuses another model or preset sizes."""
     path = Path(path)
     if not path.is_file():
-        raise CheckpointError(f"checkpoint {path} does not exist")
+        why = "is a folder, not a checkpoint file" if path.is_dir() else (
+            "is not a regular file" if path.exists() else "does not exist")
+        raise CheckpointError(f"checkpoint {path} {why}")
     try:
         blob = torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError:

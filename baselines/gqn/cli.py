@@ -104,10 +104,14 @@ def _checkpoints(models: tuple[str, ...], checkpoints: tuple[Path, ...], allowed
     return {m: (checkpoints[i] if checkpoints else None) for i, m in enumerate(models)}
 
 
-def _run(fn: Any, *args: Any, **kw: Any) -> None:
+def _run(fn: Any, *args: Any, png: Path | None = None, **kw: Any) -> None:
+    """``fn(*args, **kw)``, its McLocError as one line; ``png``: the figure it writes, checked before any work."""
     from mcloc.errors import McLocError
+    from mcloc.files import check_output_file
 
     try:
+        if png is not None:
+            check_output_file(png, ".png")
         click.echo(f"wrote {fn(*args, **kw)}")
     except McLocError as e:
         _fail(str(e))
@@ -138,7 +142,7 @@ def sample_cmd(models: tuple[str, ...], checkpoints: tuple[Path, ...], data: Pat
     """The paper's Figure 3: views the generative models draw at held-out poses, beside the truth."""
     from .figures import samples_figure
 
-    _run(samples_figure, _checkpoints(models, checkpoints, ("gen", "gen_att")), data, out, scenes=scenes, k=k)
+    _run(samples_figure, _checkpoints(models, checkpoints, ("gen", "gen_att")), data, out, png=out, scenes=scenes, k=k)
 
 
 @main.command("attention")
@@ -148,7 +152,7 @@ def attention_cmd(models: tuple[str, ...], checkpoints: tuple[Path, ...], data: 
     """The paper's Figure 5: attention summed over layers as red overlays on the context images."""
     from .figures import attention_figure
 
-    _run(attention_figure, _checkpoints(models, checkpoints, ("gen_att", "disc_att")), data, out, scenes=scenes, k=k)
+    _run(attention_figure, _checkpoints(models, checkpoints, ("gen_att", "disc_att")), data, out, png=out, scenes=scenes, k=k)
 
 
 @main.command("curves")
@@ -158,7 +162,7 @@ def curves_cmd(runs: tuple[Path, ...], out: Path) -> None:
     """Training curves (loss, validation loss, KL per layer or NLL per map) of run folders."""
     from .figures import curves_figure
 
-    _run(curves_figure, list(runs), out)
+    _run(curves_figure, list(runs), out, png=out)
 
 
 @main.command("bundle")

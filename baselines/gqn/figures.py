@@ -15,6 +15,7 @@ import torch
 
 from benchmark.episodes import EpisodeSource
 from mcloc.errors import McLocError
+from mcloc.files import save_figure
 
 from .nets.attention import PATCH, STRIDE
 
@@ -53,10 +54,10 @@ def _plt() -> Any:
 
 def _save(plt: Any, fig: Any, out: Path) -> Path:
     fig.tight_layout()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out)
-    plt.close(fig)
-    return out
+    try:
+        return save_figure(fig, out)
+    finally:
+        plt.close(fig)
 
 
 def samples_figure(models: dict[str, Path | None], data: Path, out: Path, scenes: int = 4, k: int = 20,

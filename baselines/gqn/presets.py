@@ -21,6 +21,7 @@ class Sizes:
     att_layers: int = 10     # disc_att: recurrent attention layers between layers 5 and 6
     att_mlp: int = 64        # disc_att: the 3-layer MLP on each attention read
     att_match: int = 0       # disc_att: 0 the appendix's reader; 1 the matching reader (docs/models.md, "matching")
+    att_mixture: int = 0     # disc_att: 1 mixes each map with the attention-weighted kernels of the context poses
 
     def to_dict(self) -> dict[str, int]:
         return asdict(self)

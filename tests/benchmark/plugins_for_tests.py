@@ -95,6 +95,38 @@ class Raises(DiscriminativeLocalizer):
         return PoseBelief.uniform(batch.size)
 
 
+class Exits(DiscriminativeLocalizer):
+    """Uniform, but calls ``sys.exit(code)`` (or raises KeyboardInterrupt) on the scene ``scene``."""
+
+    name = "exits"
+    default_config = {"scene": 1, "code": 0, "interrupt": False}
+
+    def localize(self, batch: EpisodeBatch) -> PoseBelief:
+        if any(scene_of(k)[1] == self.config["scene"] for k in batch.keys):
+            if self.config["interrupt"]:
+                raise KeyboardInterrupt
+            sys.exit(self.config["code"])
+        return PoseBelief.uniform(batch.size)
+
+
+class Sleeps(DiscriminativeLocalizer):
+    """Uniform, but sleeps ``seconds`` on any batch holding scene ``scene`` (catching Exception, as a careless
+    plugin would)."""
+
+    name = "sleeps"
+    default_config = {"scene": 1, "seconds": 30.0}
+
+    def localize(self, batch: EpisodeBatch) -> PoseBelief:
+        import time
+
+        if any(scene_of(k)[1] == self.config["scene"] for k in batch.keys):
+            try:
+                time.sleep(self.config["seconds"])
+            except Exception:  # noqa: BLE001 - a plugin that swallows errors must still be stopped
+                pass
+        return PoseBelief.uniform(batch.size)
+
+
 class WrongShape(DiscriminativeLocalizer):
     name = "wrong_shape"
 

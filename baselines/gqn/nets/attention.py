@@ -36,6 +36,7 @@ class Dictionary:
 
     keys: torch.Tensor
     values: torch.Tensor
+    poses7: torch.Tensor | None = None   # (B, K, 7): the context poses as given (the entries are K blocks of patches)
 
 
 class PatchDictionary(nn.Module):
@@ -55,6 +56,7 @@ class PatchDictionary(nn.Module):
     def forward(self, images: torch.Tensor, poses7: torch.Tensor) -> Dictionary:
         """Context (B, K, 3, S, S), (B, K, 7) -> a dictionary of N = K * (S / 4)^2 entries per scene."""
         b, k = images.shape[:2]
+        given = poses7
         poses7 = poses7 * self.pose_gain.to(poses7.dtype)
         flat = images.flatten(0, 1)
         keys = self.key_net(flat).flatten(2).transpose(1, 2)                       # (BK, P, Dk)
@@ -63,7 +65,7 @@ class PatchDictionary(nn.Module):
         pose = poses7.flatten(0, 1).to(keys.dtype)[:, None, :].expand(-1, p, -1)   # each patch: its own image's pose
         coords = self.coords.to(keys.dtype)[None].expand(b * k, -1, -1)
         values = torch.cat([patches.to(keys.dtype), pose, coords, keys], -1)
-        return Dictionary(keys.reshape(b, k * p, -1), values.reshape(b, k * p, -1))
+        return Dictionary(keys.reshape(b, k * p, -1), values.reshape(b, k * p, -1), given)
 
 
 class Reader(nn.Module):

@@ -13,6 +13,7 @@ from benchmark.grids import PITCH, YAW, X, Y, Z
 from ..presets import Sizes
 from .attention import PATCH_VALUES, Dictionary, MatchReader, Reader
 from .layers import ConvStack, broadcast, wide
+from .mixture import MixtureMaps
 
 MAPS = {"xy": X.n * Y.n, "z": Z.n, "yaw": YAW.n, "pitch": PITCH.n}
 POSE_READ = 9   # per matching layer, what the heads see of its read: pose 7-vector, patch displacement (2)
@@ -89,18 +90,22 @@ class Localization(nn.Module):
         self.second = ConvStack(cin, second_spec(w, sizes.loc_kernel), last_relu=False)
         self.pose_inputs = POSE_READ * sizes.att_layers if value_dim is not None and sizes.att_match else 0
         self.heads = nn.ModuleDict({name: mlp(64 + self.pose_inputs, sizes.mlp_hidden, n) for name, n in MAPS.items()})
+        self.mixture = MixtureMaps() if value_dim is not None and sizes.att_mixture else None
         self.record: list[torch.Tensor] | None = None
 
     def forward(self, target: torch.Tensor, representation: torch.Tensor | None = None,
                 dictionary: Dictionary | None = None) -> dict[str, torch.Tensor]:
         """Log-probability maps (fp32): xy (B, 100, 100) [x cell, y cell], z (B, 100), yaw (B, 360), pitch (B, 50)."""
         s = self.query(target)
-        reads = []
+        reads, image_w = [], []
         if self.attention is not None:
             for layer in self.attention:
                 s, wts = layer(s, dictionary)
                 if self.record is not None:
                     self.record.append(wts.detach())
+                if self.mixture is not None:
+                    k = dictionary.poses7.shape[1]
+                    image_w.append(wts[:, 0].unflatten(1, (k, -1)).sum(-1))          # (B, k)
                 if layer.match:
                     reads.append(layer.pose_read)
         else:
@@ -112,4 +117,6 @@ class Localization(nn.Module):
             x = f[:, i] if extra is None else torch.cat([f[:, i], extra], 1)
             out[name] = torch.log_softmax(wide(head(x)), -1)
         out["xy"] = out["xy"].unflatten(1, (X.n, Y.n))
+        if self.mixture is not None:
+            out = self.mixture(out, dictionary.poses7, torch.stack(image_w).mean(0))
         return out

@@ -21,7 +21,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from benchmark.api import DiscriminativeLocalizer, GenerativeLocalizer, LocalizerError
-from benchmark.belief import PoseBelief
+from benchmark.belief import COMPONENTS, PoseBelief
 from benchmark.episodes import EpisodeBatch
 
 
@@ -40,7 +40,7 @@ class _Learned:
                 f"`--checkpoint runs/{cls.name}/last.pt`")
 
     def default_checkpoint(self) -> Path | None:
-        from .gqn.bundled import bundled_checkpoint
+        from .gqn.shipped import bundled_checkpoint
 
         return bundled_checkpoint(self.name, self.config["preset"])
 
@@ -50,7 +50,7 @@ class _Learned:
     def _setup(self) -> None:
         import torch
 
-        from .gqn.models import build
+        from .gqn.models import build, set_precision
         from .gqn.presets import preset
 
         try:
@@ -68,11 +68,7 @@ class _Learned:
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(int(self.config["seed"]))
             self.net = build(self.name, self.sizes)
-        self.net.eval().to(self.device)
-        if self.config["precision"] == "bf16":
-            self.net.to(memory_format=torch.channels_last)
-            if hasattr(self.net, "draw"):
-                self.net.draw.channels_last = True
+        self.net = set_precision(self.net.eval().to(self.device), self.config["precision"])
         self.sigma = 0.3
         self.trained_on: dict[str, Any] | None = None
 
@@ -88,10 +84,9 @@ class _Learned:
         self.trained_on = blob["config"]
 
     def _autocast(self) -> Any:
-        import torch
+        from .gqn.models import autocast
 
-        return torch.autocast(self.device.split(":")[0], dtype=torch.bfloat16,
-                              enabled=self.config["precision"] == "bf16")
+        return autocast(self.device, self.config["precision"])
 
     def _tensor(self, a: np.ndarray) -> Any:
         import torch
@@ -189,7 +184,7 @@ class _Discriminative(_Learned, DiscriminativeLocalizer):
         ci, cp = self._context(batch)
         with torch.no_grad(), self._autocast():
             maps = self.net(ci, cp, self._tensor(batch.target_images))
-        return PoseBelief(**{c: maps[c].double().cpu().numpy() for c in ("xy", "z", "yaw", "pitch")})
+        return PoseBelief(**{c: maps[c].double().cpu().numpy() for c in COMPONENTS})
 
 
 class Gen(_Generative):

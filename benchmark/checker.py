@@ -20,10 +20,13 @@ from .api import KINDS, GenerativeLocalizer, Localizer, LocalizerError, check_na
 from .belief import PoseBelief
 from .calls import Caller, validate
 from .episodes import EpisodeBatch, episode_key
-from .search import _search_xy, _search_yaw, conditioning_of
+from .search import conditioning_of, search_xy, search_yaw
 
 RTOL = 1e-3
 ATOL = 1e-3
+
+# candidates per episode per call in the checks: a prime, so that chunk edges fall anywhere in the grids
+CHECK_CHUNK = 257
 
 
 def synthetic_batch(b: int = 3, k: int = 5, size: int = 32, seed: int = 0) -> tuple[EpisodeBatch, np.ndarray]:
@@ -77,7 +80,8 @@ class Context:
     def beliefs(self, batch: EpisodeBatch, truth: np.ndarray, obj: Localizer | None = None,
                 search: str = "coarse") -> PoseBelief:
         cond = conditioning_of(truth)
-        out = Caller(obj or self.obj, search=search, chunk=257).output(batch, cond, lambda i: conditioning_of(truth[i:i + 1]))
+        caller = Caller(obj or self.obj, search=search, chunk=CHECK_CHUNK)
+        out = caller.output(batch, cond, lambda i: conditioning_of(truth[i:i + 1]))
         return validate(self.label, out, batch.keys)
 
 
@@ -142,12 +146,12 @@ def _full_search(c: Context) -> None:
 def _search_isolation(c: Context) -> None:
     """A search's scores do not depend on whether the other search ran before it (on the same instance)."""
     cond = conditioning_of(c.truth)
-    for first, second in ((_search_xy, _search_yaw), (_search_yaw, _search_xy)):
+    for first, second in ((search_xy, search_yaw), (search_yaw, search_xy)):
         alone = _one_search(second, c.fresh(), c.batch, cond)
         obj = c.fresh()
         _one_search(first, obj, c.batch, cond)
         after = _one_search(second, obj, c.batch, cond)
-        which = "yaw" if second is _search_yaw else "x, y"
+        which = "yaw" if second is search_yaw else "x, y"
         for a, b in zip(alone, after, strict=True):
             if (a is None) != (b is None) or (a is not None and not np.allclose(a, b, rtol=RTOL, atol=ATOL)):
                 raise LocalizerError(f"{c.label}: the {which} search's scores change when the other search ran "
@@ -157,8 +161,8 @@ def _search_isolation(c: Context) -> None:
 def _one_search(fn: Callable[..., Any], obj: Localizer, batch: EpisodeBatch, cond: Any) -> tuple[Any, ...]:
     from .search import SearchStats
 
-    which = "yaw" if fn is _search_yaw else "xy"
-    args = (obj, batch, cond(which), "coarse", 257) + ((16,) if fn is _search_xy else ()) + (SearchStats(),)
+    which = "yaw" if fn is search_yaw else "xy"
+    args = (obj, batch, cond(which), "coarse", CHECK_CHUNK) + ((16,) if fn is search_xy else ()) + (SearchStats(),)
     return fn(*args)
 
 

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from mcloc.devices import check_device
 from mcloc.errors import McLocError
 from mcloc.files import folder_lock
 from walker.shards import sha256
@@ -70,16 +71,7 @@ def make_localizer(model: str, config: dict[str, Any] | None = None, device: str
                    checkpoint: Path | str | None = None) -> Localizer:
     """Resolve ``model`` (name, module:Class or file.py:Class) and build it with ``config`` on ``device``
     (``cuda:N`` keeps its index)."""
-    base, _, index = device.partition(":")
-    if base not in ("cpu", "cuda") or (base == "cpu" and index) or (index and not index.isdigit()):
-        raise BenchError(f"--device must be cpu or cuda[:N], got {device!r}")
-    if base == "cuda":
-        import torch
-
-        if not torch.cuda.is_available():
-            raise BenchError(f"--device {device}: no CUDA device is available here")
-        if index and int(index) >= torch.cuda.device_count():
-            raise BenchError(f"--device {device}: this machine has {torch.cuda.device_count()} CUDA device(s)")
+    check_device(device, BenchError)
     cls = resolve(model)
     try:
         loc = cls(config=config, device=device)

@@ -42,6 +42,8 @@ from .search import SearchInput, SearchScores, masked
 AHEAD = 2      # batches loaded ahead of the plugin
 _ALIGN = 64
 
+SLACK_BYTES = 1 << 16  # room for what a plugin adds to its output beyond the maps
+
 
 def batch_plan(specs: list[EpisodeSpec], batch_size: int) -> list[list[EpisodeSpec]]:
     """The episodes in batches of up to ``batch_size``, each of one context size, in protocol order."""
@@ -143,10 +145,11 @@ def _batch_bytes(job: Job) -> int:
 
 def _output_bytes(job: Job) -> int:
     """Room for one output: every map of a batch in float64, twice over (a plugin may add its own fields)."""
-    from .grids import PITCH, YAW, Z
+    from .belief import SHAPES
 
     b = max((len(p) for p in job.parts), default=1)
-    return 2 * b * 8 * (10000 + YAW.n + Z.n + PITCH.n) + (1 << 16)
+    cells = sum(int(np.prod(s)) for s in SHAPES.values())   # xy 100 x 100, z, yaw, pitch
+    return 2 * b * 8 * cells + SLACK_BYTES
 
 
 def execute(caller: Caller, job: Job, progress: Callable[[int, int], None] | None = None) -> Path:

@@ -129,7 +129,7 @@ Conditioning = Callable[[str], SearchInput]
 """``conditioning("xy")`` / ``conditioning("yaw")``: the :class:`SearchInput` of that search alone."""
 
 
-def _search_xy(model: GenerativeLocalizer, batch: EpisodeBatch, inp: SearchInput, mode: str, chunk: int,
+def search_xy(model: GenerativeLocalizer, batch: EpisodeBatch, inp: SearchInput, mode: str, chunk: int,
                refine: int, stats: SearchStats) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
     """x, y scores: full (B, 10000); coarse: block scores (B, 625), refined flat cells and their scores."""
     cond = inp.cond
@@ -150,7 +150,7 @@ def _search_xy(model: GenerativeLocalizer, batch: EpisodeBatch, inp: SearchInput
     return coarse, ci * Y.n + cj, fine
 
 
-def _search_yaw(model: GenerativeLocalizer, batch: EpisodeBatch, inp: SearchInput, mode: str, chunk: int,
+def search_yaw(model: GenerativeLocalizer, batch: EpisodeBatch, inp: SearchInput, mode: str, chunk: int,
                 stats: SearchStats) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
     """yaw scores: full (B, 360); coarse: block scores (B, 36), refined cells and their scores."""
     cond = inp.cond
@@ -172,8 +172,8 @@ def search_scores(model: GenerativeLocalizer, batch: EpisodeBatch, conditioning:
     if mode not in ("full", "coarse"):
         raise ValueError(f"search mode must be 'full' or 'coarse', got {mode!r}")
     stats = stats or SearchStats()
-    xy, xy_cells, xy_fine = _search_xy(model, batch, conditioning("xy"), mode, chunk, refine, stats)
-    yaw, yaw_cells, yaw_fine = _search_yaw(model, batch, conditioning("yaw"), mode, chunk, stats)
+    xy, xy_cells, xy_fine = search_xy(model, batch, conditioning("xy"), mode, chunk, refine, stats)
+    yaw, yaw_cells, yaw_fine = search_yaw(model, batch, conditioning("yaw"), mode, chunk, stats)
     return SearchScores(mode, xy, yaw, xy_cells, xy_fine, yaw_cells, yaw_fine)
 
 

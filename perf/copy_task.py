@@ -24,8 +24,9 @@ import torch
 
 from baselines.gqn.copy_task import TASKS, evaluate, task_batch, uniform_nll
 from baselines.gqn.data import TrainData
-from baselines.gqn.models import build
+from baselines.gqn.models import autocast, build, set_precision
 from baselines.gqn.nets.attention import MatchReader
+from baselines.gqn.nets.mixture import param_groups
 from baselines.gqn.presets import GENERATIVE, MODELS, preset
 from baselines.gqn.train import losses
 from mcloc.precision import CHOICES, resolve
@@ -72,9 +73,9 @@ def main() -> None:
         for m in net.modules():
             if isinstance(m, MatchReader):
                 m.log_temperature.data.fill_(math.log(a.temperature))
-    if precision == "bf16":
-        net = net.to(memory_format=torch.channels_last)
-    opt = torch.optim.Adam(net.parameters(), lr=a.lr)
+    net = set_precision(net, precision)
+    opt = torch.optim.Adam(param_groups(net, a.lr), lr=a.lr)
+    base_lr = [g["lr"] for g in opt.param_groups]
     evals = [task_batch(data, a.seed, j, a.batch, a.context, a.task, validation=True) for j in range(a.eval_batches)]
     a.out.parent.mkdir(parents=True, exist_ok=True)
     settings = {**{k: str(v) if isinstance(v, Path) else v for k, v in vars(a).items()}, "sizes": sizes.to_dict(),
@@ -99,12 +100,12 @@ def main() -> None:
                 print(json.dumps({k: v for k, v in rec.items() if k != "settings"}), flush=True)
             if it == a.iterations:
                 break
-            for g in opt.param_groups:
-                g["lr"] = a.lr * min(1.0, (it + 1) / a.warmup) if a.warmup else a.lr
+            for g, lr in zip(opt.param_groups, base_lr, strict=True):
+                g["lr"] = lr * min(1.0, (it + 1) / a.warmup) if a.warmup else lr
             b, _ = task_batch(data, a.seed, it, a.batch, a.context, a.task)
             if a.model in GENERATIVE:
                 noise = True
-            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16"):
+            with autocast("cpu", precision):
                 loss, _ = losses(net, a.model, b, a.sigma, noise)
             opt.zero_grad(set_to_none=True)
             loss.backward()

@@ -25,7 +25,7 @@ from typing import Any
 
 from .backends import run_dask, run_local, scene_task
 from .config import GenConfig
-from .job import check_fits, GenError, check_out, config_diff, config_record, lock, same_config, scene_path
+from .job import GenError, check_fits, check_out, config_diff, config_record, lock, same_config, scene_path
 from .scene import REJECT_REASONS
 from .scene_file import load_scene, save_scene
 from .shards import (

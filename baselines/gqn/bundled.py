@@ -1,6 +1,6 @@
 """Checkpoints shipped with mcloc: the four models at the ``small`` preset, trained by ``mcloc-train``.
 
-Each is ``weights/MODEL-PRESET.pt``, a regular checkpoint (:mod:`.checkpoint`, loaded without unpickling) that
+Writing them (``mcloc-train bundle``); finding them is :mod:`.shipped`. Each is ``weights/MODEL-PRESET.pt``, a regular checkpoint (:mod:`.checkpoint`, loaded without unpickling) that
 holds the weights only, stored as float16 to halve the size (loaded back into float32 parameters), beside a
 provenance card ``weights/MODEL-PRESET.json``: the dataset command and fingerprint, the commit, an equivalent
 training command, iterations, training wall time, the machine, and the final training and validation losses.
@@ -24,16 +24,12 @@ from walker.shards import sha256
 
 from . import checkpoint
 from .presets import GENERATIVE
+from .shipped import WEIGHTS, bundled_checkpoint, card
+
+__all__ = ["WEIGHTS", "bundle", "bundled_checkpoint", "card", "training_command"]
 from .train import default_anneal, recorded_segments
 
-WEIGHTS = Path(__file__).with_name("weights")
 LAST_ROWS = 20  # training losses on the card: the mean of the last LAST_ROWS logged iterations
-
-
-def bundled_checkpoint(model: str, preset: str, folder: Path | None = None) -> Path | None:
-    """The shipped checkpoint of ``model`` at ``preset`` (in ``folder``, default :data:`WEIGHTS`), or None."""
-    p = (folder or WEIGHTS) / f"{model}-{preset}.pt"
-    return p if p.is_file() else None
 
 
 def training_command(cfg: dict[str, Any], iteration: int) -> str:
@@ -121,9 +117,3 @@ def bundle(run: Path, folder: Path | None = None, dataset_command: str | None = 
     with atomic_open(folder / f"{name}.json", "w") as f:
         f.write(json.dumps(card, indent=1, sort_keys=True) + "\n")
     return out
-
-
-def card(model: str, preset: str, folder: Path | None = None) -> dict[str, Any] | None:
-    """The provenance card of a shipped checkpoint, or None."""
-    p = (folder or WEIGHTS) / f"{model}-{preset}.json"
-    return json.loads(p.read_text()) if p.is_file() else None

@@ -1,4 +1,4 @@
-"""``mcloc-train``: train one of the paper's localizers on a dataset's train split (docs/training.md)."""
+"""``mcloc-train``: train one of the paper's localizers on a dataset's train split (docs/models.md, section 4)."""
 
 from __future__ import annotations
 
@@ -61,16 +61,14 @@ def main(ctx: click.Context, model: str | None, preset: str, data: Path, out: Pa
     if model is None:
         _fail("--model is required to train (one of " + ", ".join(MODELS) + "); see mcloc-train --help")
 
+    from mcloc.devices import check_device
+
     from .train import TrainConfig, train
 
-    base, _, index = device.partition(":")
-    if base not in ("cpu", "cuda") or (base == "cpu" and index) or (index and not index.isdigit()):
-        _fail(f"--device must be cpu or cuda[:N], got {device!r}")
-    if base == "cuda":
-        import torch
-
-        if not torch.cuda.is_available():
-            _fail(f"--device {device}: no CUDA device is available here")
+    try:
+        check_device(device)
+    except McLocError as e:
+        _fail(str(e))
     if threads < 0:
         _fail(f"--threads must be >= 0, got {threads}")
     if anneal_iterations < 0:

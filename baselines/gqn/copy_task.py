@@ -14,6 +14,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from benchmark.belief import COMPONENTS
+
 from .data import Batch, TrainData
 from .presets import GENERATIVE
 
@@ -91,7 +93,7 @@ def evaluate(net: Any, model: str, batch: Batch, src: np.ndarray, sigma: float =
     if model in GENERATIVE:
         nll = {"recon": stats["recon"], "kl": stats["kl"]}
     else:
-        nll = {c: stats[f"nll_{c}"] for c in ("xy", "z", "yaw", "pitch")}
+        nll = {c: stats[f"nll_{c}"] for c in COMPONENTS}
     if not weights:
         return Evaluation(nll, None, None, None, 1.0 / k)
     b = batch.context_images.shape[0]

@@ -7,6 +7,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from benchmark.belief import COMPONENTS
 from benchmark.grids import PITCH, YAW, X, Y, Z
 
 from .nets.attention import PatchDictionary
@@ -98,7 +99,7 @@ class DiscriminativeGQN(nn.Module):
     def nll(maps: dict[str, torch.Tensor], cells: torch.Tensor) -> torch.Tensor:
         """Negative log-likelihood (B, 4) of the true cells (B, 4) (from :func:`cell_targets`) in each map."""
         out = []
-        for i, name in enumerate(("xy", "z", "yaw", "pitch")):
+        for i, name in enumerate(COMPONENTS):
             lp = maps[name].flatten(1)
             out.append(-lp.gather(1, cells[:, i:i + 1]).squeeze(1))
         return torch.stack(out, 1)
@@ -109,3 +110,20 @@ def build(model: str, sizes: Sizes) -> GenerativeGQN | DiscriminativeGQN:
         raise ValueError(f"unknown model {model!r}; choose one of {', '.join(MODELS)}")
     cls = GenerativeGQN if model in GENERATIVE else DiscriminativeGQN
     return cls(sizes, attention=model.endswith("_att"))
+
+
+def set_precision(net: nn.Module, precision: str) -> nn.Module:
+    """Prepare ``net`` for ``precision`` (resolved: bf16, fp32 or fp64): channels_last memory for bf16 (the fast
+    layout of bf16 convolutions), float64 weights for fp64. Returns the network."""
+    if precision == "bf16":
+        net = net.to(memory_format=torch.channels_last)
+        if hasattr(net, "draw"):
+            net.draw.channels_last = True
+    elif precision == "fp64":
+        net = net.double()
+    return net
+
+
+def autocast(device: str, precision: str) -> torch.autocast:
+    """bf16 autocast on ``device`` when ``precision`` is bf16, else a region that changes nothing."""
+    return torch.autocast(device.split(":")[0], dtype=torch.bfloat16, enabled=precision == "bf16")

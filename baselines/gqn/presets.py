@@ -5,7 +5,7 @@ tests. One source of truth: every network reads its sizes from a :class:`Sizes`.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, fields, replace
 from typing import Any
 
 
@@ -20,7 +20,8 @@ class Sizes:
     mlp_hidden: int = 256    # hidden units of the per-map 3-layer MLPs (not in the appendix)
     att_layers: int = 10     # disc_att: recurrent attention layers between layers 5 and 6
     att_mlp: int = 64        # disc_att: the 3-layer MLP on each attention read
-    att_match: int = 0       # disc_att: 0 the appendix's reader; 1 the matching reader (docs/models.md, "matching")
+    att_match: int = 0       # disc_att: 0 the appendix's reader; 1 the matching reader (docs/models.md, "matching");
+                             # 2 the same, every layer's queries from the target's encoding instead of the state
     att_mixture: int = 0     # disc_att: 1 mixes each map with the attention-weighted kernels of the context poses
 
     def to_dict(self) -> dict[str, int]:
@@ -45,6 +46,10 @@ PRESETS: dict[str, Sizes] = {
     "tiny": Sizes(width=4, hidden=8, layers=2, lstm_kernel=3, z_channels=2, loc_kernel=3, mlp_hidden=16,
                   att_layers=2, att_mlp=8),
 }
+# ``small`` with disc_att's matching recipe (docs/models.md, "matching"): the preset the next bundled disc_att is
+# trained at; the other three models build exactly as at ``small``
+PRESETS["small_match"] = replace(PRESETS["small"], att_match=1, att_mixture=1)
+PRESETS["tiny_match"] = replace(PRESETS["tiny"], att_match=1, att_mixture=1)
 
 
 def preset(name: str) -> Sizes:

@@ -21,13 +21,15 @@ from typing import Any
 import numpy as np
 import torch
 
+from benchmark.belief import COMPONENTS
 from mcloc.errors import McLocError
 from mcloc.files import folder_lock, write_text_atomic
 from mcloc.precision import resolve
 
 from . import checkpoint
 from .data import Batch, TrainData
-from .models import GENERATIVE, MODELS, DiscriminativeGQN, build
+from .models import GENERATIVE, MODELS, DiscriminativeGQN, autocast, build, set_precision
+from .nets.mixture import param_groups
 from .presets import PRESETS, preset
 
 PAPER_ANNEAL = 300_000 / 4_000_000
@@ -162,7 +164,7 @@ def losses(net: Any, model: str, b: Batch, sigma: float, noise: list[torch.Tenso
     nll = DiscriminativeGQN.nll(maps, b.target_cells)
     loss = nll.sum(1).mean()
     stats = {"loss": float(loss.detach())}
-    stats.update({f"nll_{c}": float(v) for c, v in zip(("xy", "z", "yaw", "pitch"), nll.detach().mean(0).tolist(), strict=True)})
+    stats.update({f"nll_{c}": float(v) for c, v in zip(COMPONENTS, nll.detach().mean(0).tolist(), strict=True)})
     return loss, stats
 
 
@@ -177,8 +179,7 @@ def dtype_of(cfg: TrainConfig) -> torch.dtype:
 
 
 def _autocast(cfg: TrainConfig) -> torch.autocast:
-    dev = torch.device(cfg.device).type
-    return torch.autocast(dev, dtype=torch.bfloat16, enabled=cfg.precision == "bf16")
+    return autocast(cfg.device, cfg.precision)
 
 
 def _truncate_log(path: Path, upto: int) -> None:
@@ -232,12 +233,8 @@ def setup(cfg: TrainConfig, resume: bool,
     if not cfg.anneal_iterations:
         cfg.anneal_iterations = default_anneal(cfg.iterations)
     torch.manual_seed(cfg.seed)
-    net = build(cfg.model, preset(cfg.preset)).to(cfg.device, dtype=dtype_of(cfg))
-    if cfg.precision == "bf16":
-        net = net.to(memory_format=torch.channels_last)
-        if hasattr(net, "draw"):
-            net.draw.channels_last = True
-    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
+    net = set_precision(build(cfg.model, preset(cfg.preset)).to(cfg.device), cfg.precision)
+    opt = torch.optim.Adam(param_groups(net, cfg.lr), lr=cfg.lr)
     start, wall = 0, 0.0
     if blob is not None:
         net.load_state_dict(blob["model"])

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import torch
 
-from baselines.gqn import bundled, checkpoint
+from baselines.gqn import bundled, checkpoint, shipped
 from baselines.gqn.presets import PRESETS
 from baselines.gqn.train import TrainConfig, train
 from benchmark.episodes import EpisodeBatch
@@ -63,7 +63,7 @@ def test_a_bundle_is_float16_weights_with_a_card_and_scores_like_its_run(disc_ru
     assert card["train_rows"] == 6 and card["note"] == "test"
 
     # no --checkpoint: the harness loads the bundle and records it
-    monkeypatch.setattr(bundled, "WEIGHTS", folder)
+    monkeypatch.setattr(shipped, "WEIGHTS", folder)
     res = _bench(train_data, tmp_path / "bundled")
     assert res.header.model.checkpoint == str(out)
     assert res.header.model.checkpoint_sha256 == card["sha256"]
@@ -77,7 +77,7 @@ def test_a_bundle_is_float16_weights_with_a_card_and_scores_like_its_run(disc_ru
 
 def test_without_a_bundle_or_checkpoint_the_run_is_refused_with_how_to_train(train_data: Path, tmp_path: Path,
                                                                             monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(bundled, "WEIGHTS", tmp_path / "empty")
+    monkeypatch.setattr(shipped, "WEIGHTS", tmp_path / "empty")
     with pytest.raises(BenchError, match=r"ships none for this preset: train them with `mcloc-train --model disc"):
         _bench(train_data, tmp_path / "res")
 
@@ -198,7 +198,8 @@ def test_only_models_that_beat_uniform_ship() -> None:
     assert shipped == set(BEATS_UNIFORM)
 
 
-@pytest.mark.parametrize("model", sorted(BEATS_UNIFORM))
+@pytest.mark.parametrize("model", [pytest.param(m, marks=pytest.mark.slow) if m in ("gen", "gen_att") else m
+                                   for m in sorted(BEATS_UNIFORM)])
 def test_each_bundled_checkpoint_beats_uniform(model: str, paper_like_split: Path, tmp_path: Path) -> None:
     ck = bundled.bundled_checkpoint(model, "small")
     assert ck is not None, f"the repository ships {model}-small.pt"
@@ -211,3 +212,13 @@ def test_each_bundled_checkpoint_beats_uniform(model: str, paper_like_split: Pat
     ours = sum(mine[str(k)][metric]["value"] for k in contexts)
     theirs = sum(base[str(k)][metric]["value"] for k in contexts)
     assert ours - theirs > margin, f"{model}: {metric} {ours:.4g} (sum over k) against uniform's {theirs:.4g}"
+
+
+def test_scoring_a_model_imports_neither_training_nor_bundling() -> None:
+    code = ("import sys\nfrom pathlib import Path\nfrom baselines.learned import Disc\nd = Disc()\n"
+            "d.load_checkpoint(d.default_checkpoint())\n"
+            "print(sorted(m for m in sys.modules if m in ('baselines.gqn.train', 'baselines.gqn.bundled', "
+            "'baselines.gqn.data', 'baselines.gqn.cli')))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "[]"

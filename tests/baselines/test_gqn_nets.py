@@ -173,6 +173,7 @@ def test_elbo_and_sampling_paths_query_the_dictionary_alike() -> None:
     assert not torch.allclose(w_elbo[0], w_elbo[-1])  # the query does move with the state
 
 
+@pytest.mark.slow
 def test_compiled_scoring_matches_eager() -> None:
     """The ``compile`` option pads calls to a few shapes; its scores equal the eager ones (checker tolerance)."""
     import numpy as np

@@ -131,6 +131,7 @@ def test_same_seed_same_checkpoint_and_resume_continues_exactly(train_data: Path
     assert not all(torch.equal(wa[k], other[k]) for k in wa)
 
 
+@pytest.mark.slow
 def test_compiled_steps_compute_the_eager_loss_and_a_switch_is_recorded_and_replayed(train_data: Path,
                                                                                      tmp_path: Path) -> None:
     """4 eager iterations, then 4 compiled ones with --resume: the compiled losses match an all-eager run's,
@@ -169,6 +170,7 @@ def test_compiled_steps_compute_the_eager_loss_and_a_switch_is_recorded_and_repl
     assert [(r["compiled"], r["sigma"] > 0.3) for r in rows] == [(False, True), (False, True), (True, False)]
 
 
+@pytest.mark.slow
 def test_resume_after_sigkill_is_bit_exact(train_data: Path, tmp_path: Path) -> None:
     args = ["--model", "disc", "--preset", "tiny", "--data", str(train_data), "--batch", "4", "--context", "3",
             "--val-scenes", "1", "--val-every", "1000", "--checkpoint-every", "5", "--log-every", "5",
@@ -244,6 +246,7 @@ def test_a_checkpoint_scores_in_the_benchmark(train_data: Path, tmp_path: Path) 
     assert res["header"]["model"]["checkpoint"].endswith("last.pt")
 
 
+@pytest.mark.slow
 def test_two_gloo_processes_match_one_with_the_same_global_batch(train_data: Path, tmp_path: Path) -> None:
     """In float64 the two sides differ only by the order of the gradients' sums: |error| <= n * 2^-53 * the sum
     of |terms|, about 1e-14 here. Adam's step has a derivative in the gradient of at most lr / eps = 5e4, so six

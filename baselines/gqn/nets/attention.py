@@ -20,7 +20,7 @@ from ..presets import Sizes
 from .layers import ConvStack, full_precision, wide
 
 PATCH, STRIDE = 8, 4
-POSITION_GAIN = 5.0       # x, y, z in the matching reader's values: 1 / the episodes' positional spread
+POSITION_GAIN = 5.0       # x, y, z in the matching reader's reads: 1 / the episodes' positional spread
 PATCH_VALUES = 3 * PATCH * PATCH  # the leading entries of a value: the patch's pixels
 MATCH_TEMPERATURE = 30.0  # the matching reader's initial logit scale (learned)
 
@@ -43,9 +43,6 @@ class PatchDictionary(nn.Module):
     def __init__(self, sizes: Sizes, image_size: int = 32):
         super().__init__()
         self.key_net = ConvStack(3, key_spec(sizes.width), last_relu=False)
-        # the matching reader's values carry positions scaled to the trajectories' spread (about 0.2 per episode)
-        gain = POSITION_GAIN if sizes.att_match else 1.0
-        self.register_buffer("pose_gain", torch.tensor([gain] * 3 + [1.0] * 4), persistent=False)
         self.key_dim = self.key_net.out_channels
         self.grid = image_size // STRIDE
         self.value_dim = 3 * PATCH * PATCH + 7 + 2 + self.key_dim
@@ -56,8 +53,6 @@ class PatchDictionary(nn.Module):
     def forward(self, images: torch.Tensor, poses7: torch.Tensor) -> Dictionary:
         """Context (B, K, 3, S, S), (B, K, 7) -> a dictionary of N = K * (S / 4)^2 entries per scene."""
         b, k = images.shape[:2]
-        given = poses7
-        poses7 = poses7 * self.pose_gain.to(poses7.dtype)
         flat = images.flatten(0, 1)
         keys = self.key_net(flat).flatten(2).transpose(1, 2)                       # (BK, P, Dk)
         p = keys.shape[1]
@@ -65,7 +60,7 @@ class PatchDictionary(nn.Module):
         pose = poses7.flatten(0, 1).to(keys.dtype)[:, None, :].expand(-1, p, -1)   # each patch: its own image's pose
         coords = self.coords.to(keys.dtype)[None].expand(b * k, -1, -1)
         values = torch.cat([patches.to(keys.dtype), pose, coords, keys], -1)
-        return Dictionary(keys.reshape(b, k * p, -1), values.reshape(b, k * p, -1), given)
+        return Dictionary(keys.reshape(b, k * p, -1), values.reshape(b, k * p, -1), poses7)
 
 
 class Reader(nn.Module):
@@ -121,4 +116,7 @@ class MatchReader(nn.Module):
         w = self.weights(state, d, per_scene)
         values = d.values[..., PATCH_VALUES:]    # pose, patch coordinates, key: the patch's pixels are not read
         read = torch.bmm(w.to(values.dtype), values)
-        return read.flatten(0, 1), w
+        # positions scaled to the trajectories' spread (about 0.2 per episode), like the 7-vector's angle terms
+        gain = torch.ones(read.shape[-1], dtype=read.dtype, device=read.device)
+        gain[:3] = POSITION_GAIN
+        return (read * gain).flatten(0, 1), w

@@ -48,8 +48,10 @@ class AttentionLayer(nn.Module):
         self.mlp = mlp(value_dim - PATCH_VALUES + 2 if match else value_dim, width, width)
         self.update = nn.Sequential(nn.Conv2d(channels + width, channels, 1), nn.ReLU())
 
-    def forward(self, s: torch.Tensor, d: Dictionary) -> tuple[torch.Tensor, torch.Tensor]:
-        read, w = self.reader(s, d, 1)
+    def forward(self, s: torch.Tensor, d: Dictionary, query: torch.Tensor | None = None,
+                ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``query``: the state the reader's queries come from (default ``s``)."""
+        read, w = self.reader(s if query is None else query, d, 1)
         h, wd = s.shape[2], s.shape[3]
         if not self.match:
             a = self.mlp(read)
@@ -90,17 +92,19 @@ class Localization(nn.Module):
         self.second = ConvStack(cin, second_spec(w, sizes.loc_kernel), last_relu=False)
         self.pose_inputs = POSE_READ * sizes.att_layers if value_dim is not None and sizes.att_match else 0
         self.heads = nn.ModuleDict({name: mlp(64 + self.pose_inputs, sizes.mlp_hidden, n) for name, n in MAPS.items()})
-        self.mixture = MixtureMaps() if value_dim is not None and sizes.att_mixture else None
+        self.mixture = MixtureMaps(sizes.att_layers) if value_dim is not None and sizes.att_mixture else None
+        self.match_from_encoder = value_dim is not None and sizes.att_match == 2
         self.record: list[torch.Tensor] | None = None
 
     def forward(self, target: torch.Tensor, representation: torch.Tensor | None = None,
                 dictionary: Dictionary | None = None) -> dict[str, torch.Tensor]:
         """Log-probability maps (fp32): xy (B, 100, 100) [x cell, y cell], z (B, 100), yaw (B, 360), pitch (B, 50)."""
         s = self.query(target)
+        encoded = s if self.match_from_encoder else None   # every layer's queries from the target's encoding
         reads, image_w = [], []
         if self.attention is not None:
             for layer in self.attention:
-                s, wts = layer(s, dictionary)
+                s, wts = layer(s, dictionary, encoded)
                 if self.record is not None:
                     self.record.append(wts.detach())
                 if self.mixture is not None:
@@ -118,5 +122,5 @@ class Localization(nn.Module):
             out[name] = torch.log_softmax(wide(head(x)), -1)
         out["xy"] = out["xy"].unflatten(1, (X.n, Y.n))
         if self.mixture is not None:
-            out = self.mixture(out, dictionary.poses7, torch.stack(image_w).mean(0))
+            out = self.mixture(out, dictionary.poses7, image_w)
         return out

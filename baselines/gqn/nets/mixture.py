@@ -1,7 +1,8 @@
 """The attention-mixture maps of ``disc_att`` with ``att_mixture`` (docs/models.md, "matching"): each context
 image's pose spreads a kernel on the benchmark's grids (Gaussian in x, y, z and pitch, von Mises in yaw, each
-normalized on its grid), the kernels are mixed with the attention each image received (averaged over the
-layers), and each map is the mixture of this kernel map and the network's own map with a learned weight.
+normalized on its grid), the kernels are mixed with the attention each image received (the layers'
+attention mixed by learned weights), and each map is the mixture of this kernel map and the network's own
+map, with a learned weight.
 
 Why: with the appendix's heads, the loss reaches the attention only through several random layers, and the
 attention drifts to what helps the easy maps (z) first. Here the true pose's likelihood depends on the attention
@@ -20,6 +21,17 @@ from torch import nn
 from benchmark.grids import PITCH, YAW, X, Y, Z
 
 INIT = {"sigma_xy": 0.06, "sigma_z": 0.05, "kappa_yaw": 8.0, "sigma_pitch": 6.0}
+LR_GAIN = 10.0  # the mixture's few scalars (log widths, weights) learn at this multiple of the run's lr
+
+
+def param_groups(net: nn.Module, lr: float) -> list[dict]:
+    """Adam's parameter groups: the mixture's scalars at ``LR_GAIN * lr``, everything else at ``lr``."""
+    fast = {id(p) for m in net.modules() if isinstance(m, MixtureMaps) for p in m.parameters()}
+    rest = [p for p in net.parameters() if id(p) not in fast]
+    groups = [{"params": rest, "lr": lr}]
+    if fast:
+        groups.append({"params": [p for p in net.parameters() if id(p) in fast], "lr": lr * LR_GAIN})
+    return groups
 
 
 def _grid(g: object) -> torch.Tensor:
@@ -27,8 +39,9 @@ def _grid(g: object) -> torch.Tensor:
 
 
 class MixtureMaps(nn.Module):
-    def __init__(self) -> None:
+    def __init__(self, layers: int) -> None:
         super().__init__()
+        self.layer_logit = nn.Parameter(torch.zeros(layers))  # which layers' attention weighs the images (learned)
         self.log_width = nn.ParameterDict({k: nn.Parameter(torch.tensor(math.log(v))) for k, v in INIT.items()})
         self.mix_logit = nn.Parameter(torch.zeros(4))  # per map (xy, z, yaw, pitch): the kernel map's weight
         for name, g in (("cx", X), ("cy", Y), ("cz", Z), ("cyaw", YAW), ("cpitch", PITCH)):
@@ -52,10 +65,12 @@ class MixtureMaps(nn.Module):
                 "pitch": gauss(self.cpitch, pitch, w["sigma_pitch"])}
 
     def forward(self, maps: dict[str, torch.Tensor], poses7: torch.Tensor,
-                image_weights: torch.Tensor) -> dict[str, torch.Tensor]:
+                layer_weights: list[torch.Tensor]) -> dict[str, torch.Tensor]:
         """``maps`` (log-probabilities) mixed with the kernel maps of the context ``poses7`` (B, k, 7) weighted by
-        ``image_weights`` (B, k), which sum to one."""
-        logw = torch.log(image_weights.float().clamp_min(1e-30))
+        the images' attention: per layer (B, k), each summing to one, mixed over the layers by learned weights."""
+        mix_l = torch.softmax(self.layer_logit, 0)
+        image_weights = (torch.stack([w.float() for w in layer_weights], 0) * mix_l[:, None, None]).sum(0)
+        logw = torch.log(image_weights.clamp_min(1e-30))
         out = {}
         for i, (name, ker) in enumerate(self.kernels(poses7).items()):
             if name == "xy":  # sum_k w_k Kx_k (x) Ky_k as one product; tails far below 1e-30 count as 1e-30

@@ -1,0 +1,23 @@
+"""The one check of a ``--device`` argument (the benchmark and training both take one)."""
+
+from __future__ import annotations
+
+from .errors import McLocError
+
+
+class DeviceError(McLocError, ValueError):
+    """A device that is malformed or not on this machine."""
+
+
+def check_device(device: str, error: type[McLocError] = DeviceError) -> None:
+    """``cpu`` or ``cuda[:N]`` with that CUDA device present; raises ``error`` (one line) otherwise."""
+    base, _, index = device.partition(":")
+    if base not in ("cpu", "cuda") or (base == "cpu" and index) or (index and not index.isdigit()):
+        raise error(f"--device must be cpu or cuda[:N], got {device!r}")
+    if base == "cuda":
+        import torch
+
+        if not torch.cuda.is_available():
+            raise error(f"--device {device}: no CUDA device is available here")
+        if index and int(index) >= torch.cuda.device_count():
+            raise error(f"--device {device}: this machine has {torch.cuda.device_count()} CUDA device(s)")

@@ -1,0 +1,72 @@
+"""The matching diagnostic (baselines/gqn/copy_task.py, perf/copy_task.py): its targets are what it says, it
+fails an untrained model, and the disc_att recipe learns to attend to the copied image (the guard against a
+recipe that cannot match, which the full-size runs in docs/models.md measure at length)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from baselines.gqn.copy_task import NEAR_STEPS, evaluate, task_batch, task_frames, uniform_nll
+from baselines.gqn.data import TrainData
+from baselines.gqn.models import build
+from baselines.gqn.nets.mixture import param_groups
+from baselines.gqn.presets import PRESETS
+from baselines.gqn.train import losses
+
+K = 5
+
+
+def test_copy_and_near_copy_targets() -> None:
+    rng = np.random.default_rng(0)
+    frames = np.stack([rng.permutation(24)[:K + 1] for _ in range(200)])
+    out, src = task_frames(frames, 24, "copy", np.random.default_rng(1))
+    assert np.array_equal(out[:, :-1], frames[:, :-1])
+    assert np.array_equal(out[:, -1], frames[np.arange(200), src])
+    out, src = task_frames(frames, 24, "near", np.random.default_rng(1))
+    step = np.abs(out[:, -1] - frames[np.arange(200), src])
+    assert step.min() >= 1 and step.max() <= NEAR_STEPS and out[:, -1].min() >= 0 and out[:, -1].max() < 24
+
+
+def test_a_copy_batch_targets_its_source_image_and_pose(train_data: Path) -> None:
+    data = TrainData(train_data, val_scenes=1)
+    b, src = task_batch(data, 0, 0, 8, K, "copy")
+    rows = np.arange(8)
+    assert torch.equal(b.target_image, b.context_images[rows, src])
+    assert torch.allclose(b.target_pose, b.context_poses[rows, src])
+
+
+@pytest.mark.parametrize("model", ["disc_att", "gen_att"])
+def test_the_diagnostic_fails_an_untrained_model(train_data: Path, model: str) -> None:
+    """Untrained, the appendix's attention is bias-dominated: chance mass on the source (1/k), and disc_att's maps
+    are uniform; so the diagnostic can fail."""
+    data = TrainData(train_data, val_scenes=1)
+    b, src = task_batch(data, 0, 0, 8, K, "copy", validation=True)
+    torch.manual_seed(0)
+    ev = evaluate(build(model, PRESETS["tiny"]), model, b, src)
+    assert abs(ev.source_mass - 1 / K) < 0.02, ev
+    assert ev.chance == 1 / K and len(ev.layer_mass) == len(ev.entropy)
+    if model == "disc_att":
+        assert abs(ev.nll["yaw"] - uniform_nll()["yaw"]) < 0.05, ev
+
+
+def test_the_recipe_learns_to_attend_to_the_copied_image(train_data: Path) -> None:
+    """tiny_match disc_att trained on the copy task for 150 iterations (about 15 s): on a held-out scene the
+    source image gets more than 3x chance of the attention, and yaw beats uniform by more than 1 nat."""
+    data = TrainData(train_data, val_scenes=1)
+    torch.manual_seed(0)
+    net = build("disc_att", PRESETS["tiny_match"])
+    opt = torch.optim.Adam(param_groups(net, 3e-3), lr=3e-3)
+    for it in range(150):
+        b, _ = task_batch(data, 0, it, 16, K, "copy")
+        loss, _ = losses(net, "disc_att", b, 0.3, False)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    b, src = task_batch(data, 0, 0, 32, K, "copy", validation=True)
+    ev = evaluate(net, "disc_att", b, src)
+    assert ev.source_mass > 3 / K, ev
+    assert ev.nll["yaw"] < uniform_nll()["yaw"] - 1.0, ev

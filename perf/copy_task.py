@@ -90,6 +90,8 @@ def main() -> None:
                        "nll": {m: float(np.mean([e.nll[m] for e in ev])) for m in ev[0].nll}}
                 if ev[0].source_mass is not None:
                     rec["source_mass"] = float(np.mean([e.source_mass for e in ev]))
+                    if ev[0].mixture_mass is not None:
+                        rec["mixture_mass"] = float(np.mean([e.mixture_mass for e in ev]))
                     rec["layer_mass"] = np.mean([e.layer_mass for e in ev], 0).round(4).tolist()
                     rec["entropy"] = np.mean([e.entropy for e in ev], 0).round(3).tolist()
                     rec["chance"] = ev[0].chance

@@ -1,4 +1,7 @@
-"""Named dataset presets, the one home of the configurations the project uses by name.
+"""Named dataset presets: the one home of the dataset configurations the project uses by name (a partial
+:class:`walker.config.GenConfig` dict). Model sizes have their own names, in :mod:`baselines.gqn.presets`
+(a :class:`~baselines.gqn.presets.Sizes` each): ``mcloc-gen --preset`` names data, ``mcloc-train --preset``
+names a network.
 
 ``paper``: the paper's dataset (6000 walks of 100 frames at 128 x 128, 1000 held out), which is
 :class:`walker.config.GenConfig`'s defaults. ``tiny``: a few short walks at 32 x 32 for tests and examples.

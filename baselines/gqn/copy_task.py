@@ -55,12 +55,14 @@ def task_batch(data: TrainData, seed: int, iteration: int, size: int, k: int, ta
 class Evaluation:
     nll: dict[str, float]                 # per map (discriminative) or recon / kl (generative), mean over targets
     source_mass: float | None             # attention on the source frame's patches, mean over layers and targets
+    mixture_mass: float | None            # the source frame's weight in the attention-mixture maps (att_mixture)
     layer_mass: list[float] | None        # the same per layer
     entropy: list[float] | None           # attention entropy per layer (nats; uniform: log N)
     chance: float                         # 1 / k: the source mass of uniform attention
 
     def to_json(self) -> dict[str, Any]:
-        return {"nll": self.nll, "source_mass": self.source_mass, "layer_mass": self.layer_mass,
+        return {"nll": self.nll, "source_mass": self.source_mass, "mixture_mass": self.mixture_mass,
+                "layer_mass": self.layer_mass,
                 "entropy": self.entropy, "chance": self.chance}
 
 
@@ -95,7 +97,7 @@ def evaluate(net: Any, model: str, batch: Batch, src: np.ndarray, sigma: float =
     else:
         nll = {c: stats[f"nll_{c}"] for c in COMPONENTS}
     if not weights:
-        return Evaluation(nll, None, None, None, 1.0 / k)
+        return Evaluation(nll, None, None, None, None, 1.0 / k)
     b = batch.context_images.shape[0]
     masses, entropies = [], []
     for w in weights:
@@ -104,7 +106,12 @@ def evaluate(net: Any, model: str, batch: Batch, src: np.ndarray, sigma: float =
         masses.append(float(per_image[torch.arange(b), :, torch.from_numpy(src)].mean()))
         ent = -(w * torch.log(w.clamp_min(1e-30))).sum(-1)
         entropies.append(float(ent.mean()))
-    return Evaluation(nll, float(np.mean(masses)), masses, entropies, 1.0 / k)
+    mixture = getattr(getattr(net, "loc", None), "mixture", None)
+    mixed = None
+    if mixture is not None:
+        share = torch.softmax(mixture.layer_logit.detach().float(), 0).numpy()
+        mixed = float(np.dot(share, masses))
+    return Evaluation(nll, float(np.mean(masses)), mixed, masses, entropies, 1.0 / k)
 
 
 def uniform_nll() -> dict[str, float]:

@@ -1,6 +1,8 @@
-"""Size presets of the four GQN localizers: ``paper`` is appendix B exactly; ``small`` keeps its architecture with
-fewer channels, kernel 3 and fewer recurrent layers (docs/models.md gives both side by side); ``tiny`` is for
-tests. One source of truth: every network reads its sizes from a :class:`Sizes`.
+"""Size presets of the four GQN localizers (network sizes, not datasets: those are :mod:`walker.presets`;
+``mcloc-train --preset`` and the plugins' ``preset`` config name one of these). ``paper`` is appendix B
+exactly; ``small`` keeps its architecture with fewer channels, kernel 3 and fewer recurrent layers
+(docs/models.md gives both side by side); ``tiny`` is for tests; ``small_match`` and ``tiny_match`` add
+disc_att's matching recipe. One source of truth: every network reads its sizes from a :class:`Sizes`.
 """
 
 from __future__ import annotations
@@ -49,7 +51,9 @@ PRESETS: dict[str, Sizes] = {
 # ``small`` with disc_att's matching recipe (docs/models.md, "matching"): the preset the next bundled disc_att is
 # trained at; the other three models build exactly as at ``small``
 PRESETS["small_match"] = replace(PRESETS["small"], att_match=1, att_mixture=1)
-PRESETS["tiny_match"] = replace(PRESETS["tiny"], att_match=1, att_mixture=1)
+# tests: tiny with the recipe at w = 16, the narrowest at which the copy-task test learns to match (at w = 8 the
+# source image keeps chance attention over 150 iterations; tests/baselines/test_copy_task.py)
+PRESETS["tiny_match"] = replace(PRESETS["tiny"], width=16, att_match=2, att_mixture=1)
 
 
 def preset(name: str) -> Sizes:

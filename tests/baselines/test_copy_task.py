@@ -4,6 +4,7 @@ recipe that cannot match, which the full-size runs in docs/models.md measure at 
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -53,14 +54,18 @@ def test_the_diagnostic_fails_an_untrained_model(train_data: Path, model: str) -
         assert abs(ev.nll["yaw"] - uniform_nll()["yaw"]) < 0.05, ev
 
 
-def test_the_recipe_learns_to_attend_to_the_copied_image(train_data: Path) -> None:
-    """tiny_match disc_att trained on the copy task for 150 iterations (about 15 s): on a held-out scene the
-    source image gets more than 3x chance of the attention, and yaw beats uniform by more than 1 nat."""
+@pytest.mark.parametrize("recipe,learns", [("tiny_match", True), ("appendix reader", False)])
+def test_the_recipe_learns_to_attend_to_the_copied_image(train_data: Path, recipe: str, learns: bool) -> None:
+    """disc_att at tiny_match trained on the copy task for 100 iterations (about 10 s): on a held-out scene the
+    source image gets more than 3x chance of the attention (0.71 measured; 0.46 untrained) and yaw beats
+    uniform by more than 1.5 nats (4.02 against 5.89). The same sizes with the appendix's reader stay at
+    chance (0.20, yaw 4.75): the test fails a recipe that cannot match."""
+    sizes = PRESETS["tiny_match"] if learns else replace(PRESETS["tiny_match"], att_match=0)
     data = TrainData(train_data, val_scenes=1)
     torch.manual_seed(0)
-    net = build("disc_att", PRESETS["tiny_match"])
-    opt = torch.optim.Adam(param_groups(net, 3e-3), lr=3e-3)
-    for it in range(150):
+    net = build("disc_att", sizes)
+    opt = torch.optim.Adam(param_groups(net, 1e-3), lr=1e-3)
+    for it in range(100):
         b, _ = task_batch(data, 0, it, 16, K, "copy")
         loss, _ = losses(net, "disc_att", b, 0.3, False)
         opt.zero_grad()
@@ -68,5 +73,5 @@ def test_the_recipe_learns_to_attend_to_the_copied_image(train_data: Path) -> No
         opt.step()
     b, src = task_batch(data, 0, 0, 32, K, "copy", validation=True)
     ev = evaluate(net, "disc_att", b, src)
-    assert ev.source_mass > 3 / K, ev
-    assert ev.nll["yaw"] < uniform_nll()["yaw"] - 1.0, ev
+    assert (ev.source_mass > 3 / K) == learns, ev
+    assert (ev.nll["yaw"] < uniform_nll()["yaw"] - 1.5) == learns, ev

@@ -1,7 +1,8 @@
 """Checkpoints shipped with mcloc: the four models at the ``small`` preset, trained by ``mcloc-train``.
 
-Writing them (``mcloc-train bundle``); finding them is :mod:`.shipped`. Each is ``weights/MODEL-PRESET.pt``, a regular checkpoint (:mod:`.checkpoint`, loaded without unpickling) that
-holds the weights only, stored as float16 to halve the size (loaded back into float32 parameters), beside a
+This module writes them (``mcloc-train bundle``); :mod:`.shipped` finds them. Each is
+``weights/MODEL-PRESET.pt``, a regular checkpoint (:mod:`.checkpoint`, loaded without unpickling) that holds
+the weights only, stored as float16 to halve the size (loaded back into float32 parameters), beside a
 provenance card ``weights/MODEL-PRESET.json``: the dataset command and fingerprint, the commit, an equivalent
 training command, iterations, training wall time, the machine, and the final training and validation losses.
 ``mcloc-train bundle RUN`` writes both from a run folder; ``mcloc-bench run --model MODEL`` loads the bundled

@@ -59,13 +59,13 @@ def load(path: Path | str, model: str | None = None, sizes: dict[str, int] | Non
     cfg = blob["config"]
     if model is not None and cfg.get("model") != model:
         raise CheckpointError(f"{path} holds a {cfg.get('model')!r} model, not {model!r}")
-    if sizes is not None and _complete(cfg.get("sizes")) != _complete(sizes):
+    if sizes is not None and complete_sizes(cfg.get("sizes")) != complete_sizes(sizes):
         raise CheckpointError(f"{path} holds preset {cfg.get('preset')!r} with sizes {cfg.get('sizes')}, "
                               f"which differ from the requested {sizes}")
     return blob
 
 
-def _complete(sizes: Any) -> Any:
+def complete_sizes(sizes: Any) -> Any:
     """Sizes with the defaults of keys added since a checkpoint was written (an older file lacks them)."""
     from .presets import Sizes
 

@@ -69,10 +69,6 @@ def main(ctx: click.Context, model: str | None, preset: str, data: Path, out: Pa
         check_device(device)
     except McLocError as e:
         _fail(str(e))
-    if threads < 0:
-        _fail(f"--threads must be >= 0, got {threads}")
-    if anneal_iterations < 0:
-        _fail(f"--anneal-iterations must be >= 0, got {anneal_iterations}")
     out = out or Path("runs") / model
     cfg = TrainConfig(model=model, preset=preset, data=str(data), out=str(out), iterations=iterations, batch=batch,
                       lr=lr, seed=seed, context=context, context_min=context_min or 0,

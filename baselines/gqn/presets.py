@@ -53,7 +53,7 @@ PRESETS: dict[str, Sizes] = {
 PRESETS["small_match"] = replace(PRESETS["small"], att_match=1, att_mixture=1)
 # tests: tiny with the recipe at w = 16, the narrowest at which the copy-task test learns to match (at w = 8 the
 # source image keeps chance attention over 150 iterations; tests/baselines/test_copy_task.py)
-PRESETS["tiny_match"] = replace(PRESETS["tiny"], width=16, att_match=2, att_mixture=1)
+PRESETS["tiny_match"] = replace(PRESETS["tiny"], width=16, att_match=1, att_mixture=1)
 
 
 def preset(name: str) -> Sizes:

@@ -14,7 +14,7 @@ import json
 import math
 import os
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -41,8 +41,12 @@ class TrainError(McLocError, ValueError):
     """Bad training arguments or state (the message names the option or file)."""
 
 
-@dataclass
+@dataclass(frozen=True)
 class TrainConfig:
+    """A run's settings. Frozen: :meth:`resolved` fills in what the run decides when it starts (the context
+    range, the precision, the preset's sizes, the sigma schedule) and checks every value, once; the run then
+    uses that config unchanged, and the checkpoint records it."""
+
     model: str
     preset: str = "small"
     data: str = "data"
@@ -71,7 +75,18 @@ class TrainConfig:
     RESUMABLE = ("iterations", "data", "out", "val_every", "checkpoint_every", "log_every", "device", "threads",
                  "compile")
 
-    def validate(self) -> None:
+    def resolved(self) -> TrainConfig:
+        """The checked config with its defaults decided (raises :class:`TrainError` naming the option)."""
+        self._check()
+        try:
+            precision = resolve(self.precision, self.device)
+        except ValueError as e:
+            raise TrainError(f"--{e}") from None
+        return replace(self, context_min=self.context_min or self.context, precision=precision,
+                       sizes=preset(self.preset).to_dict(),
+                       anneal_iterations=self.anneal_iterations or default_anneal(self.iterations))
+
+    def _check(self) -> None:
         if self.model not in MODELS:
             raise TrainError(f"--model must be one of {', '.join(MODELS)}, got {self.model!r}")
         if self.preset not in PRESETS:
@@ -79,14 +94,12 @@ class TrainConfig:
         for name in ("iterations", "batch", "val_every", "checkpoint_every", "log_every", "val_batches"):
             if getattr(self, name) < 1:
                 raise TrainError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(self, name)}")
-        if self.context_min == 0:
-            self.context_min = self.context
-        if not 1 <= self.context_min <= self.context:
+        if self.context_min and not 1 <= self.context_min <= self.context:
             raise TrainError(f"--context-min must be in [1, --context={self.context}], got {self.context_min}")
-        try:
-            self.precision = resolve(self.precision, self.device)
-        except ValueError as e:
-            raise TrainError(f"--{e}") from None
+        if self.anneal_iterations < 0:
+            raise TrainError(f"--anneal-iterations must be >= 0, got {self.anneal_iterations}")
+        if self.threads < 0:
+            raise TrainError(f"--threads must be >= 0, got {self.threads}")
         if not self.lr > 0:
             raise TrainError(f"--lr must be > 0, got {self.lr}")
 
@@ -198,16 +211,16 @@ def _truncate_log(path: Path, upto: int) -> None:
     write_text_atomic(path, "".join(x + "\n" for x in keep))
 
 
-def setup(cfg: TrainConfig, resume: bool,
-          ) -> tuple[Any, torch.optim.Optimizer, int, float, TrainData, list[list[Any]]]:
-    """The network and optimizer (fresh from the seed, or from ``OUT/last.pt``), the start iteration, the
+def setup(given: TrainConfig, resume: bool,
+          ) -> tuple[TrainConfig, Any, torch.optim.Optimizer, int, float, TrainData, list[list[Any]]]:
+    """The run's config (:meth:`TrainConfig.resolved`; on ``--resume``, with the checkpoint's sigma schedule),
+    the network and optimizer (fresh from the seed, or from ``OUT/last.pt``), the start iteration, the
     training wall time before it (seconds), the data and the run's compile segments."""
-    cfg.validate()
+    cfg = given.resolved()
     out = Path(cfg.out)
     if out.exists() and not out.is_dir():
         raise TrainError(f"--out {out} is a file, not a folder")
     data = TrainData(cfg.data, val_scenes=cfg.val_scenes)
-    cfg.sizes = preset(cfg.preset).to_dict()
     ck = out / LAST
     blob = None
     if resume:
@@ -215,13 +228,15 @@ def setup(cfg: TrainConfig, resume: bool,
             raise TrainError(f"--resume: {ck} does not exist (nothing to resume; drop --resume to start)")
         blob = checkpoint.load(ck, cfg.model, cfg.sizes)
         saved = blob["config"]
-        given, cfg.anneal_iterations = cfg.anneal_iterations, saved.get("anneal_iterations", 0)
-        if given and given != cfg.anneal_iterations:
-            raise TrainError(f"--resume: {ck} anneals sigma over {cfg.anneal_iterations} iterations, not "
-                             f"--anneal-iterations {given} (drop the option to keep the run's own)")
+        kept = saved.get("anneal_iterations", 0)
+        if given.anneal_iterations and given.anneal_iterations != kept:
+            raise TrainError(f"--resume: {ck} anneals sigma over {kept} iterations, not "
+                             f"--anneal-iterations {given.anneal_iterations} (drop the option to keep the run's own)")
+        cfg = replace(cfg, anneal_iterations=kept)
         cfg_id, saved_id = cfg.identity(), {k: v for k, v in saved.items()
                                             if k not in (*cfg.RESUMABLE, "compile_segments")}
         cfg_id["fingerprint"] = data.fingerprint
+        saved_id["sizes"] = checkpoint.complete_sizes(saved_id.get("sizes"))   # keys added since it was written
         diff = sorted(k for k in set(cfg_id) | set(saved_id) if cfg_id.get(k) != saved_id.get(k))
         if diff:
             detail = ", ".join(f"{k}: checkpoint {saved_id.get(k)!r} vs now {cfg_id.get(k)!r}" for k in diff)
@@ -230,8 +245,6 @@ def setup(cfg: TrainConfig, resume: bool,
             raise TrainError(f"--resume: {ck} is at iteration {blob['iteration']}, past --iterations {cfg.iterations}")
     elif ck.exists():
         raise TrainError(f"{ck} exists: pass --resume to continue that run, or choose another --out")
-    if not cfg.anneal_iterations:
-        cfg.anneal_iterations = default_anneal(cfg.iterations)
     torch.manual_seed(cfg.seed)
     net = set_precision(build(cfg.model, preset(cfg.preset)).to(cfg.device), cfg.precision)
     opt = torch.optim.Adam(param_groups(net, cfg.lr), lr=cfg.lr)
@@ -241,7 +254,8 @@ def setup(cfg: TrainConfig, resume: bool,
         opt.load_state_dict(blob["optimizer"])
         start = blob["iteration"]
         wall = float(blob["extra"].get("wall_s", 0.0))
-    return net, opt, start, wall, data, compile_segments(None if blob is None else blob["config"], start, cfg.compile)
+    return cfg, net, opt, start, wall, data, compile_segments(None if blob is None else blob["config"], start,
+                                                              cfg.compile)
 
 
 def compile_segments(saved: dict[str, Any] | None, start: int, compiled: bool) -> list[list[Any]]:
@@ -304,7 +318,7 @@ def _train(cfg: TrainConfig, resume: bool, progress: bool) -> dict[str, Any]:
         torch.set_num_threads(cfg.threads)
     ddp = Distributed(cfg.device)
     try:
-        net, opt, start, wall_before, data, segments = setup(cfg, resume)
+        cfg, net, opt, start, wall_before, data, segments = setup(cfg, resume)
         if cfg.batch % ddp.world:
             raise TrainError(f"--batch {cfg.batch} must be divisible by the {ddp.world} processes")
         out = Path(cfg.out)

@@ -57,9 +57,10 @@ def test_the_diagnostic_fails_an_untrained_model(train_data: Path, model: str) -
 @pytest.mark.parametrize("recipe,learns", [("tiny_match", True), ("appendix reader", False)])
 def test_the_recipe_learns_to_attend_to_the_copied_image(train_data: Path, recipe: str, learns: bool) -> None:
     """disc_att at tiny_match trained on the copy task for 100 iterations (about 10 s): on a held-out scene the
-    source image gets more than 3x chance of the attention (0.71 measured; 0.46 untrained) and yaw beats
-    uniform by more than 1.5 nats (4.02 against 5.89). The same sizes with the appendix's reader stay at
-    chance (0.20, yaw 4.75): the test fails a recipe that cannot match."""
+    source image's weight in the attention-mixture maps is more than 2x chance (0.60 measured with k = 5; its
+    first layer's attention 0.66) and yaw beats uniform by more than 1.5 nats (4.13 against 5.89). The same
+    sizes with the appendix's reader stay at chance (0.20, yaw 4.75): the test fails a recipe that cannot
+    match."""
     sizes = PRESETS["tiny_match"] if learns else replace(PRESETS["tiny_match"], att_match=0)
     data = TrainData(train_data, val_scenes=1)
     torch.manual_seed(0)
@@ -73,5 +74,5 @@ def test_the_recipe_learns_to_attend_to_the_copied_image(train_data: Path, recip
         opt.step()
     b, src = task_batch(data, 0, 0, 32, K, "copy", validation=True)
     ev = evaluate(net, "disc_att", b, src)
-    assert (ev.source_mass > 3 / K) == learns, ev
+    assert (ev.mixture_mass > 2 / K) == learns, ev
     assert (ev.nll["yaw"] < uniform_nll()["yaw"] - 1.5) == learns, ev

@@ -15,6 +15,7 @@ import json
 import os
 import platform
 import subprocess
+from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
@@ -28,7 +29,8 @@ from .presets import GENERATIVE
 from .shipped import WEIGHTS, bundled_checkpoint, card
 
 __all__ = ["WEIGHTS", "bundle", "bundled_checkpoint", "card", "training_command"]
-from .train import default_anneal, recorded_segments
+from .config import TrainConfig, default_anneal
+from .train import recorded_segments
 
 LAST_ROWS = 20  # training losses on the card: the mean of the last LAST_ROWS logged iterations
 
@@ -42,17 +44,19 @@ def training_command(cfg: dict[str, Any], iteration: int) -> str:
     ends = [s[0] for s in segs[1:]] + [iteration]
     cmds = []
     for n, ((_, compiled), end) in enumerate(zip(segs, ends, strict=True)):
-        parts = [f"mcloc-train --model {cfg['model']} --preset {cfg['preset']} --data {cfg['data']}",
-                 f"--out {cfg['out']} --iterations {end} --batch {cfg['batch']} --lr {cfg['lr']}",
-                 f"--seed {cfg['seed']} --context {cfg['context']}"]
-        if cfg.get("context_min") and cfg["context_min"] != cfg["context"]:
-            parts.append(f"--context-min {cfg['context_min']}")
-        anneal = cfg.get("anneal_iterations")
-        if cfg["model"] in GENERATIVE and anneal and anneal != default_anneal(end):
-            parts.append(f"--anneal-iterations {anneal}")
-        parts.append(f"--val-scenes {cfg['val_scenes']} --precision {cfg['precision']}")
-        if cfg.get("threads"):
-            parts.append(f"--threads {cfg['threads']}")
+        parts = ["mcloc-train"]
+        for f in fields(TrainConfig):
+            card, v = f.metadata.get("card"), cfg.get(f.name, f.default)
+            if f.name == "iterations":
+                v = end
+            elif f.name == "context_min" and v == cfg["context"]:
+                continue                                  # the resolved default: always the context size
+            elif f.name == "anneal_iterations":
+                if cfg["model"] in GENERATIVE and v and v != default_anneal(end):
+                    parts.append(f"--anneal-iterations {v}")
+                continue
+            if card == "always" or (card == "set" and v != f.default):
+                parts.append(f"--{f.name.replace('_', '-')} {v}")
         if compiled:
             parts.append("--compile")
         if n:

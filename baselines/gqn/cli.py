@@ -3,14 +3,14 @@
 from __future__ import annotations
 
 import sys
+from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
 import click
 
-from mcloc.precision import CHOICES
-
-from .presets import MODELS, PRESETS
+from .config import CHOICES, TrainConfig
+from .presets import MODELS
 
 
 def _fail(msg: str) -> None:
@@ -18,64 +18,53 @@ def _fail(msg: str) -> None:
     sys.exit(2)
 
 
+def _train_options(f: Any) -> Any:
+    """One click option per :class:`~.config.TrainConfig` field that carries option metadata (its flag is the
+    field's name with dashes, its default the field's), so the options cannot drift from the config."""
+    for fld in reversed(fields(TrainConfig)):
+        if "help" not in fld.metadata:
+            continue
+        flag, help_ = "--" + fld.name.replace("_", "-"), fld.metadata["help"] or None
+        if fld.name == "model":
+            f = click.option(flag, default=None, type=click.Choice(MODELS), help=help_)(f)
+        elif fld.name == "compile":
+            f = click.option(flag, "compile_", is_flag=True, help=help_)(f)
+        elif fld.name == "out":
+            f = click.option(flag, default=None, type=click.Path(path_type=Path), help=help_)(f)
+        elif fld.name in CHOICES:
+            f = click.option(flag, default=fld.default, show_default=True, type=click.Choice(list(CHOICES[fld.name])),
+                             help=help_)(f)
+        else:
+            f = click.option(flag, default=fld.default, show_default=True, type=type(fld.default), help=help_)(f)
+    return f
+
+
 @click.group(invoke_without_command=True, context_settings={"help_option_names": ["-h", "--help"]})
-@click.option("--model", default=None, type=click.Choice(MODELS), help="the model to train (required to train)")
-@click.option("--preset", default="small", show_default=True, type=click.Choice(list(PRESETS)))
-@click.option("--data", default="data", show_default=True, type=click.Path(path_type=Path),
-              help="dataset folder made by mcloc-gen (its train split is used)")
-@click.option("--out", default=None, type=click.Path(path_type=Path), help="run folder [default: runs/MODEL]")
-@click.option("--iterations", default=10_000, show_default=True, type=int)
-@click.option("--batch", default=36, show_default=True, type=int, help="global batch (split over torchrun processes)")
-@click.option("--lr", default=5e-4, show_default=True, type=float)
-@click.option("--seed", default=0, show_default=True, type=int)
-@click.option("--context", default=20, show_default=True, type=int, help="context images per example")
-@click.option("--context-min", default=None, type=int,
-              help="draw the context size per iteration from [context-min, context] [default: context]")
-@click.option("--anneal-iterations", default=0, show_default=True, type=int,
-              help="iterations over which the output sigma anneals 1.5 -> 0.3 (0: 7.5% of --iterations, the "
-                   "paper's 300K of 4M; a resumed run keeps its own)")
-@click.option("--val-scenes", default=100, show_default=True, type=int, help="train scenes held back for validation")
-@click.option("--val-every", default=500, show_default=True, type=int)
-@click.option("--checkpoint-every", default=500, show_default=True, type=int)
-@click.option("--log-every", default=10, show_default=True, type=int)
-@click.option("--precision", default="auto", show_default=True, type=click.Choice(list(CHOICES)),
-              help="auto: bf16 where the device computes it natively (CUDA, AMX, AVX-512 BF16), else fp32; "
-                   "the run records the choice")
-@click.option("--device", default="cpu", show_default=True, help="cpu or cuda[:N]")
-@click.option("--threads", default=0, show_default=True, type=int, help="PyTorch threads (0: its default)")
-@click.option("--compile", "compile_", is_flag=True,
-              help="torch.compile the training step (faster after a first compiling step; docs/models.md)")
+@_train_options
 @click.option("--resume", is_flag=True, help="continue OUT/last.pt bit for bit (--iterations may grow)")
 @click.option("--no-progress", is_flag=True)
 @click.pass_context
-def main(ctx: click.Context, model: str | None, preset: str, data: Path, out: Path | None, iterations: int,
-         batch: int, lr: float, seed: int,
-         context: int, context_min: int | None, anneal_iterations: int, val_scenes: int, val_every: int, checkpoint_every: int,
-         log_every: int, precision: str, device: str, threads: int, compile_: bool, resume: bool, no_progress: bool) -> None:
+def main(ctx: click.Context, resume: bool, no_progress: bool, compile_: bool, **options: Any) -> None:
     """Train MODEL (gen, gen_att, disc, disc_att) and write OUT/last.pt, OUT/log.jsonl and OUT/config.json;
     the commands below bundle a trained run and draw the paper's figures from checkpoints."""
     from mcloc.errors import McLocError
 
     if ctx.invoked_subcommand is not None:
         return
+    model = options["model"]
     if model is None:
         _fail("--model is required to train (one of " + ", ".join(MODELS) + "); see mcloc-train --help")
 
     from mcloc.devices import check_device
 
-    from .train import TrainConfig, train
+    from .train import train
 
     try:
-        check_device(device)
+        check_device(options["device"])
     except McLocError as e:
         _fail(str(e))
-    out = out or Path("runs") / model
-    cfg = TrainConfig(model=model, preset=preset, data=str(data), out=str(out), iterations=iterations, batch=batch,
-                      lr=lr, seed=seed, context=context, context_min=context_min or 0,
-                      anneal_iterations=anneal_iterations,
-                      val_scenes=val_scenes, val_every=val_every, checkpoint_every=checkpoint_every,
-                      log_every=log_every, precision=precision, device=device, threads=threads,
-                      compile=compile_)
+    out = options["out"] or Path("runs") / model
+    cfg = TrainConfig(**{**options, "data": str(options["data"]), "out": str(out), "compile": compile_})
     try:
         rec = train(cfg, resume=resume, progress=not no_progress)
     except McLocError as e:
@@ -84,7 +73,7 @@ def main(ctx: click.Context, model: str | None, preset: str, data: Path, out: Pa
         click.echo(f"interrupted; continue with the same command and --resume (from {out / 'last.pt'})", err=True)
         sys.exit(130)
     summary = ", ".join(f"{k} {v:.4g}" for k, v in rec.items() if k in ("loss", "val_loss"))
-    click.echo(f"done: {out / 'last.pt'} at iteration {rec.get('iteration', iterations)}" +
+    click.echo(f"done: {out / 'last.pt'} at iteration {rec.get('iteration', cfg.iterations)}" +
                (f" ({summary})" if summary else ""))
 
 

@@ -14,7 +14,7 @@ import json
 import math
 import os
 import time
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
 
@@ -22,95 +22,17 @@ import numpy as np
 import torch
 
 from benchmark.belief import COMPONENTS
-from mcloc.errors import McLocError
 from mcloc.files import folder_lock, write_text_atomic
-from mcloc.precision import resolve
 
 from . import checkpoint
+from .config import TrainConfig, TrainError
 from .data import Batch, TrainData
-from .models import GENERATIVE, MODELS, DiscriminativeGQN, autocast, build, set_precision
+from .models import GENERATIVE, DiscriminativeGQN, autocast, build, set_precision
 from .nets.mixture import param_groups
-from .presets import PRESETS, preset
+from .presets import preset
 
-PAPER_ANNEAL = 300_000 / 4_000_000
 LOG = "log.jsonl"
 LAST = "last.pt"
-
-
-class TrainError(McLocError, ValueError):
-    """Bad training arguments or state (the message names the option or file)."""
-
-
-@dataclass(frozen=True)
-class TrainConfig:
-    """A run's settings. Frozen: :meth:`resolved` fills in what the run decides when it starts (the context
-    range, the precision, the preset's sizes, the sigma schedule) and checks every value, once; the run then
-    uses that config unchanged, and the checkpoint records it."""
-
-    model: str
-    preset: str = "small"
-    data: str = "data"
-    out: str = ""
-    iterations: int = 10_000
-    batch: int = 36
-    lr: float = 5e-4
-    seed: int = 0
-    context: int = 20
-    context_min: int = 0         # k drawn per iteration from [context_min, context]; 0: always context (the paper)
-    sigma_start: float = 1.5
-    sigma_end: float = 0.3
-    anneal_iterations: int = 0   # 0: PAPER_ANNEAL of --iterations, fixed when the run starts
-    val_scenes: int = 100
-    val_every: int = 500
-    val_batches: int = 4
-    checkpoint_every: int = 500
-    log_every: int = 10
-    precision: str = "auto"      # mcloc.precision: auto is bf16 where the device computes it natively, else fp32
-    device: str = "cpu"
-    threads: int = 0             # 0: PyTorch's default
-    compile: bool = False        # torch.compile the steps after the sigma annealing (resumable: compile_segments)
-    sizes: dict[str, int] = field(default_factory=dict)
-
-    # Keys that may differ when a run is resumed (they do not change what is computed).
-    RESUMABLE = ("iterations", "data", "out", "val_every", "checkpoint_every", "log_every", "device", "threads",
-                 "compile")
-
-    def resolved(self) -> TrainConfig:
-        """The checked config with its defaults decided (raises :class:`TrainError` naming the option)."""
-        self._check()
-        try:
-            precision = resolve(self.precision, self.device)
-        except ValueError as e:
-            raise TrainError(f"--{e}") from None
-        return replace(self, context_min=self.context_min or self.context, precision=precision,
-                       sizes=preset(self.preset).to_dict(),
-                       anneal_iterations=self.anneal_iterations or default_anneal(self.iterations))
-
-    def _check(self) -> None:
-        if self.model not in MODELS:
-            raise TrainError(f"--model must be one of {', '.join(MODELS)}, got {self.model!r}")
-        if self.preset not in PRESETS:
-            raise TrainError(f"--preset must be one of {', '.join(PRESETS)}, got {self.preset!r}")
-        for name in ("iterations", "batch", "val_every", "checkpoint_every", "log_every", "val_batches"):
-            if getattr(self, name) < 1:
-                raise TrainError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(self, name)}")
-        if self.context_min and not 1 <= self.context_min <= self.context:
-            raise TrainError(f"--context-min must be in [1, --context={self.context}], got {self.context_min}")
-        if self.anneal_iterations < 0:
-            raise TrainError(f"--anneal-iterations must be >= 0, got {self.anneal_iterations}")
-        if self.threads < 0:
-            raise TrainError(f"--threads must be >= 0, got {self.threads}")
-        if not self.lr > 0:
-            raise TrainError(f"--lr must be > 0, got {self.lr}")
-
-    def identity(self) -> dict[str, Any]:
-        d = asdict(self)
-        return {k: v for k, v in d.items() if k not in self.RESUMABLE}
-
-
-def default_anneal(iterations: int) -> int:
-    """The sigma annealing length of a run started with ``--iterations`` and no ``--anneal-iterations``."""
-    return max(1, round(PAPER_ANNEAL * iterations))
 
 
 def sigma_at(it: int, cfg: TrainConfig) -> float:

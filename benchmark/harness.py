@@ -19,7 +19,7 @@ from typing import Any
 
 from mcloc.devices import check_device
 from mcloc.errors import McLocError
-from mcloc.files import folder_lock
+from mcloc.files import folder_lock, make_folder
 from walker.shards import sha256
 
 from .api import Localizer, LocalizerError
@@ -161,7 +161,7 @@ def run(model: str, data: Path | str = "data", out: Path | str = "results", cont
     t_start = time.perf_counter()
     loc = make_localizer(model, config, device, checkpoint)
     run_dir = Path(out) / loc.name
-    _make_folder(run_dir)
+    make_folder(run_dir, BenchError)
     with folder_lock(run_dir, "mcloc-bench run"):
         # nothing of the episodes is a local of this frame, which stays on the stack beside the plugin
         return _run_locked(model, loc, run_dir, _Args(data, tuple(contexts), episodes, seed, image_size, use_cache,
@@ -184,15 +184,6 @@ class _Args:
     search: str
     chunk: int | None
     call_timeout: float | None
-
-
-def _make_folder(run_dir: Path) -> None:
-    if run_dir.exists() and not run_dir.is_dir():
-        raise BenchError(f"--out: {run_dir} is a file, not a folder")
-    try:
-        run_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise BenchError(f"--out: cannot create {run_dir} ({e.strerror or e})") from None
 
 
 def _run_locked(model: str, loc: Localizer, run_dir: Path, a: _Args, progress: Callable[[int, int], None] | None,

@@ -89,3 +89,18 @@ def save_figure(fig: Any, path: Path | str) -> Path:
     except OSError as e:
         raise OutputError(f"--out {path}: cannot write ({e.strerror or e})") from None
     return path
+
+
+def make_folder(path: Path | str, error: type[McLocError] = OutputError, flag: str = "--out") -> Path:
+    """Create the output folder ``path`` (and its parents) or raise ``error`` saying why: it is a file, it cannot
+    be created, or it is not writable."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise error(f"{flag} {path} is a file, not a folder")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise error(f"{flag} {path}: cannot create the folder ({e.strerror or e})") from None
+    if not os.access(path, os.W_OK | os.X_OK):
+        raise error(f"{flag} {path} is not writable")
+    return path

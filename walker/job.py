@@ -5,12 +5,11 @@ from __future__ import annotations
 
 import contextlib
 import json
-import os
 from pathlib import Path
 from typing import Any
 
 from mcloc.errors import McLocError
-from mcloc.files import folder_lock
+from mcloc.files import folder_lock, make_folder
 
 from .config import GenConfig
 from .scene_file import SUFFIX as SCENE_SUFFIX
@@ -47,22 +46,16 @@ def check_fits(cfg: GenConfig, out: Path, workers: int) -> None:
     probe = out
     while not probe.exists() and probe != probe.parent:
         probe = probe.parent
-    free = shutil.disk_usage(probe).free
-    if disk > free:
+    usage = shutil.disk_usage(probe)
+    free = usage.free
+    if usage.total and disk > free:  # a pseudo file system (/proc) reports no size: creating the folder will fail
         raise GenError(f"{cfg.scenes} scenes of {cfg.frames} frames at {cfg.size} x {cfg.size} need at least "
                        f"{disk / 2**30:.1f} GiB on disk (at {MIN_DISK_SHARE:.0%} of the raw frames after "
                        f"compression); {free / 2**30:.1f} GiB is free under {probe}")
 
 
 def check_out(out: Path) -> None:
-    if out.exists() and not out.is_dir():
-        raise GenError(f"--out {out} exists and is not a folder")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise GenError(f"--out {out}: cannot create the folder ({e.strerror})") from e
-    if not os.access(out, os.W_OK | os.X_OK):
-        raise GenError(f"--out {out} is not writable")
+    make_folder(out, GenError)
 
 
 def config_record(cfg: GenConfig) -> dict[str, Any]:

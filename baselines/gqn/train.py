@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 from benchmark.belief import COMPONENTS
-from mcloc.files import folder_lock, write_text_atomic
+from mcloc.files import folder_lock, make_folder, write_text_atomic
 
 from . import checkpoint
 from .config import TrainConfig, TrainError
@@ -225,11 +225,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict
         raise TrainError(f"--out {out} is a file, not a folder")
     if int(os.environ.get("RANK", "0")) != 0:
         return _train(cfg, resume, progress)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise TrainError(f"--out {out}: cannot create the folder ({e.strerror or e})") from None
-    with folder_lock(out, "mcloc-train"):
+    with folder_lock(make_folder(out, TrainError), "mcloc-train"):
         return _train(cfg, resume, progress)
 
 

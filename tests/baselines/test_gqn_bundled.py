@@ -129,6 +129,7 @@ def test_the_report_says_when_the_checkpoint_was_trained_on_other_data(disc_run:
             f"{dataset_fingerprint(train_data)}") in markdown_table(other)
 
 
+@pytest.mark.slow
 def test_figure_commands_draw_from_checkpoints(train_data: Path, tmp_path: Path) -> None:
     runs = {m: _train(train_data, tmp_path / m, m, iterations=2) for m in ("gen", "gen_att", "disc_att")}
     cfg = ["--data", str(train_data), "--k", "3", "--scenes", "2"]

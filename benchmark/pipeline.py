@@ -31,6 +31,7 @@ import numpy as np
 
 from mcloc.memory import keep_freed_memory, release_free_memory
 
+from . import messages as m
 from .api import LocalizerError
 from .belief import PoseBelief
 from .calls import Caller, validate
@@ -174,9 +175,9 @@ def execute(caller: Caller, job: Job, progress: Callable[[int, int], None] | Non
             done += sizes[n]
             if progress:
                 progress(min(done, total), total)
-        side.send(("end", {"model_s": caller.model_seconds, "candidates": caller.stats.candidates,
-                           "search_s": caller.stats.seconds}))
-        return side.wait("done")[1]
+        side.send(m.End({"model_s": caller.model_seconds, "candidates": caller.stats.candidates,
+                         "search_s": caller.stats.seconds}))
+        return side.wait_done().path
     except BaseException:
         side.stop()
         raise
@@ -190,22 +191,18 @@ def execute(caller: Caller, job: Job, progress: Callable[[int, int], None] | Non
 def _start(ours: Any, conn: Any, job: Job, batches: _Slots, outputs: _Slots) -> Any:
     """The worker, forked (its memory is a copy: nothing is pickled), or a thread where fork is missing."""
     if "fork" in mp.get_all_start_methods():
-        global _HANDOFF
-        _HANDOFF = (conn, job, batches, outputs, ours)
-        try:
-            p = mp.get_context("fork").Process(target=_worker_main, name="mcloc-harness", daemon=True)
-            p.start()
-        finally:
-            _HANDOFF = None
+        # a forked Process's arguments are not pickled: the child has its own copy of ``handoff``; the parent's
+        # is emptied at once, so that nothing of the job stays reachable from the plugin's frames
+        handoff = [conn, job, batches, outputs, ours]
+        p = mp.get_context("fork").Process(target=_worker_main, args=(handoff,), name="mcloc-harness", daemon=True)
+        p.start()
+        handoff.clear()
         conn.close()
         return p
-    t = threading.Thread(target=_worker_main, args=((conn, job, batches, outputs, None),), name="mcloc-harness",
+    t = threading.Thread(target=_worker_main, args=([conn, job, batches, outputs, None],), name="mcloc-harness",
                          daemon=True)
     t.start()
     return t
-
-
-_HANDOFF: tuple[Any, ...] | None = None
 
 
 def one_blas_thread() -> None:
@@ -223,21 +220,23 @@ class _PluginSide:
 
     def __init__(self, conn: Any, batches: _Slots, outputs: _Slots):
         self.conn, self.batches, self.outputs = conn, batches, outputs
-        self.waiting: dict[Any, Any] = {}
+        self.batches_ready: dict[int, m.BatchReady] = {}
+        self.answers: deque[m.Conditioning] = deque()
+        self.done: m.Done | None = None
         self.free_outputs = list(range(outputs.n))
         self.stopped = False
 
-    def _next(self) -> tuple[Any, ...]:
+    def _next(self) -> Any:
         try:
             msg = self.conn.recv()
         except (EOFError, OSError):
             raise LocalizerError("the benchmark's worker process stopped unexpectedly") from None
-        if msg[0] == "error":
+        if isinstance(msg, m.Failed):
             self.stopped = True
-            raise msg[1]
+            raise msg.error
         return msg
 
-    def send(self, msg: tuple[Any, ...]) -> None:
+    def send(self, msg: Any) -> None:
         """Send ``msg``; if the worker has ended, raise the error it left (or say that it is gone)."""
         try:
             self.conn.send(msg)
@@ -247,26 +246,36 @@ class _PluginSide:
 
     def _take_one(self) -> None:
         msg = self._next()
-        if msg[0] == "outfree":
-            self.free_outputs.append(msg[1])
+        if isinstance(msg, m.FreeOutput):
+            self.free_outputs.append(msg.slot)
+        elif isinstance(msg, m.BatchReady):
+            self.batches_ready[msg.n] = msg
+        elif isinstance(msg, m.Conditioning):
+            self.answers.append(msg)
+        elif isinstance(msg, m.Done):
+            self.done = msg
         else:
-            self.waiting[(msg[0], msg[1] if msg[0] == "batch" else None)] = msg
+            raise LocalizerError(f"the benchmark's worker sent an unexpected {type(msg).__name__}")
 
-    def wait(self, kind: str, n: int | None = None) -> tuple[Any, ...]:
-        while (kind, n) not in self.waiting:
+    def wait_done(self) -> m.Done:
+        while self.done is None:
             self._take_one()
-        return self.waiting.pop((kind, n))
+        return self.done
 
     def batch(self, n: int) -> EpisodeBatch:
-        _, _, slot, meta, keys = self.wait("batch", n)
-        ci, cp, ti = (owned_read_only(a) for a in self.batches.get_arrays(meta))
-        self.send(("free", slot))
-        return EpisodeBatch(ci, cp, ti, keys)
+        while n not in self.batches_ready:
+            self._take_one()
+        ready = self.batches_ready.pop(n)
+        ci, cp, ti = (owned_read_only(a) for a in self.batches.get_arrays(ready.meta))
+        self.send(m.FreeBatch(ready.slot))
+        return EpisodeBatch(ci, cp, ti, ready.keys)
 
     def conditioning(self, n: int, i: int | None) -> Callable[[str], SearchInput]:
         def cond(which: str) -> SearchInput:
-            self.send(("cond", n, which, i))
-            return self.wait("cond")[1]
+            self.send(m.AskConditioning(n, which, i))
+            while not self.answers:
+                self._take_one()
+            return self.answers.popleft().inp
         return cond
 
     def send_output(self, n: int, out: Any, name: str, keys: tuple[str, ...]) -> None:
@@ -275,32 +284,35 @@ class _PluginSide:
         while not self.free_outputs:
             self._take_one()  # until the worker has copied an earlier output out of its slot
         slot = self.free_outputs.pop()
-        self.send(("out", n, slot, self.outputs.put_object(slot, out)))
+        self.send(m.Output(n, slot, self.outputs.put_object(slot, out)))
 
     def stop(self) -> None:
         """After a failure here: the worker scores what it was given, keeps it, and ends."""
         if self.stopped:
             return
         try:
-            self.conn.send(("stop",))
-            while self._next()[0] != "done":
+            self.conn.send(m.Stop())
+            while not isinstance(self._next(), m.Done):
                 pass
         except BaseException:  # noqa: BLE001 - the failure being raised already says what went wrong
             pass
 
 
-def _worker_main(handoff: tuple[Any, ...] | None = None) -> None:
-    conn, job, batches, outputs, theirs = handoff if handoff is not None else _HANDOFF  # type: ignore[misc]
+def _worker_main(handoff: list[Any]) -> None:
+    """The worker's body; ``handoff``: the pipe's end, the job, the two slot maps and (forked) the copy of the
+    plugin side's end of the pipe, which it closes (None in a thread)."""
+    conn, job, batches, outputs, theirs = handoff
+    handoff.clear()
     if theirs is not None:
         theirs.close()  # the forked copy of the plugin side's end: so that its death reads as EOF here
         one_blas_thread()
     try:
         path = _Worker(conn, job, batches, outputs).serve()
-        conn.send(("done", path))
+        conn.send(m.Done(path))
     except BaseException as e:  # noqa: BLE001 - handed to the plugin's side, which raises it
         for err in (e, LocalizerError(f"{type(e).__name__}: {e}")):  # the second where the first does not pickle
             try:
-                conn.send(("error", err))
+                conn.send(m.Failed(err))
                 break
             except Exception:  # noqa: BLE001 - the plugin's side is gone, or the error does not pickle
                 continue
@@ -330,7 +342,7 @@ class _Worker:
             self.free_slots.put(slot)
         self.sending = threading.Lock()
 
-    def _send(self, msg: tuple[Any, ...]) -> None:
+    def _send(self, msg: Any) -> None:
         with self.sending:
             self.conn.send(msg)
 
@@ -343,20 +355,19 @@ class _Worker:
         try:
             while True:
                 msg = self.conn.recv()
-                if msg[0] == "cond":
-                    self._answer(*msg[1:])
+                if isinstance(msg, m.AskConditioning):
+                    self._answer(msg)
                     continue
-                if msg[0] == "out":
-                    _, n, slot, body = msg
-                    out = self.outputs.get_object(body)
-                    self._send(("outfree", slot))
-                    self.truths.pop(n, None)
-                    msg = ("out", n, out)
+                if isinstance(msg, m.Output):
+                    out = self.outputs.get_object(msg.body)
+                    self._send(m.FreeOutput(msg.slot))
+                    self.truths.pop(msg.n, None)
+                    msg = m.Received(msg.n, out)
                 self.inbox.put(msg)
-                if msg[0] in ("end", "stop"):
+                if isinstance(msg, m.End | m.Stop):
                     return
         except BaseException as e:  # noqa: BLE001 - the plugin's side is gone (EOF) or sent garbage
-            self.inbox.put(("gone", e))
+            self.inbox.put(m.Gone(e))
 
     def serve(self) -> Path | None:
         pending, timing = deque(), None  # type: ignore[var-annotated]
@@ -371,23 +382,25 @@ class _Worker:
                     msg = None
                 if msg is None:
                     if pending:
-                        self._score(*pending.popleft())
+                        self._score(pending.popleft())
                         continue
                     if timing is not None:
                         break
                     msg = self.inbox.get()
-                if msg[0] == "free":
-                    self.free_slots.put(msg[1])
-                elif msg[0] == "out":
-                    pending.append(msg[1:])
-                elif msg[0] == "end":
-                    timing = msg[1]
-                elif msg[0] == "stop":
+                if isinstance(msg, m.FreeBatch):
+                    self.free_slots.put(msg.slot)
+                elif isinstance(msg, m.Received):
+                    pending.append(msg)
+                elif isinstance(msg, m.End):
+                    timing = msg.timing
+                elif isinstance(msg, m.Stop):
                     while pending:
-                        self._score(*pending.popleft())  # keep what the plugin did before it failed
+                        self._score(pending.popleft())  # keep what the plugin did before it failed
                     return None
+                elif isinstance(msg, m.Gone):
+                    raise msg.error
                 else:
-                    raise msg[1]
+                    raise LocalizerError(f"the plugin side sent an unexpected {type(msg).__name__}")
             per_context = {str(k): f.result() for k, f in self.aggregates.items()}
         finally:
             self.free_slots.put(None)  # the loader ends (it has loaded everything, or the run failed)
@@ -406,7 +419,7 @@ class _Worker:
                     return
                 self._load(n, slot)
         except BaseException as e:  # noqa: BLE001 - the main thread raises it
-            self.inbox.put(("gone", e))
+            self.inbox.put(m.Gone(e))
 
     def _load(self, n: int, slot: int) -> None:
         part = self.job.parts[n]
@@ -415,13 +428,14 @@ class _Worker:
         del arrays
         if self.job.generative:
             self.truths[n] = self.src.poses(part)[:, -1]
-        self._send(("batch", n, slot, meta, batch.keys))
+        self._send(m.BatchReady(n, slot, meta, batch.keys))
 
-    def _answer(self, n: int, which: str, i: int | None) -> None:
-        truth = self.truths[n] if i is None else self.truths[n][i:i + 1]
-        self._send(("cond", SearchInput(masked(truth, which))))
+    def _answer(self, ask: m.AskConditioning) -> None:
+        truth = self.truths[ask.n] if ask.i is None else self.truths[ask.n][ask.i:ask.i + 1]
+        self._send(m.Conditioning(SearchInput(masked(truth, ask.which))))
 
-    def _score(self, n: int, out: Any) -> None:
+    def _score(self, received: m.Received) -> None:
+        n, out = received.n, received.out
         part = self.job.parts[n]
         keys = tuple(s.key() for s in part)
         belief = validate(self.job.name, out, keys)

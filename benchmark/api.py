@@ -46,10 +46,12 @@ def merge_config(defaults: dict[str, Any], config: dict[str, Any] | None, owner:
             hints.append(repr(k) + (f" (did you mean {close[0]!r}?)" if close else ""))
         raise LocalizerError(f"{owner}: unknown config key(s) {', '.join(hints)}; "
                              f"valid keys: {', '.join(sorted(defaults)) or '(none)'}")
-    for k, v in config.items():
+    for k, v in config.items():  # a scalar default fixes its type (an int may stand for a float)
         d = defaults[k]
+        if type(d) not in (bool, int, float, str):
+            continue
         same = type(v) is type(d) or (type(d) is float and type(v) is int)
-        if d is not None and not same:
+        if not same:
             raise LocalizerError(f"{owner}: config key {k!r} must be {type(d).__name__} like its default {d!r}, "
                                  f"got {v!r}")
     return {**defaults, **config}

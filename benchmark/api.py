@@ -22,6 +22,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from mcloc.errors import McLocError
+from mcloc.values import same_scalar_type
 
 from .belief import PoseBelief
 from .episodes import EpisodeBatch
@@ -46,12 +47,9 @@ def merge_config(defaults: dict[str, Any], config: dict[str, Any] | None, owner:
             hints.append(repr(k) + (f" (did you mean {close[0]!r}?)" if close else ""))
         raise LocalizerError(f"{owner}: unknown config key(s) {', '.join(hints)}; "
                              f"valid keys: {', '.join(sorted(defaults)) or '(none)'}")
-    for k, v in config.items():  # a scalar default fixes its type (an int may stand for a float)
+    for k, v in config.items():
         d = defaults[k]
-        if type(d) not in (bool, int, float, str):
-            continue
-        same = type(v) is type(d) or (type(d) is float and type(v) is int)
-        if not same:
+        if not same_scalar_type(d, v):
             raise LocalizerError(f"{owner}: config key {k!r} must be {type(d).__name__} like its default {d!r}, "
                                  f"got {v!r}")
     return {**defaults, **config}

@@ -12,6 +12,7 @@ import math
 from typing import Any, TypeVar
 
 from mcloc.errors import McLocError
+from mcloc.values import same_scalar_type
 
 T = TypeVar("T")
 
@@ -34,27 +35,10 @@ def from_dict(cls: type[T], data: dict[str, Any] | None) -> T:
             hints.append(f"{k!r}" + (f" (did you mean {close[0]!r}?)" if close else ""))
         raise ConfigError(f"unknown {cls.__name__} key(s): {', '.join(hints)}; valid keys: {', '.join(names)}")
     for f in dataclasses.fields(cls):  # type: ignore[arg-type]
-        if f.name in data and f.default is not dataclasses.MISSING:
-            _check_type(cls.__name__, f.name, f.default, data[f.name])
+        if f.name in data and f.default is not dataclasses.MISSING and not same_scalar_type(f.default, data[f.name]):
+            raise ConfigError(f"{cls.__name__}.{f.name} must be {type(f.default).__name__} like its default "
+                              f"{f.default!r}, got {data[f.name]!r}", key=f.name)
     return cls(**data)
-
-
-def _check_type(owner: str, key: str, default: Any, v: Any) -> None:
-    """A value must have its default's type: a bool for a bool, an int (not a bool) for an int, a number for a
-    float, a string for a string (other defaults are checked by the config's own validation)."""
-    kind = type(default)
-    if kind is bool:
-        ok = isinstance(v, bool)
-    elif kind is int:
-        ok = isinstance(v, int) and not isinstance(v, bool)
-    elif kind is float:
-        ok = isinstance(v, int | float) and not isinstance(v, bool)
-    elif kind is str:
-        ok = isinstance(v, str)
-    else:
-        return
-    if not ok:
-        raise ConfigError(f"{owner}.{key} must be {kind.__name__} like its default {default!r}, got {v!r}", key=key)
 
 
 def to_dict(cfg: Any) -> dict[str, Any]:

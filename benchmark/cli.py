@@ -35,11 +35,7 @@ def _contexts(s: str) -> tuple[int, ...]:
         ks = tuple(int(v) for v in s.split(",") if v.strip())
     except ValueError:
         _fail(f"--contexts must be comma-separated integers, got {s!r}")
-    if not ks or any(k < 1 for k in ks):
-        _fail(f"--contexts must be positive integers, got {s!r}")
-    if len(set(ks)) != len(ks):
-        _fail(f"--contexts names a context size twice: {s!r}")
-    return ks
+    return ks  # the harness checks that they are positive and distinct
 
 
 def _config(s: str | None) -> dict:
@@ -175,12 +171,14 @@ def table_cmd(results: tuple[Path, ...], out: Path | None, allow_mixed: bool) ->
 
 def _check_table_out(out: Path, inputs: tuple[Path, ...]) -> None:
     """Refuse an ``--out`` that would destroy something: an input, a results file, a folder, a device."""
+    from mcloc.files import check_output_file
+
     if out.resolve() in {p.resolve() for p in inputs}:
         _fail(f"--out {out} is one of the results files being merged; write the table elsewhere")
-    if out.is_dir():
-        _fail(f"--out {out} is a folder; give a file name such as {out / 'table.md'}")
-    if out.exists() and not out.is_file():
-        _fail(f"--out {out} is not a regular file")
+    try:
+        check_output_file(out)   # not a folder, not a device
+    except McLocError as e:
+        _fail(str(e))
     if out.name == "results.json" or (out.is_file() and _is_results(out)):
         _fail(f"--out {out} holds (or is named as) a benchmark results file; the table is Markdown: use e.g. table.md")
     if not out.parent.is_dir():

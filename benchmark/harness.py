@@ -19,7 +19,7 @@ from typing import Any
 
 from mcloc.devices import check_device
 from mcloc.errors import McLocError
-from mcloc.files import folder_lock, make_folder
+from mcloc.files import folder_lock, make_folder, not_a_file
 from walker.shards import sha256
 
 from .api import Localizer, LocalizerError
@@ -83,9 +83,7 @@ def make_localizer(model: str, config: dict[str, Any] | None = None, device: str
         checkpoint = loc.default_checkpoint()
         if checkpoint is None and cls.requires_checkpoint:
             raise BenchError(cls.checkpoint_help())
-    elif not Path(checkpoint).is_file():
-        why = "is a folder, not a checkpoint file" if Path(checkpoint).is_dir() else (
-            "is not a regular file" if Path(checkpoint).exists() else "does not exist")
+    elif why := not_a_file(checkpoint, "checkpoint file"):
         raise BenchError(f"--checkpoint {checkpoint} {why}")
     if checkpoint is not None:
         loc.load_checkpoint(Path(checkpoint))

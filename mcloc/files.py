@@ -58,6 +58,17 @@ def folder_lock(folder: Path | str, who: str, name: str = ".lock", shown: Path |
         f.close()
 
 
+def not_a_file(path: Path | str, what: str = "file") -> str | None:
+    """Why ``path`` cannot be read as a ``what``: "does not exist", "is a folder, not a ``what``", "is not a
+    regular file"; None when it is a regular file."""
+    path = Path(path)
+    if path.is_file():
+        return None
+    if path.is_dir():
+        return f"is a folder, not a {what}"
+    return "is not a regular file" if path.exists() else "does not exist"
+
+
 class OutputError(McLocError):
     """An output path that cannot be written as asked."""
 

@@ -13,7 +13,7 @@ from typing import Any
 import torch
 
 from mcloc.errors import McLocError
-from mcloc.files import atomic_open
+from mcloc.files import atomic_open, not_a_file
 
 FORMAT = "mcloc-gqn-checkpoint-v1"
 
@@ -38,9 +38,8 @@ def save(path: Path, model: dict[str, torch.Tensor], config: dict[str, Any], ite
 def load(path: Path | str, model: str | None = None, sizes: dict[str, int] | None = None) -> dict[str, Any]:
     """The checkpoint's contents (``config`` and ``extra`` decoded); refuses another model or preset sizes."""
     path = Path(path)
-    if not path.is_file():
-        why = "is a folder, not a checkpoint file" if path.is_dir() else (
-            "is not a regular file" if path.exists() else "does not exist")
+    why = not_a_file(path, "checkpoint file")
+    if why:
         raise CheckpointError(f"checkpoint {path} {why}")
     try:
         blob = torch.load(path, map_location="cpu", weights_only=True)

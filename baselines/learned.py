@@ -50,6 +50,8 @@ class _Learned:
     def _setup(self) -> None:
         import torch
 
+        from mcloc.precision import resolve
+
         from .gqn.models import build, set_precision
         from .gqn.presets import preset
 
@@ -57,8 +59,6 @@ class _Learned:
             self.sizes = preset(self.config["preset"])
         except ValueError as e:
             raise LocalizerError(f"{self.name}: {e}") from None
-        from mcloc.precision import resolve
-
         if self.config["precision"] == "fp64":
             raise LocalizerError(f"{self.name}: precision must be auto, bf16 or fp32, got 'fp64'")
         try:  # the run records what auto chose on this machine

@@ -3,8 +3,8 @@ is one of its own context frames) or the near-copy task (a frame 1-3 steps from 
 ``--eval-every`` iterations the per-map NLL and, for the attention models, the attention mass on the source frame
 and the attention entropy, on fixed batches of held-back train scenes.
 
-    .venv/bin/python perf/copy_task.py --model disc_att --data data/d360 --iterations 3000 --out copy.jsonl
-    .venv/bin/python perf/copy_task.py --model disc_att --sizes '{"att_match": 0}' ...   # the appendix's reader
+    .venv/bin/python perf/copy_task.py --model disc_att --preset small_match --data data/d360 --iterations 1500 --out copy.jsonl
+    .venv/bin/python perf/copy_task.py --model disc_att --preset small ...   # the appendix's reader
 
 Each line of ``--out`` is one evaluation (JSON); the last line also holds the run's settings and machine.
 """
@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import platform
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -29,14 +28,7 @@ from baselines.gqn.nets.attention import MatchReader
 from baselines.gqn.nets.mixture import param_groups
 from baselines.gqn.presets import GENERATIVE, MODELS, preset
 from baselines.gqn.train import losses
-from mcloc.precision import CHOICES, resolve
-
-
-def cpu_name() -> str:
-    for line in Path("/proc/cpuinfo").read_text().splitlines():
-        if line.startswith("model name"):
-            return line.partition(":")[2].strip()
-    return platform.processor()
+from mcloc.precision import CHOICES, cpu_model, resolve
 
 
 def main() -> None:
@@ -79,7 +71,7 @@ def main() -> None:
     evals = [task_batch(data, a.seed, j, a.batch, a.context, a.task, validation=True) for j in range(a.eval_batches)]
     a.out.parent.mkdir(parents=True, exist_ok=True)
     settings = {**{k: str(v) if isinstance(v, Path) else v for k, v in vars(a).items()}, "sizes": sizes.to_dict(),
-                "precision": precision, "cpu": cpu_name(), "torch": torch.__version__, "uniform": uniform_nll()}
+                "precision": precision, "cpu": cpu_model(), "torch": torch.__version__, "uniform": uniform_nll()}
     noise = False
     t0 = time.perf_counter()
     with open(a.out, "w") as log:

@@ -22,15 +22,16 @@ from typing import Any
 import torch
 
 from mcloc.files import atomic_open
+from mcloc.precision import cpu_model
 from walker.shards import sha256
 
 from . import checkpoint
+from .config import TrainConfig, default_anneal
 from .presets import GENERATIVE
 from .shipped import WEIGHTS, bundled_checkpoint, card
+from .train import recorded_segments
 
 __all__ = ["WEIGHTS", "bundle", "bundled_checkpoint", "card", "training_command"]
-from .config import TrainConfig, default_anneal
-from .train import recorded_segments
 
 LAST_ROWS = 20  # training losses on the card: the mean of the last LAST_ROWS logged iterations
 
@@ -74,16 +75,6 @@ def _commit() -> str | None:
     return out.stdout.strip() or None
 
 
-def _cpu() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
-
-
 def _losses(log: Path) -> dict[str, Any]:
     rows = [json.loads(line) for line in log.read_text().splitlines() if line.strip()]
     if not rows:
@@ -116,7 +107,7 @@ def bundle(run: Path, folder: Path | None = None, dataset_command: str | None = 
             "weights_dtype": "float16", "iterations": blob["iteration"],
             "dataset": {"command": dataset_command, "fingerprint": cfg.get("fingerprint"), "scenes": scenes},
             "commit": _commit(), "training_command": training_command(cfg, blob["iteration"]),
-            "machine": {"platform": platform.platform(), "cpu": _cpu(), "cores": os.cpu_count(),
+            "machine": {"platform": platform.platform(), "cpu": cpu_model(), "cores": os.cpu_count(),
                         "device": cfg.get("device"), "threads": cfg.get("threads"), "torch": torch.__version__},
             **_losses(run / "log.jsonl"), "note": note}
     with atomic_open(folder / f"{name}.json", "w") as f:

@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from benchmark.belief import COMPONENTS
+from benchmark.belief import COMPONENTS, SHAPES
 
 from .data import Batch, TrainData
 from .presets import GENERATIVE
@@ -55,15 +55,10 @@ def task_batch(data: TrainData, seed: int, iteration: int, size: int, k: int, ta
 class Evaluation:
     nll: dict[str, float]                 # per map (discriminative) or recon / kl (generative), mean over targets
     source_mass: float | None             # attention on the source frame's patches, mean over layers and targets
-    mixture_mass: float | None            # the source frame's weight in the attention-mixture maps (att_mixture)
     layer_mass: list[float] | None        # the same per layer
+    mixture_mass: float | None            # the source frame's weight in the attention-mixture maps (att_mixture)
     entropy: list[float] | None           # attention entropy per layer (nats; uniform: log N)
     chance: float                         # 1 / k: the source mass of uniform attention
-
-    def to_json(self) -> dict[str, Any]:
-        return {"nll": self.nll, "source_mass": self.source_mass, "mixture_mass": self.mixture_mass,
-                "layer_mass": self.layer_mass,
-                "entropy": self.entropy, "chance": self.chance}
 
 
 def _holder(model: str, net: Any) -> Any:
@@ -111,11 +106,9 @@ def evaluate(net: Any, model: str, batch: Batch, src: np.ndarray, sigma: float =
     if mixture is not None:
         share = torch.softmax(mixture.layer_logit.detach().float(), 0).numpy()
         mixed = float(np.dot(share, masses))
-    return Evaluation(nll, float(np.mean(masses)), mixed, masses, entropies, 1.0 / k)
+    return Evaluation(nll, float(np.mean(masses)), masses, mixed, entropies, 1.0 / k)
 
 
 def uniform_nll() -> dict[str, float]:
     """Each map's NLL under a uniform belief (what a model that learned nothing scores)."""
-    from benchmark.grids import PITCH, YAW, X, Y, Z
-
-    return {"xy": math.log(X.n * Y.n), "z": math.log(Z.n), "yaw": math.log(YAW.n), "pitch": math.log(PITCH.n)}
+    return {c: math.log(math.prod(shape)) for c, shape in SHAPES.items()}

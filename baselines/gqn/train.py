@@ -220,12 +220,9 @@ def validation(net: Any, cfg: TrainConfig, data: TrainData, sigma: float) -> dic
 def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict[str, Any]:
     """Train to ``cfg.iterations``; returns the last logged record. Writes ``OUT/last.pt`` and ``OUT/log.jsonl``.
     One run per ``OUT`` at a time: the main process holds ``OUT/.lock``."""
-    out = Path(cfg.out)
-    if out.exists() and not out.is_dir():
-        raise TrainError(f"--out {out} is a file, not a folder")
     if int(os.environ.get("RANK", "0")) != 0:
         return _train(cfg, resume, progress)
-    with folder_lock(make_folder(out, TrainError), "mcloc-train"):
+    with folder_lock(make_folder(cfg.out, TrainError), "mcloc-train"):
         return _train(cfg, resume, progress)
 
 

@@ -38,8 +38,9 @@ class AttentionLayer(nn.Module):
     """One recurrent attention layer of disc_att: query from the state, read, a 3-layer MLP on the read, the
     result concatenated to the state and mixed back to the state's width (1 x 1 conv). The appendix's reader
     reads once per state, broadcast over its locations; the matching reader (``match``) reads at every
-    location, with that location's coordinates beside its read. ``forward`` returns the new state and the
-    weights averaged over the layer's queries (B, 1, N)."""
+    location, with that location's coordinates beside its read. ``forward`` returns the new state, the weights
+    averaged over the layer's queries (B, 1, N) and, for the matching reader, what the heads see of the read
+    (B, POSE_READ; None for the appendix's reader)."""
 
     def __init__(self, channels: int, key_dim: int, value_dim: int, width: int, match: bool = False):
         super().__init__()
@@ -49,21 +50,20 @@ class AttentionLayer(nn.Module):
         self.update = nn.Sequential(nn.Conv2d(channels + width, channels, 1), nn.ReLU())
 
     def forward(self, s: torch.Tensor, d: Dictionary, query: torch.Tensor | None = None,
-                ) -> tuple[torch.Tensor, torch.Tensor]:
+                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         """``query``: the state the reader's queries come from (default ``s``)."""
         read, w = self.reader(s if query is None else query, d, 1)
         h, wd = s.shape[2], s.shape[3]
         if not self.match:
             a = self.mlp(read)
-            return self.update(torch.cat([s, broadcast(a.to(s.dtype), h, wd)], 1)), w
+            return self.update(torch.cat([s, broadcast(a.to(s.dtype), h, wd)], 1)), w, None
         coords = location_coords(h, wd, read.dtype, read.device).repeat(s.shape[0], 1)
         a = self.mlp(torch.cat([read, coords], 1))                                # (B * 64, width)
         a = a.unflatten(0, (s.shape[0], h * wd)).transpose(1, 2).unflatten(2, (h, wd))
         # the heads' direct view of the read: the pose read, and how far the read patch lies from its query,
         # each averaged over the locations
         pose = torch.cat([read[:, :7], read[:, 7:9] - coords], 1).unflatten(0, (s.shape[0], h * wd)).mean(1)
-        self.pose_read = pose
-        return self.update(torch.cat([s, a.to(s.dtype)], 1)), w.mean(1, keepdim=True)
+        return self.update(torch.cat([s, a.to(s.dtype)], 1)), w.mean(1, keepdim=True), pose
 
 
 def location_coords(h: int, w: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
@@ -104,14 +104,14 @@ class Localization(nn.Module):
         reads, image_w = [], []
         if self.attention is not None:
             for layer in self.attention:
-                s, wts = layer(s, dictionary, encoded)
+                s, wts, pose = layer(s, dictionary, encoded)
                 if self.record is not None:
                     self.record.append(wts.detach())
                 if self.mixture is not None:
                     k = dictionary.poses7.shape[1]
                     image_w.append(wts[:, 0].unflatten(1, (k, -1)).sum(-1))          # (B, k)
-                if layer.match:
-                    reads.append(layer.pose_read)
+                if pose is not None:
+                    reads.append(pose)
         else:
             s = torch.cat([s, representation.to(s.dtype)], 1)
         f = self.second(s).flatten(2)                                     # (B, 4, 64)

@@ -15,7 +15,7 @@ from typing import Any
 from .api import DEFAULT_MAX_CANDIDATES, GenerativeLocalizer, Localizer, LocalizerError
 from .belief import BeliefError, PoseBelief
 from .episodes import EpisodeBatch
-from .search import Conditioning, SearchScores, SearchStats, search_scores
+from .search import DEFAULT_MODE, Conditioning, SearchInput, SearchScores, SearchStats, search_scores, search_xy, search_yaw
 
 
 def _what(e: BaseException) -> str:
@@ -39,7 +39,7 @@ class Caller:
     ``call_timeout``: seconds each batch's output may take (one ``localize`` call, or one batch's grid search);
     past it the call is stopped (SIGALRM, in the main thread) and becomes the plugin's error."""
 
-    def __init__(self, loc: Localizer, search: str = "full", chunk: int | None = None,
+    def __init__(self, loc: Localizer, search: str = DEFAULT_MODE, chunk: int | None = None,
                  call_timeout: float | None = None):
         self.loc, self.search, self._chunk = loc, search, chunk
         self.call_timeout = call_timeout
@@ -71,21 +71,8 @@ class Caller:
     def output(self, batch: EpisodeBatch, conditioning: Any = None, subset: Any = None) -> PoseBelief | SearchScores:
         """The plugin's output for ``batch``. If it raises, its episodes are retried one by one to name the
         one that fails; ``subset(i)`` gives episode i's conditioning for that."""
-        name = self.loc.name
-        try:
-            with self._limit():
-                return self._call(batch, conditioning)
-        except CallTimeout:
-            raise LocalizerError(f"plugin {name!r} took longer than --call-timeout {self.call_timeout:g} s on "
-                                 f"episodes {_span(batch.keys)}; the episodes scored before are kept: rerun the same "
-                                 "command to resume (with a longer --call-timeout)") from None
-        except (SystemExit, KeyboardInterrupt) as e:
-            raise LocalizerError(f"plugin {name!r} raised {type(e).__name__}({e}) on episodes {_span(batch.keys)}: a "
-                                 "plugin must not exit or interrupt the run (if you pressed Ctrl-C, rerun the same "
-                                 "command to resume)") from None
-        except Exception as e:
-            culprit = self._find_failing(batch, subset)
-            raise LocalizerError(f"plugin {name!r} {_what(e)} (episode {culprit})") from e
+        return self._guarded(batch, lambda: self._call(batch, conditioning),
+                             lambda sub, cond: self._call(sub, cond), subset)
 
     @contextlib.contextmanager
     def _limit(self) -> Iterator[None]:
@@ -106,11 +93,48 @@ class Caller:
             signal.setitimer(signal.ITIMER_REAL, 0)
             signal.signal(signal.SIGALRM, old)
 
-    def _find_failing(self, batch: EpisodeBatch, subset: Any) -> str:
+    def one_search(self, which: str, batch: EpisodeBatch, inp: SearchInput) -> tuple[Any, ...]:
+        """One search (``which``: ``"xy"`` or ``"yaw"``) of a generative localizer for ``batch``, with that
+        search's conditioning alone: what :func:`benchmark.search.search_xy` / ``search_yaw`` return. Failures
+        become errors naming the plugin and the episode, as in :meth:`output`."""
+        def run(b: EpisodeBatch, i: SearchInput) -> tuple[Any, ...]:
+            before = self.stats.seconds
+            try:
+                if which == "xy":
+                    return search_xy(self.loc, b, i, self.search, self.chunk(b.size), 16, self.stats)  # type: ignore[arg-type]
+                return search_yaw(self.loc, b, i, self.search, self.chunk(b.size), self.stats)  # type: ignore[arg-type]
+            finally:
+                self.model_seconds += self.stats.seconds - before
+
+        def one(j: int) -> Any:
+            return lambda _which: SearchInput(inp.cond[j:j + 1])
+
+        return self._guarded(batch, lambda: run(batch, inp),
+                             lambda sub, cond: run(sub, cond(which)), one)
+
+    def _guarded(self, batch: EpisodeBatch, call: Any, retry: Any, subset: Any) -> Any:
+        name = self.loc.name
+        try:
+            with self._limit():
+                return call()
+        except CallTimeout:
+            raise LocalizerError(f"plugin {name!r} took longer than --call-timeout {self.call_timeout:g} s on "
+                                 f"episodes {_span(batch.keys)}; the episodes scored before are kept: rerun the same "
+                                 "command to resume (with a longer --call-timeout)") from None
+        except (SystemExit, KeyboardInterrupt) as e:
+            raise LocalizerError(f"plugin {name!r} raised {type(e).__name__}({e}) on episodes {_span(batch.keys)}: a "
+                                 "plugin must not exit or interrupt the run (if you pressed Ctrl-C, rerun the same "
+                                 "command to resume)") from None
+        except Exception as e:
+            culprit = self._find_failing(batch, subset, retry)
+            raise LocalizerError(f"plugin {name!r} {_what(e)} (episode {culprit})") from e
+
+    def _find_failing(self, batch: EpisodeBatch, subset: Any, retry: Any = None) -> str:
+        retry = retry or self._call
         for i in range(batch.size):
             try:
                 with self._limit():
-                    self._call(batch.subset([i]), subset(i) if subset else None)
+                    retry(batch.subset([i]), subset(i) if subset else None)
             except (Exception, CallTimeout, SystemExit):  # noqa: BLE001 - we are looking for the episode that fails
                 return batch.keys[i]
         return f"{_span(batch.keys)} (only together)"

@@ -78,9 +78,14 @@ def main() -> None:
               help="trained weights [default: the checkpoint the model ships, if any]")
 @click.option("--config", "config", default=None, help="JSON object (or @file.json) merged over the model's defaults")
 @click.option("--out", type=click.Path(path_type=Path), default=Path("results"), show_default=True)
-@click.option("--batch-size", type=int, default=16, show_default=True, help="episodes per localizer call")
-@click.option("--search", type=click.Choice(["full", "coarse"]), default="full", show_default=True,
-              help="grid search for generative models")
+@click.option("--batch-size", type=int, default=None,
+              help="episodes per localizer call [default: 16; 4 for a generative model]")
+@click.option("--search", type=click.Choice(["refined", "full", "coarse"]), default="refined", show_default=True,
+              help="grid search for generative models: refined gives the full search's maps within a measured "
+                   "bound at a tenth of its cost (docs/benchmark.md)")
+@click.option("--workers", type=int, default=None,
+              help="x, y search processes for a generative model, one thread each, beside one yaw search process "
+                   "[default: one per core; 1 with --device cuda]")
 @click.option("--seed", type=int, default=0, show_default=True, help="protocol seed (keep 0 to compare with others)")
 @click.option("--figures", type=int, default=4, show_default=True, help="Figure-4 plots for the first N episodes")
 @click.option("--no-cache", is_flag=True, help="decode frames every time instead of using the downscaled cache")
@@ -89,8 +94,8 @@ def main() -> None:
                    "(rerun to resume) [default: no limit]")
 @click.option("--quiet", is_flag=True)
 def run_cmd(model: str, data: Path, contexts: str, episodes: int | None, device: str, checkpoint: Path | None,
-            config: str | None, out: Path, batch_size: int, search: str, seed: int, figures: int, no_cache: bool,
-            call_timeout: float | None, quiet: bool) -> None:
+            config: str | None, out: Path, batch_size: int | None, search: str, workers: int | None, seed: int,
+            figures: int, no_cache: bool, call_timeout: float | None, quiet: bool) -> None:
     """Score a localizer on the test split at each context size (the default command)."""
 
     from .harness import run
@@ -100,7 +105,8 @@ def run_cmd(model: str, data: Path, contexts: str, episodes: int | None, device:
     try:
         path = run(model, data, out=out, contexts=_contexts(contexts), episodes=episodes, device=device,
                    checkpoint=checkpoint, config=_config(config), batch_size=batch_size, search=search, seed=seed,
-                   figures=figures, use_cache=not no_cache, progress=progress, call_timeout=call_timeout)
+                   figures=figures, use_cache=not no_cache, progress=progress, call_timeout=call_timeout,
+                   workers=workers)
     except McLocError as e:
         progress.close()
         _fail(str(e))

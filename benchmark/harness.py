@@ -25,9 +25,11 @@ from walker.shards import sha256
 from .api import Localizer, LocalizerError
 from .calls import Caller
 from .episodes import DEFAULT_CONTEXTS, DEFAULT_IMAGE_SIZE, DEFAULT_SEED, PROTOCOL, EpisodeSource, EpisodeSpec
-from .pipeline import Job, batch_plan, execute
+from .hosts import PluginSpec
+from .pipeline import HostPlan, Job, batch_plan, execute
 from .registry import GROUP, resolve
 from .results import RESULTS_VERSION, ModelInfo, PartialLog, Results, ResultsError, RunHeader, metric_info, now
+from .search import DEFAULT_MODE, MODES
 
 
 class BenchError(McLocError):
@@ -93,7 +95,7 @@ def make_localizer(model: str, config: dict[str, Any] | None = None, device: str
 
 def _check_args(data: Path, out: Path, batch_size: int, episodes: int | None, search: str, figures: int,
                 seed: int = DEFAULT_SEED, contexts: tuple[int, ...] = DEFAULT_CONTEXTS,
-                call_timeout: float | None = None) -> None:
+                call_timeout: float | None = None, workers: int | None = None) -> None:
     if not 0 <= seed < 2**63:
         raise BenchError(f"--seed must be in [0, 2^63), got {seed}")
     if not contexts or any(k < 1 for k in contexts):
@@ -106,8 +108,10 @@ def _check_args(data: Path, out: Path, batch_size: int, episodes: int | None, se
         raise BenchError(f"--batch-size must be >= 1, got {batch_size}")
     if episodes is not None and episodes < 1:
         raise BenchError(f"--episodes must be >= 1, got {episodes}")
-    if search not in ("full", "coarse"):
-        raise BenchError(f"--search must be full or coarse, got {search!r}")
+    if search not in MODES:
+        raise BenchError(f"--search must be one of {', '.join(MODES)}, got {search!r}")
+    if workers is not None and workers < 1:
+        raise BenchError(f"--workers must be >= 1, got {workers}")
     if figures < 0:
         raise BenchError(f"--figures must be >= 0, got {figures}")
     if out.exists() and not out.is_dir():
@@ -149,22 +153,41 @@ def _open_run(run_dir: Path, header: RunHeader) -> tuple[Path, PartialLog | None
 
 def run(model: str, data: Path | str = "data", out: Path | str = "results", contexts: tuple[int, ...] = DEFAULT_CONTEXTS,
         episodes: int | None = None, device: str = "cpu", checkpoint: Path | str | None = None,
-        config: dict[str, Any] | None = None, batch_size: int = 16, search: str = "full", seed: int = DEFAULT_SEED,
-        image_size: int = DEFAULT_IMAGE_SIZE, figures: int = 4, chunk: int | None = None, use_cache: bool = True,
-        progress: Callable[[int, int], None] | None = None, call_timeout: float | None = None) -> Path:
+        config: dict[str, Any] | None = None, batch_size: int | None = None, search: str = DEFAULT_MODE,
+        seed: int = DEFAULT_SEED, image_size: int = DEFAULT_IMAGE_SIZE, figures: int = 4, chunk: int | None = None,
+        use_cache: bool = True, progress: Callable[[int, int], None] | None = None,
+        call_timeout: float | None = None, workers: int | None = None) -> Path:
     """Benchmark ``model`` on ``data``'s test split; returns the path of ``results.json``. ``call_timeout``:
-    seconds one batch's plugin output may take, past which the run stops with the plugin's error (resumable)."""
+    seconds one batch's plugin output may take, past which the run stops with the plugin's error (resumable).
+    ``batch_size``: episodes per plugin call (None: 16, or 4 for a generative model, whose batches are slow).
+    ``workers``: a generative model's x, y search processes (None: one per core, or 1 on a GPU)."""
     data = Path(data)
-    _check_args(data, Path(out), batch_size, episodes, search, figures, seed, tuple(contexts), call_timeout)
+    _check_args(data, Path(out), batch_size or 1, episodes, search, figures, seed, tuple(contexts), call_timeout,
+                workers)
     t_start = time.perf_counter()
     loc = make_localizer(model, config, device, checkpoint)
     run_dir = Path(out) / loc.name
     make_folder(run_dir, BenchError)
+    if batch_size is None:
+        batch_size = GENERATIVE_BATCH if loc.kind == "generative" else DISCRIMINATIVE_BATCH
     with folder_lock(run_dir, "mcloc-bench run"):
         # nothing of the episodes is a local of this frame, which stays on the stack beside the plugin
         return _run_locked(model, loc, run_dir, _Args(data, tuple(contexts), episodes, seed, image_size, use_cache,
-                                                      figures, batch_size, search, chunk, call_timeout), progress,
-                           t_start)
+                                                      figures, batch_size, search, chunk, call_timeout, workers),
+                           progress, t_start)
+
+
+DISCRIMINATIVE_BATCH = 16
+GENERATIVE_BATCH = 4  # a generative batch takes its searches' time: small batches keep the progress bar moving
+
+
+def default_workers(device: str) -> int:
+    """x, y search processes: one per core this process may use (one thread each), or one on a GPU."""
+    import os
+
+    if device != "cpu":
+        return 1
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
 
 
 @dataclass(frozen=True)
@@ -182,6 +205,7 @@ class _Args:
     search: str
     chunk: int | None
     call_timeout: float | None
+    workers: int | None
 
 
 def _run_locked(model: str, loc: Localizer, run_dir: Path, a: _Args, progress: Callable[[int, int], None] | None,
@@ -203,9 +227,15 @@ def _run_locked(model: str, loc: Localizer, run_dir: Path, a: _Args, progress: C
               generative=loc.kind == "generative", finish=_finish, results_path=results_path, todo=len(todo),
               t_start=t_start)
     del src, log, specs, parts, todo, figure_specs, redo  # the worker has them: none stays beside the plugin
-    caller = Caller(loc, search, a.chunk, a.call_timeout)
+    runner: Caller | HostPlan
+    if loc.kind == "generative":  # the searches run in hosts of their own (benchmark.hosts), not on ``loc``
+        ck = loc.checkpoint_path
+        spec = PluginSpec(model, dict(loc.config), loc.device, str(ck) if ck else None)
+        runner = HostPlan(spec, search, a.chunk, a.call_timeout, a.workers or default_workers(loc.device))
+    else:
+        runner = Caller(loc, search, a.chunk, a.call_timeout)
     del a
-    return execute(caller, job, progress)
+    return execute(runner, job, progress)
 
 
 def _finish(job: Job, per_context: dict[str, Any], figure_maps: dict[str, Any], plugin_timing: dict[str, Any]) -> Path:

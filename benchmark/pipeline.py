@@ -36,6 +36,7 @@ from .api import LocalizerError
 from .belief import PoseBelief
 from .calls import Caller, validate
 from .episodes import POSITION_SCALE, EpisodeBatch, EpisodeSource, EpisodeSpec, owned_read_only
+from .hosts import PluginSpec, SearchHosts
 from .metrics import aggregate, score_batch
 from .results import PartialLog, RunHeader
 from .search import SearchInput, SearchScores, masked
@@ -153,8 +154,22 @@ def _output_bytes(job: Job) -> int:
     return 2 * b * 8 * cells + SLACK_BYTES
 
 
-def execute(caller: Caller, job: Job, progress: Callable[[int, int], None] | None = None) -> Path:
-    """Run the plugin of ``caller`` over ``job`` (given away to the worker); the results' path."""
+@dataclass(frozen=True)
+class HostPlan:
+    """A generative run's search hosts (:mod:`benchmark.hosts`): how to build the plugin, ``n_xy`` x, y search
+    processes beside the yaw search's, each with ``threads`` threads."""
+
+    spec: PluginSpec
+    search: str
+    chunk: int | None
+    call_timeout: float | None
+    n_xy: int
+    threads: int = 1
+
+
+def execute(caller: Caller | HostPlan, job: Job, progress: Callable[[int, int], None] | None = None) -> Path:
+    """Run the plugin over ``job`` (given away to the worker): in this thread through ``caller``, or, for a
+    generative plugin, in the search hosts of a :class:`HostPlan`; the results' path."""
     keep_freed_memory()  # before the fork: both processes keep their freed temporaries (mcloc/memory.py)
     n_parts, total, done = len(job.parts), len(job.specs), len(job.log.done)
     sizes = [len(p) for p in job.parts]
@@ -163,29 +178,62 @@ def execute(caller: Caller, job: Job, progress: Callable[[int, int], None] | Non
     release_free_memory()  # so that the pages the plugin reuses are not copied on write after the fork
     worker = _start(here, there, job.take(), batches, outputs)
     side = _PluginSide(here, batches, outputs)
+    pool = None
     try:
         if progress and n_parts:
             progress(done, total)
-        for n in range(n_parts):
-            batch = side.batch(n)
-            out = caller.output(batch, side.conditioning(n, None), lambda i, n=n: side.conditioning(n, i))
-            keys = batch.keys
-            del batch
-            side.send_output(n, out, caller.loc.name, keys)
+
+        def sent(n: int) -> None:
+            nonlocal done
             done += sizes[n]
             if progress:
                 progress(min(done, total), total)
-        side.send(m.End({"model_s": caller.model_seconds, "candidates": caller.stats.candidates,
-                         "search_s": caller.stats.seconds}))
+
+        if isinstance(caller, HostPlan):
+            pool = SearchHosts(caller.spec, caller.search, caller.chunk, caller.call_timeout, caller.n_xy,
+                               caller.threads)
+            timing = _hosted(side, pool, n_parts, caller.spec.model, sent)
+        else:
+            for n in range(n_parts):
+                batch = side.batch(n)
+                out = caller.output(batch, side.conditioning(n, None), lambda i, n=n: side.conditioning(n, i))
+                keys = batch.keys
+                del batch
+                side.send_output(n, out, caller.loc.name, keys)
+                sent(n)
+            timing = {"model_s": caller.model_seconds, "candidates": caller.stats.candidates,
+                      "search_s": caller.stats.seconds}
+        side.send(m.End(timing))
         return side.wait_done().path
     except BaseException:
         side.stop()
         raise
     finally:
+        if pool is not None:
+            pool.close()
         worker.join(timeout=60)
         if worker.is_alive() and hasattr(worker, "terminate"):
             worker.terminate()
         here.close()
+
+
+def _hosted(side: _PluginSide, pool: SearchHosts, n_parts: int, name: str, sent: Callable[[int], None]
+            ) -> dict[str, Any]:
+    """Keep every search host busy (two batches queued per x, y host), sending each batch's maps to the worker
+    as both its searches finish; the hosts' timing."""
+    keys: dict[int, tuple[str, ...]] = {}
+    n_next, limit = 0, 2 * len(pool.xy)
+    while n_next < n_parts or pool.in_flight:
+        while n_next < n_parts and pool.in_flight < limit:
+            batch = side.batch(n_next)
+            keys[n_next] = batch.keys
+            pool.submit(n_next, batch, side.conditioning(n_next, None))
+            del batch
+            n_next += 1
+        for n, out in pool.collect():
+            side.send_output(n, out, name, keys.pop(n))
+            sent(n)
+    return dict(pool.timing)
 
 
 def _start(ours: Any, conn: Any, job: Job, batches: _Slots, outputs: _Slots) -> Any:

@@ -6,9 +6,13 @@ prior over the grid, are normalized into log-probability maps. z and pitch are n
 Each search gets only its own conditioning (the truth with the searched components left out, NaN) and its
 own ``encode`` call, so nothing of one search's conditioning reaches the other.
 
-``mode="full"`` scores all 10,000 + 360 candidates. ``mode="coarse"`` (for the CPU) scores the centres of
-4 x 4-cell blocks (625) and of 10-degree yaw blocks (36), then scores every cell of the ``refine`` best x, y
-blocks (16 cells each) and of the 4 best yaw blocks; cells not refined take their block's score. Candidates
+``mode="full"`` scores all 10,000 + 360 candidates. ``mode="coarse"`` scores the centres of 4 x 4-cell
+blocks (625) and of 10-degree yaw blocks (36), then scores every cell of the ``refine`` best x, y blocks (16
+cells each) and of the 4 best yaw blocks; cells not refined take their block's score. ``mode="refined"`` (the
+default) scores the same block centres, interpolates them linearly to every cell, then scores whole blocks,
+most probable first, in rounds, until the estimated error of each episode's normalizer is at most
+:data:`REFINE_NATS` and the blocks around its most likely cell are scored; each episode's candidates depend on
+its own scores alone. Candidates
 go to the plugin ``chunk`` per episode at a time. The harness feeds the candidates (:func:`search_scores`)
 in the plugin's thread, built chunk by chunk from the conditioning, and assembles the maps
 (:meth:`SearchScores.belief`) in its worker process.
@@ -30,6 +34,8 @@ from .grids import YAW, X, Y
 
 XY_BLOCK = 4
 YAW_BLOCK = 10
+MODES = ("refined", "full", "coarse")
+DEFAULT_MODE = "refined"
 
 
 class SearchStats:
@@ -106,7 +112,7 @@ class SearchScores:
     def belief(self) -> PoseBelief:
         """The normalized x, y and yaw maps (cells not refined take their block's score)."""
         b = self.xy.shape[0]
-        if self.mode == "full":
+        if self.mode in ("full", "refined"):
             xy, yaw = self.xy.reshape(b, X.n, Y.n), self.yaw
         else:
             nb = X.n // XY_BLOCK
@@ -141,6 +147,11 @@ def search_xy(model: GenerativeLocalizer, batch: EpisodeBatch, inp: SearchInput,
     bc = X.lo + (np.arange(nb) + 0.5) * XY_BLOCK * X.width
     gx, gy = np.meshgrid(bc, bc, indexing="ij")
     coarse = _score(model, state, batch, chunk, stats, cond, x=gx.ravel(), y=gy.ravel())
+    if mode == "refined":
+        def cells(flat: np.ndarray) -> np.ndarray:
+            i, j = np.divmod(flat, Y.n)
+            return _score(model, state, batch, chunk, stats, cond, x=X.centres[i], y=Y.centres[j])
+        return _refine(cells, coarse, _Layout.of(X.n, XY_BLOCK, True), REFINE_FIRST["xy"]), None, None
     best = np.argsort(-coarse, axis=1, kind="stable")[:, :refine]  # (B, refine) block indices
     bi, bj = np.divmod(best, nb)
     da, dc = np.repeat(np.arange(XY_BLOCK), XY_BLOCK), np.tile(np.arange(XY_BLOCK), XY_BLOCK)
@@ -160,6 +171,10 @@ def search_yaw(model: GenerativeLocalizer, batch: EpisodeBatch, inp: SearchInput
     ny = YAW.n // YAW_BLOCK
     ybc = YAW.lo + (np.arange(ny) + 0.5) * YAW_BLOCK * YAW.width
     ycoarse = _score(model, state, batch, chunk, stats, cond, yaw=ybc)
+    if mode == "refined":
+        def cells(flat: np.ndarray) -> np.ndarray:
+            return _score(model, state, batch, chunk, stats, cond, yaw=YAW.centres[flat])
+        return _refine(cells, ycoarse, _Layout.of(YAW.n, YAW_BLOCK, False), REFINE_FIRST["yaw"]), None, None
     ybest = np.argsort(-ycoarse, axis=1, kind="stable")[:, :4]
     yi = (ybest[:, :, None] * YAW_BLOCK + np.arange(YAW_BLOCK)).reshape(batch.size, -1)
     return ycoarse, yi, _score(model, state, batch, chunk, stats, cond, yaw=YAW.centres[yi])
@@ -169,8 +184,8 @@ def search_scores(model: GenerativeLocalizer, batch: EpisodeBatch, conditioning:
                   chunk: int = 2048, refine: int = 16, stats: SearchStats | None = None) -> SearchScores:
     """Feed the search's candidates to ``model`` for a batch of episodes: the x, y search, then the yaw search,
     each with its own ``encode`` call and only its own conditioning."""
-    if mode not in ("full", "coarse"):
-        raise ValueError(f"search mode must be 'full' or 'coarse', got {mode!r}")
+    if mode not in MODES:
+        raise ValueError(f"search mode must be one of {', '.join(MODES)}, got {mode!r}")
     stats = stats or SearchStats()
     xy, xy_cells, xy_fine = search_xy(model, batch, conditioning("xy"), mode, chunk, refine, stats)
     yaw, yaw_cells, yaw_fine = search_yaw(model, batch, conditioning("yaw"), mode, chunk, stats)
@@ -201,3 +216,113 @@ def grid_search(model: GenerativeLocalizer, batch: EpisodeBatch, truth: np.ndarr
     """The x, y and yaw maps of a generative localizer for a batch of episodes with true poses (B, 5), all in
     one thread (the harness keeps the truth out of the plugin's frames instead)."""
     return search_scores(model, batch, conditioning_of(truth), mode, chunk, refine, stats).belief()
+
+
+# --- the refined search ------------------------------------------------------------------------------------
+
+REFINE_NATS = 0.01
+"""``mode="refined"`` stops when the estimated error of the map's normalizer is at most this many nats: the
+mass of the cells not scored times ``expm1`` of the largest interpolation error seen in the cells scored (and
+once the blocks around the most likely cell are scored); docs/benchmark.md gives the measured error."""
+REFINE_FIRST = {"xy": 16, "yaw": 4}  # blocks scored in the first round, the most probable first
+REFINE_ROUND = 32  # most blocks refined per episode per later round
+
+
+def _interp_weights(n_cells: int, block: int, circular: bool) -> np.ndarray:
+    """(n_cells, n_blocks) weights that interpolate block-centre scores linearly to every cell (clamped at the
+    edges, or wrapping around for a circular grid)."""
+    nb = n_cells // block
+    u = (np.arange(n_cells) + 0.5) / block - 0.5      # each cell's position in block-centre units
+    lo = np.floor(u).astype(int)
+    f = u - lo
+    w = np.zeros((n_cells, nb))
+    rows = np.arange(n_cells)
+    wrap = (lambda i: i % nb) if circular else (lambda i: np.clip(i, 0, nb - 1))
+    np.add.at(w, (rows, wrap(lo)), 1 - f)
+    np.add.at(w, (rows, wrap(lo + 1)), f)
+    return w
+
+
+@dataclass(frozen=True)
+class _Layout:
+    """A grid's blocks: ``cells`` (n_blocks, cells per block) flat cell indices, ``block_of`` (n_cells,) each
+    cell's block, ``nbrs`` (n_blocks, 8 or 2) each block's neighbours (edge blocks repeat themselves; yaw
+    wraps), ``interp`` the block-centre scores (B, n_blocks) interpolated to every cell (B, n_cells)."""
+
+    cells: np.ndarray
+    block_of: np.ndarray
+    nbrs: np.ndarray
+    w: np.ndarray
+    two_d: bool
+
+    @classmethod
+    def of(cls, n: int, block: int, two_d: bool) -> _Layout:
+        nb = n // block
+        w = _interp_weights(n, block, circular=not two_d)
+        if not two_d:
+            b = np.arange(nb)
+            cells = np.arange(n).reshape(nb, block)
+            nbrs = np.stack([(b - 1) % nb, (b + 1) % nb], 1)
+        else:
+            cells = np.arange(n * n).reshape(nb, block, nb, block).transpose(0, 2, 1, 3).reshape(nb * nb, -1)
+            bi, bj = np.divmod(np.arange(nb * nb), nb)
+            nbrs = np.stack([np.clip(bi + di, 0, nb - 1) * nb + np.clip(bj + dj, 0, nb - 1)
+                             for di in (-1, 0, 1) for dj in (-1, 0, 1) if di or dj], 1)
+        block_of = np.empty(cells.size, dtype=int)
+        block_of[cells.ravel()] = np.repeat(np.arange(cells.shape[0]), cells.shape[1])
+        return cls(cells, block_of, nbrs, w, two_d)
+
+    def interp(self, coarse: np.ndarray) -> np.ndarray:
+        if not self.two_d:
+            return coarse @ self.w.T
+        b, nb = coarse.shape[0], self.w.shape[1]
+        return np.einsum("ia,eac,jc->eij", self.w, coarse.reshape(b, nb, nb), self.w).reshape(b, -1)
+
+
+def _picks(est: np.ndarray, refined: np.ndarray, lay: _Layout, err: float, first: int) -> np.ndarray:
+    """One episode's blocks to score next (at most :data:`REFINE_ROUND`, or ``first`` in the first round): the
+    most probable unrefined blocks, as many as leave the normalizer's estimated error (unscored mass times
+    ``expm1(err)``) at most :data:`REFINE_NATS`, and the unrefined blocks around the most likely cell."""
+    m = est.max()
+    mass = np.exp(est - m)[lay.cells].sum(axis=1)
+    mass /= mass.sum()
+    open_ = np.flatnonzero(~refined)
+    peak = lay.block_of[int(np.argmax(est))]
+    near = [int(b) for b in (peak, *lay.nbrs[peak]) if not refined[b]]
+    if first:
+        order = open_[np.argsort(-mass[open_], kind="stable")]
+        return np.array(list(dict.fromkeys([*order[:first].tolist(), *near])), dtype=int)
+    order = open_[np.argsort(-mass[open_], kind="stable")]
+    left = mass[order].sum() - np.cumsum(mass[order])  # unscored mass after taking the first i + 1
+    factor = float(np.expm1(min(err, 30.0)))
+    need = int(np.searchsorted(-left * factor, -REFINE_NATS, side="left")) + 1 if mass[order].sum() * factor > REFINE_NATS else 0
+    return np.array(list(dict.fromkeys([*near, *order[:need].tolist()]))[:REFINE_ROUND], dtype=int)
+
+
+def _refine(score: Callable[[np.ndarray], np.ndarray], coarse: np.ndarray, lay: _Layout, first: int) -> np.ndarray:
+    """Scores (B, cells) of a refined search: ``coarse`` (B, n_blocks) block-centre scores interpolated to every
+    cell, then whole blocks scored (``score(flat cells (B, M)) -> (B, M)``) in rounds, per episode, until its
+    normalizer's estimated error is at most :data:`REFINE_NATS` nats and the blocks around its most likely cell
+    are scored. Each episode's candidates depend on its own scores alone."""
+    b = coarse.shape[0]
+    est = lay.interp(coarse)
+    refined = np.zeros((b, lay.cells.shape[0]), dtype=bool)
+    err = np.zeros(b)  # the largest |score - interpolation| seen in the episode's scored cells
+    rnd = 0
+    while True:
+        picks = [_picks(est[e], refined[e], lay, err[e], first if rnd == 0 else 0) for e in range(b)]
+        rnd += 1
+        n = max(len(p) for p in picks)
+        if n == 0:
+            return est
+        # an episode needing fewer blocks repeats its own first one (its scores are ignored)
+        chosen = np.stack([np.resize(p, n) if len(p) else np.zeros(n, int) for p in picks])
+        flat = lay.cells[chosen].reshape(b, -1)
+        fine = score(flat)
+        for e, p in enumerate(picks):
+            if len(p):
+                c = flat[e, :len(p) * lay.cells.shape[1]]
+                f = fine[e, :c.size]
+                err[e] = max(err[e], float(np.max(np.abs(f - est[e, c]))))
+                est[e, c] = f
+                refined[e, p] = True

@@ -1,0 +1,292 @@
+"""Plugin hosts: processes that each build their own instance of a plugin and do one kind of its work.
+
+A generative run's searches are scored in hosts, one kind per process: x, y search hosts and a yaw search
+host. The x, y search's candidates carry the true yaw and the yaw search's the true x, y; a host only ever
+sees its own kind's conditioning, so a plugin that remembers what one search showed it (on its instance or in
+a module) gains nothing in the other. Each host loads the model once and gets batches, and its search's
+conditioning, by message; it never sees the truth. The same hosts serve the Dask backend, one set per Dask
+worker (:mod:`benchmark.dask_backend`).
+
+A host is a fresh interpreter (``python -m benchmark.hosts``, so it works from daemonic Dask workers too)
+with ``threads`` BLAS/OpenMP threads; it talks over two pipes given to it by number, and keeps the parent's
+stdout and stderr for the plugin's own output. A reader thread takes the next task while the plugin computes,
+so that a parent sending work never waits for a busy host.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import threading
+from dataclasses import dataclass, field
+from multiprocessing.connection import Connection, wait
+from queue import Queue
+from typing import Any
+
+import numpy as np
+
+from .api import LocalizerError
+from .episodes import EpisodeBatch, owned_read_only
+from .search import SearchInput
+
+WORKS = ("xy", "yaw", "localize")
+THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
+
+
+@dataclass(frozen=True)
+class PluginSpec:
+    """How a host builds its instance: what ``make_localizer`` takes, the config as the run records it."""
+
+    model: str
+    config: dict[str, Any]
+    device: str
+    checkpoint: str | None
+
+
+@dataclass(frozen=True)
+class Role:
+    """What a host does: ``work`` (a search kind, ``"xy"`` or ``"yaw"``, or ``"localize"``), with the run's
+    search mode, candidates per call (None: the plugin's limit), call timeout and thread count."""
+
+    work: str
+    search: str
+    chunk: int | None = None
+    call_timeout: float | None = None
+    threads: int = 1
+
+
+@dataclass
+class Result:
+    """A task's answer: its output (a search's return value, or a belief) or the plugin's error, and the
+    plugin's seconds and candidates spent on it."""
+
+    n: int
+    work: str
+    out: Any = None
+    error: BaseException | None = None
+    model_s: float = 0.0
+    candidates: int = 0
+    search_s: float = 0.0
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+class Host:
+    """One host process; :meth:`submit` queues a task, :meth:`recv` returns the next :class:`Result` in order."""
+
+    def __init__(self, spec: PluginSpec, role: Role):
+        if role.work not in WORKS:
+            raise ValueError(f"host work must be one of {WORKS}, got {role.work!r}")
+        self.spec, self.role = spec, role
+        r_task, w_task = os.pipe()
+        r_res, w_res = os.pipe()
+        env = dict(os.environ, **{v: str(role.threads) for v in THREAD_VARS})
+        env["PYTHONPATH"] = os.pathsep.join(p for p in sys.path if p)  # resolves plugins as this process does
+        self.proc = subprocess.Popen([sys.executable, "-m", "benchmark.hosts", str(r_task), str(w_res)],
+                                     pass_fds=(r_task, w_res), env=env, stdin=subprocess.DEVNULL)
+        os.close(r_task)
+        os.close(w_res)
+        self.tx = Connection(w_task, readable=False)
+        self.rx = Connection(r_res, writable=False)
+        self.pending = 0
+        self.tx.send((spec, role))
+
+    def submit(self, n: int, batch: EpisodeBatch, inp: SearchInput | None = None) -> None:
+        arrays = (np.asarray(batch.context_images), np.asarray(batch.context_poses), np.asarray(batch.target_images))
+        self.tx.send(("task", n, arrays, batch.keys, None if inp is None else np.asarray(inp.cond)))
+        self.pending += 1
+
+    def recv(self) -> Result:
+        """The next result; a host that died is an error saying so."""
+        try:
+            msg = self.rx.recv()
+        except (EOFError, OSError):
+            code = self.proc.wait()
+            raise LocalizerError(f"the benchmark's {self.role.work} process for {self.spec.model!r} stopped "
+                                 f"unexpectedly (exit code {code})") from None
+        if isinstance(msg, Result):
+            self.pending -= 1
+            return msg
+        if msg[0] == "failed":  # the plugin could not be built
+            raise msg[1]
+        raise LocalizerError(f"a benchmark host sent an unexpected {msg[0]!r}")
+
+    def ready(self) -> None:
+        """Wait until the host has built its plugin (raising the error if it could not)."""
+        msg = self._recv_raw()
+        if msg != ("ready",):
+            if isinstance(msg, tuple) and msg and msg[0] == "failed":
+                raise msg[1]
+            raise LocalizerError(f"a benchmark host sent {msg!r} instead of ready")
+
+    def _recv_raw(self) -> Any:
+        try:
+            return self.rx.recv()
+        except (EOFError, OSError):
+            code = self.proc.wait()
+            raise LocalizerError(f"the benchmark's {self.role.work} process for {self.spec.model!r} stopped "
+                                 f"before it was ready (exit code {code})") from None
+
+    def close(self) -> None:
+        try:
+            self.tx.send(("stop",))
+        except OSError:
+            pass
+        for c in (self.tx, self.rx):
+            c.close()
+        try:
+            self.proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+
+
+def start_hosts(spec: PluginSpec, roles: list[Role]) -> list[Host]:
+    """Hosts for ``roles``, started together and ready (all closed again if one fails)."""
+    hosts: list[Host] = []
+    try:
+        for r in roles:
+            hosts.append(Host(spec, r))
+        for h in hosts:
+            h.ready()
+    except BaseException:
+        for h in hosts:
+            h.close()
+        raise
+    return hosts
+
+
+def wait_any(hosts: list[Host]) -> list[Host]:
+    """The hosts with a result ready (waits for at least one of those with pending tasks)."""
+    busy = {h.rx: h for h in hosts if h.pending}
+    return [busy[c] for c in wait(list(busy))]  # type: ignore[index]
+
+
+# --- inside a host ---------------------------------------------------------------------------------------------
+
+
+def _batch(arrays: tuple[np.ndarray, ...], keys: tuple[str, ...]) -> EpisodeBatch:
+    ci, cp, ti = (owned_read_only(np.array(a)) for a in arrays)
+    return EpisodeBatch(ci, cp, ti, tuple(keys))
+
+
+def _serve(rx: Connection, tx: Connection) -> None:
+    from .calls import Caller
+    from .harness import make_localizer
+
+    spec, role = rx.recv()
+    try:
+        loc = make_localizer(spec.model, spec.config, spec.device, spec.checkpoint)
+    except BaseException as e:  # noqa: BLE001 - handed to the parent, which raises it
+        tx.send(("failed", _picklable(e)))
+        return
+    caller = Caller(loc, role.search, role.chunk, role.call_timeout)
+    tx.send(("ready",))
+    tasks: Queue = Queue()
+
+    def reader() -> None:
+        try:
+            while True:
+                msg = rx.recv()
+                tasks.put(msg)
+                if msg[0] == "stop":
+                    return
+        except (EOFError, OSError):
+            tasks.put(("stop",))
+
+    threading.Thread(target=reader, name="mcloc-host-read", daemon=True).start()
+    while True:
+        msg = tasks.get()
+        if msg[0] == "stop":
+            return
+        _, n, arrays, keys, cond = msg
+        batch = _batch(arrays, keys)
+        before = (caller.model_seconds, caller.stats.candidates, caller.stats.seconds)
+        res = Result(n, role.work)
+        try:
+            if role.work == "localize":
+                res.out = caller.output(batch)
+            else:
+                cond = owned_read_only(np.array(cond, dtype=np.float64))
+                res.out = caller.one_search(role.work, batch, SearchInput(cond))
+        except BaseException as e:  # noqa: BLE001 - the parent raises it
+            res.error = _picklable(e)
+        res.model_s = caller.model_seconds - before[0]
+        res.candidates = caller.stats.candidates - before[1]
+        res.search_s = caller.stats.seconds - before[2]
+        del batch, cond
+        tx.send(res)
+
+
+def _picklable(e: BaseException) -> BaseException:
+    import pickle
+
+    try:
+        pickle.loads(pickle.dumps(e))
+        return e
+    except Exception:  # noqa: BLE001 - an error that does not pickle travels as its text
+        return LocalizerError(f"{type(e).__name__}: {e}")
+
+
+def main(argv: list[str]) -> None:
+    rx = Connection(int(argv[0]), writable=False)
+    tx = Connection(int(argv[1]), readable=False)
+    try:
+        _serve(rx, tx)
+    finally:
+        tx.close()
+        rx.close()
+
+
+class SearchHosts:
+    """A generative run's hosts: ``n_xy`` x, y search hosts (batch n on host n mod ``n_xy``) and one yaw search
+    host. :meth:`submit` gives a batch and its two conditionings; :meth:`collect` returns the batches whose
+    two searches are both done, as :class:`SearchScores`."""
+
+    def __init__(self, spec: PluginSpec, search: str, chunk: int | None, call_timeout: float | None, n_xy: int,
+                 threads: int = 1):
+        roles = [Role("xy", search, chunk, call_timeout, threads) for _ in range(n_xy)]
+        self.hosts = start_hosts(spec, [*roles, Role("yaw", search, chunk, call_timeout, threads)])
+        self.xy, self.yaw = self.hosts[:n_xy], self.hosts[n_xy]
+        self.search = search
+        self.parts: dict[int, dict[str, Any]] = {}
+        self.timing = {"model_s": 0.0, "candidates": 0, "search_s": 0.0}
+
+    def submit(self, n: int, batch: EpisodeBatch, conditioning: Any) -> None:
+        self.xy[n % len(self.xy)].submit(n, batch, conditioning("xy"))
+        self.yaw.submit(n, batch, conditioning("yaw"))
+        self.parts[n] = {}
+
+    @property
+    def in_flight(self) -> int:
+        return len(self.parts)
+
+    def collect(self) -> list[tuple[int, Any]]:
+        """The batches completed since the last call (waits for at least one search to finish)."""
+        from .search import SearchScores
+
+        done = []
+        for h in wait_any(self.hosts):
+            r = h.recv()
+            self.timing["model_s"] += r.model_s
+            self.timing["candidates"] += r.candidates
+            self.timing["search_s"] += r.search_s
+            if r.error is not None:
+                raise r.error
+            got = self.parts[r.n]
+            got[r.work] = r.out
+            if len(got) == 2:
+                del self.parts[r.n]
+                (xy, xy_cells, xy_fine), (yaw, yaw_cells, yaw_fine) = got["xy"], got["yaw"]
+                done.append((r.n, SearchScores(self.search, xy, yaw, xy_cells, xy_fine, yaw_cells, yaw_fine)))
+        return done
+
+    def close(self) -> None:
+        for h in self.hosts:
+            h.close()
+
+
+if __name__ == "__main__":
+    from benchmark.hosts import main as _main  # the classes a host pickles are this module's, not __main__'s
+
+    _main(sys.argv[1:])

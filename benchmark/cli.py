@@ -8,6 +8,7 @@ Examples:
   mcloc-bench validate --model nearest_view --quick
   mcloc-bench run --model nearest_image --data data/ --contexts 5,10,20 --out results/
   mcloc-bench run --model nearest_view --data data/ --search coarse --episodes 100
+  mcloc-bench run --model gen_att --backend dask --scheduler tcp://host:8786
   mcloc-bench run --model my_pkg.loc:MyLocalizer --data data/ --config '{"temperature": 0.1}'
   mcloc-bench run --model ./my_localizer.py:MyLocalizer --data data/
   mcloc-bench table results/*/results.json
@@ -92,10 +93,15 @@ def main() -> None:
 @click.option("--call-timeout", type=float, default=None,
               help="seconds one batch's plugin output may take; past it the run stops with the plugin's error "
                    "(rerun to resume) [default: no limit]")
+@click.option("--backend", type=click.Choice(["local", "dask"]), default="local", show_default=True,
+              help="dask: spread the batches over a Dask cluster's workers")
+@click.option("--scheduler", default=None,
+              help="Dask scheduler address for --backend dask [default: a LocalCluster on this machine]")
 @click.option("--quiet", is_flag=True)
 def run_cmd(model: str, data: Path, contexts: str, episodes: int | None, device: str, checkpoint: Path | None,
             config: str | None, out: Path, batch_size: int | None, search: str, workers: int | None, seed: int,
-            figures: int, no_cache: bool, call_timeout: float | None, quiet: bool) -> None:
+            figures: int, no_cache: bool, call_timeout: float | None, backend: str, scheduler: str | None,
+            quiet: bool) -> None:
     """Score a localizer on the test split at each context size (the default command)."""
 
     from .harness import run
@@ -106,7 +112,7 @@ def run_cmd(model: str, data: Path, contexts: str, episodes: int | None, device:
         path = run(model, data, out=out, contexts=_contexts(contexts), episodes=episodes, device=device,
                    checkpoint=checkpoint, config=_config(config), batch_size=batch_size, search=search, seed=seed,
                    figures=figures, use_cache=not no_cache, progress=progress, call_timeout=call_timeout,
-                   workers=workers)
+                   workers=workers, backend=backend, scheduler=scheduler)
     except McLocError as e:
         progress.close()
         _fail(str(e))

@@ -156,12 +156,18 @@ def run(model: str, data: Path | str = "data", out: Path | str = "results", cont
         config: dict[str, Any] | None = None, batch_size: int | None = None, search: str = DEFAULT_MODE,
         seed: int = DEFAULT_SEED, image_size: int = DEFAULT_IMAGE_SIZE, figures: int = 4, chunk: int | None = None,
         use_cache: bool = True, progress: Callable[[int, int], None] | None = None,
-        call_timeout: float | None = None, workers: int | None = None) -> Path:
+        call_timeout: float | None = None, workers: int | None = None, backend: str = "local",
+        scheduler: str | None = None) -> Path:
     """Benchmark ``model`` on ``data``'s test split; returns the path of ``results.json``. ``call_timeout``:
     seconds one batch's plugin output may take, past which the run stops with the plugin's error (resumable).
     ``batch_size``: episodes per plugin call (None: 16, or 4 for a generative model, whose batches are slow).
-    ``workers``: a generative model's x, y search processes (None: one per core, or 1 on a GPU)."""
+    ``workers``: a generative model's x, y search processes (None: one per core, or 1 on a GPU); with
+    ``backend="dask"``, the LocalCluster's worker processes when no ``scheduler`` address is given."""
     data = Path(data)
+    if backend not in ("local", "dask"):
+        raise BenchError(f"--backend must be local or dask, got {backend!r}")
+    if scheduler is not None and backend != "dask":
+        raise BenchError("--scheduler needs --backend dask")
     _check_args(data, Path(out), batch_size or 1, episodes, search, figures, seed, tuple(contexts), call_timeout,
                 workers)
     t_start = time.perf_counter()
@@ -173,7 +179,8 @@ def run(model: str, data: Path | str = "data", out: Path | str = "results", cont
     with folder_lock(run_dir, "mcloc-bench run"):
         # nothing of the episodes is a local of this frame, which stays on the stack beside the plugin
         return _run_locked(model, loc, run_dir, _Args(data, tuple(contexts), episodes, seed, image_size, use_cache,
-                                                      figures, batch_size, search, chunk, call_timeout, workers),
+                                                      figures, batch_size, search, chunk, call_timeout, workers,
+                                                      backend, scheduler),
                            progress, t_start)
 
 
@@ -206,6 +213,8 @@ class _Args:
     chunk: int | None
     call_timeout: float | None
     workers: int | None
+    backend: str
+    scheduler: str | None
 
 
 def _run_locked(model: str, loc: Localizer, run_dir: Path, a: _Args, progress: Callable[[int, int], None] | None,
@@ -227,10 +236,18 @@ def _run_locked(model: str, loc: Localizer, run_dir: Path, a: _Args, progress: C
               generative=loc.kind == "generative", finish=_finish, results_path=results_path, todo=len(todo),
               t_start=t_start)
     del src, log, specs, parts, todo, figure_specs, redo  # the worker has them: none stays beside the plugin
+    ck = loc.checkpoint_path
+    spec = PluginSpec(model, dict(loc.config), loc.device, str(ck) if ck else None)
+    if a.backend == "dask":
+        from .dask_backend import close, connect, execute_dask
+
+        client = connect(a.scheduler, a.workers)
+        try:
+            return execute_dask(job, spec, search, a.chunk, a.call_timeout, client, progress)
+        finally:
+            close(client)
     runner: Caller | HostPlan
     if loc.kind == "generative":  # the searches run in hosts of their own (benchmark.hosts), not on ``loc``
-        ck = loc.checkpoint_path
-        spec = PluginSpec(model, dict(loc.config), loc.device, str(ck) if ck else None)
         runner = HostPlan(spec, search, a.chunk, a.call_timeout, a.workers or default_workers(loc.device))
     else:
         runner = Caller(loc, search, a.chunk, a.call_timeout)

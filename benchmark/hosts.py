@@ -238,6 +238,13 @@ def main(argv: list[str]) -> None:
         rx.close()
 
 
+def search_scores_of(search: str, xy: tuple[Any, ...], yaw: tuple[Any, ...]) -> Any:
+    """A batch's :class:`~benchmark.search.SearchScores` from what its x, y and yaw searches returned."""
+    from .search import SearchScores
+
+    return SearchScores(search, xy[0], yaw[0], xy[1], xy[2], yaw[1], yaw[2])
+
+
 class SearchHosts:
     """A generative run's hosts: ``n_xy`` x, y search hosts (batch n on host n mod ``n_xy``) and one yaw search
     host. :meth:`submit` gives a batch and its two conditionings; :meth:`collect` returns the batches whose
@@ -263,8 +270,6 @@ class SearchHosts:
 
     def collect(self) -> list[tuple[int, Any]]:
         """The batches completed since the last call (waits for at least one search to finish)."""
-        from .search import SearchScores
-
         done = []
         for h in wait_any(self.hosts):
             r = h.recv()
@@ -277,8 +282,7 @@ class SearchHosts:
             got[r.work] = r.out
             if len(got) == 2:
                 del self.parts[r.n]
-                (xy, xy_cells, xy_fine), (yaw, yaw_cells, yaw_fine) = got["xy"], got["yaw"]
-                done.append((r.n, SearchScores(self.search, xy, yaw, xy_cells, xy_fine, yaw_cells, yaw_fine)))
+                done.append((r.n, search_scores_of(self.search, got["xy"], got["yaw"])))
         return done
 
     def close(self) -> None:

@@ -376,13 +376,7 @@ class _Worker:
     def __init__(self, conn: Any, job: Job, batches: _Slots, outputs: _Slots):
         self.conn, self.job, self.batches, self.outputs = conn, job, batches, outputs
         self.src = job.src
-        self.log = job.log
-        self.figure_keys = {s.key() for s in job.figure_specs}
-        self.figure_maps: dict[str, PoseBelief] = {}
-        self.left = {k: sum(1 for s in job.specs if s.k == k and s.key() not in self.log.done)
-                     for k in dict.fromkeys(s.k for s in job.specs)}
-        self.pool = ThreadPoolExecutor(1, thread_name_prefix="mcloc-aggregate")
-        self.aggregates: dict[int, Future] = {k: self._aggregate(k) for k, n in self.left.items() if n == 0}
+        self.scorer = Scorer(job)
         self.truths: dict[int, np.ndarray] = {}
         self.inbox: Queue = Queue()
         self.free_slots: Queue = Queue()
@@ -393,10 +387,6 @@ class _Worker:
     def _send(self, msg: Any) -> None:
         with self.sending:
             self.conn.send(msg)
-
-    def _aggregate(self, k: int) -> Future:
-        recs = [self.log.done[s.key()] for s in self.job.specs if s.k == k]
-        return self.pool.submit(aggregate, recs)
 
     def _receive(self) -> None:
         """The plugin side's messages: conditioning answered here, the rest queued for the main thread."""
@@ -430,7 +420,7 @@ class _Worker:
                     msg = None
                 if msg is None:
                     if pending:
-                        self._score(pending.popleft())
+                        self.scorer.score(pending.popleft())
                         continue
                     if timing is not None:
                         break
@@ -443,19 +433,18 @@ class _Worker:
                     timing = msg.timing
                 elif isinstance(msg, m.Stop):
                     while pending:
-                        self._score(pending.popleft())  # keep what the plugin did before it failed
+                        self.scorer.score(pending.popleft())  # keep what the plugin did before it failed
                     return None
                 elif isinstance(msg, m.Gone):
                     raise msg.error
                 else:
                     raise LocalizerError(f"the plugin side sent an unexpected {type(msg).__name__}")
-            per_context = {str(k): f.result() for k, f in self.aggregates.items()}
+            per_context = self.scorer.per_context()
         finally:
             self.free_slots.put(None)  # the loader ends (it has loaded everything, or the run failed)
             loader.join()
-            self.pool.shutdown(wait=True)
-            self.log.close()
-        return self.job.finish(self.job, per_context, self.figure_maps, timing)
+            self.scorer.close()
+        return self.job.finish(self.job, per_context, self.scorer.figure_maps, timing)
 
     def _loader(self) -> None:
         """Loads the batches in order into the free batch slots, beside the scoring (the copies and the
@@ -482,7 +471,27 @@ class _Worker:
         truth = self.truths[ask.n] if ask.i is None else self.truths[ask.n][ask.i:ask.i + 1]
         self._send(m.Conditioning(SearchInput(masked(truth, ask.which))))
 
-    def _score(self, received: m.Received) -> None:
+
+
+class Scorer:
+    """Validates and scores each batch's output against the truth, appends the records to the run's partial
+    log, keeps the figure episodes' maps, and aggregates each context size once its last episode is scored."""
+
+    def __init__(self, job: Job):
+        self.job, self.src, self.log = job, job.src, job.log
+        self.figure_keys = {s.key() for s in job.figure_specs}
+        self.figure_maps: dict[str, PoseBelief] = {}
+        self.left = {k: sum(1 for s in job.specs if s.k == k and s.key() not in self.log.done)
+                     for k in dict.fromkeys(s.k for s in job.specs)}
+        self.pool = ThreadPoolExecutor(1, thread_name_prefix="mcloc-aggregate")
+        self.aggregates: dict[int, Future] = {k: self._aggregate(k) for k, n in self.left.items() if n == 0}
+
+    def _aggregate(self, k: int) -> Future:
+        recs = [self.log.done[s.key()] for s in self.job.specs if s.k == k]
+        return self.pool.submit(aggregate, recs)
+
+    def score(self, received: m.Received) -> None:
+        """Score a batch's output (episodes already in the log are not scored again)."""
         n, out = received.n, received.out
         part = self.job.parts[n]
         keys = tuple(s.key() for s in part)
@@ -504,3 +513,9 @@ class _Worker:
         if self.left[k] == 0:
             self.aggregates[k] = self._aggregate(k)
 
+    def per_context(self) -> dict[str, Any]:
+        return {str(k): f.result() for k, f in self.aggregates.items()}
+
+    def close(self) -> None:
+        self.pool.shutdown(wait=True)
+        self.log.close()

@@ -1,0 +1,165 @@
+"""``mcloc-bench run --backend dask``: a run's batches spread over the workers of a Dask cluster.
+
+Each task is one batch's work of one kind: the x, y search, the yaw search (generative) or ``localize``
+(discriminative). On its worker, a task loads its batch from the dataset (the same path on every machine, as
+for ``mcloc-gen``), masks the truth down to its search's conditioning and hands both to that worker's plugin
+host of its kind (:mod:`benchmark.hosts`: one process per kind and worker, which loads the plugin once and
+never sees the truth). The calling process validates and scores every output against the truth, logs it
+to ``partial.jsonl`` and writes the results, exactly as a local run does: the batch plan, the hosts' one
+thread each and the scoring are the same, so results.json is the same but for its timing.
+
+A task whose worker dies is rerun elsewhere by the scheduler; outputs are scored once, by batch, so nothing
+is counted twice; an interrupted run resumes from its partial log like a local one.
+"""
+
+from __future__ import annotations
+
+import threading
+import uuid
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from .api import LocalizerError
+from .hosts import Host, PluginSpec, Result, Role, search_scores_of
+from .messages import Received
+from .pipeline import Job, Scorer
+from .search import SearchInput, masked
+
+SCHEDULER_TIMEOUT_S = 10
+_lock = threading.Lock()
+_hosts: dict[tuple[Any, ...], tuple[Host, threading.Lock]] = {}
+_sources: dict[tuple[Any, ...], Any] = {}
+
+
+def _source(root: str, image_size: int, use_cache: bool, fingerprint: str) -> Any:
+    """This worker's view of the dataset, opened (and its shards checked) once per process."""
+    from .episodes import EpisodeSource
+
+    key = (root, image_size, use_cache)
+    with _lock:
+        src = _sources.get(key)
+        if src is None:
+            src = _sources[key] = EpisodeSource(root, image_size=image_size, use_cache=use_cache)
+    if src.describe()["fingerprint"] != fingerprint:
+        import socket
+
+        raise LocalizerError(f"the dataset at {root} on Dask worker {socket.gethostname()} is not the one the run "
+                             f"scores (fingerprint {src.describe()['fingerprint']}, expected {fingerprint})")
+    return src
+
+
+def _host(spec: PluginSpec, role: Role) -> tuple[Host, threading.Lock]:
+    key = (spec.model, repr(sorted(spec.config.items())), spec.device, spec.checkpoint, role)
+    with _lock:
+        got = _hosts.get(key)
+        if got is None or got[0].proc.poll() is not None:
+            host = Host(spec, role)
+            host.ready()
+            got = _hosts[key] = (host, threading.Lock())
+    return got
+
+
+def batch_task(spec: PluginSpec, role: Role, data: tuple[str, int, bool, str], part: list[Any], n: int) -> Result:
+    """One batch's work of ``role.work`` on this worker (runs in the Dask worker)."""
+    src = _source(*data)
+    batch = src.batch(part)
+    inp = None if role.work == "localize" else SearchInput(masked(src.poses(part)[:, -1], role.work))
+    host, lock = _host(spec, role)
+    with lock:
+        host.submit(n, batch, inp)
+        return host.recv()
+
+
+def connect(scheduler: str | None, workers: int | None) -> Any:
+    """A client of the cluster at ``scheduler``, or of a new LocalCluster (``workers`` processes, one thread
+    each; default one per core)."""
+    from distributed import Client, LocalCluster
+
+    from .harness import BenchError, default_workers
+
+    if scheduler is None:
+        cluster = LocalCluster(n_workers=workers or default_workers("cpu"), threads_per_worker=1, processes=True,
+                               dashboard_address=None)
+        client = Client(cluster)
+        client._mcloc_cluster = cluster  # closed with the client (see close)
+        return client
+    try:
+        return Client(scheduler, timeout=SCHEDULER_TIMEOUT_S)
+    except (OSError, TimeoutError) as e:
+        raise BenchError(f"--scheduler {scheduler}: cannot reach the Dask scheduler ({e})") from None
+
+
+def close(client: Any) -> None:
+    cluster = getattr(client, "_mcloc_cluster", None)
+    client.close()
+    if cluster is not None:
+        cluster.close()
+
+
+def execute_dask(job: Job, spec: PluginSpec, search: str, chunk: int | None, call_timeout: float | None,
+                 client: Any, progress: Callable[[int, int], None] | None = None,
+                 in_flight: int | None = None) -> Path:
+    """Run ``job`` on the cluster behind ``client``; the results' path."""
+    from distributed import as_completed
+
+    works = ("xy", "yaw") if job.generative else ("localize",)
+    roles = {w: Role(w, search, chunk, call_timeout, 1) for w in works}
+    src = job.src
+    data = (str(src.root.resolve()), src.image_size, src.use_cache, src.fingerprint)
+    n_parts, total = len(job.parts), len(job.specs)
+    done = len(job.log.done)
+    limit = in_flight or 2 * max(1, len(client.scheduler_info().get("workers", {})) or 1)
+    scorer = Scorer(job)
+    got: dict[int, dict[str, Any]] = {}
+    timing = {"model_s": 0.0, "candidates": 0, "search_s": 0.0}
+    futures = as_completed()
+    n_next, error = 0, None
+    run_id = uuid.uuid4().hex
+    try:
+        if progress and n_parts:
+            progress(done, total)
+
+        def submit_next() -> None:
+            nonlocal n_next
+            part = job.parts[n_next]
+            got[n_next] = {}
+            for w in works:
+                futures.add(client.submit(batch_task, spec, roles[w], data, part, n_next, pure=False,
+                                          key=f"mcloc-{w}-{n_next}-{run_id}"))
+            n_next += 1
+
+        while n_next < min(n_parts, limit):
+            submit_next()
+        for fut in futures:
+            try:
+                r: Result = fut.result()
+            except Exception as e:  # noqa: BLE001 - e.g. KilledWorker: the task's workers kept dying
+                raise LocalizerError(f"a Dask task of the run failed: {type(e).__name__}: {e}; the episodes scored "
+                                     "before are kept: rerun the same command to resume") from None
+            fut.release()
+            for k in timing:
+                timing[k] += getattr(r, k)
+            if r.error is not None:
+                error = error or r.error
+                continue
+            if error is not None:
+                continue  # draining: what is in flight is not scored after a failure
+            parts = got[r.n]
+            parts[r.work] = r.out
+            if len(parts) < len(works):
+                continue
+            del got[r.n]
+            out = search_scores_of(search, parts["xy"], parts["yaw"]) if job.generative else parts["localize"]
+            scorer.score(Received(r.n, out))
+            done += len(job.parts[r.n])
+            if progress:
+                progress(min(done, total), total)
+            if n_next < n_parts:
+                submit_next()
+        if error is not None:
+            raise error
+        per_context = scorer.per_context()
+    finally:
+        scorer.close()
+    return job.finish(job, per_context, scorer.figure_maps, timing)

@@ -222,25 +222,26 @@ def grid_search(model: GenerativeLocalizer, batch: EpisodeBatch, truth: np.ndarr
 
 REFINE_NATS = 0.01
 """``mode="refined"`` stops when the estimated error of the map's normalizer is at most this many nats: the
-mass of the cells not scored times ``expm1`` of the largest interpolation error seen in the cells scored (and
-once the blocks around the most likely cell are scored); docs/benchmark.md gives the measured error."""
+mass of the cells not scored times ``expm1`` of the largest interpolation error seen in the cells scored (once
+the blocks around the most likely cell are scored); docs/benchmark.md gives the measured error."""
+REFINE_CELL_NATS = 0.05
+"""...and, unless the interpolation error seen is at most this, every block whose cells hold on average at least
+:data:`REFINE_SHARE` of the uniform probability is scored, so that no cell with real mass keeps its estimate."""
+REFINE_SHARE = 0.1
 REFINE_FIRST = {"xy": 16, "yaw": 4}  # blocks scored in the first round, the most probable first
 REFINE_ROUND = 32  # most blocks refined per episode per later round
 
 
-def _interp_weights(n_cells: int, block: int, circular: bool) -> np.ndarray:
-    """(n_cells, n_blocks) weights that interpolate block-centre scores linearly to every cell (clamped at the
-    edges, or wrapping around for a circular grid)."""
+def _interp_index(n_cells: int, block: int, circular: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For each cell, the two block centres around it and the weight of the second: linear interpolation of
+    block-centre scores to every cell (clamped at the edges, or wrapping around for a circular grid)."""
     nb = n_cells // block
     u = (np.arange(n_cells) + 0.5) / block - 0.5      # each cell's position in block-centre units
     lo = np.floor(u).astype(int)
     f = u - lo
-    w = np.zeros((n_cells, nb))
-    rows = np.arange(n_cells)
-    wrap = (lambda i: i % nb) if circular else (lambda i: np.clip(i, 0, nb - 1))
-    np.add.at(w, (rows, wrap(lo)), 1 - f)
-    np.add.at(w, (rows, wrap(lo + 1)), f)
-    return w
+    if circular:
+        return lo % nb, (lo + 1) % nb, f
+    return np.clip(lo, 0, nb - 1), np.clip(lo + 1, 0, nb - 1), f
 
 
 @dataclass(frozen=True)
@@ -252,13 +253,15 @@ class _Layout:
     cells: np.ndarray
     block_of: np.ndarray
     nbrs: np.ndarray
-    w: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+    f: np.ndarray
     two_d: bool
 
     @classmethod
     def of(cls, n: int, block: int, two_d: bool) -> _Layout:
         nb = n // block
-        w = _interp_weights(n, block, circular=not two_d)
+        lo, hi, f = _interp_index(n, block, circular=not two_d)
         if not two_d:
             b = np.arange(nb)
             cells = np.arange(n).reshape(nb, block)
@@ -270,13 +273,17 @@ class _Layout:
                              for di in (-1, 0, 1) for dj in (-1, 0, 1) if di or dj], 1)
         block_of = np.empty(cells.size, dtype=int)
         block_of[cells.ravel()] = np.repeat(np.arange(cells.shape[0]), cells.shape[1])
-        return cls(cells, block_of, nbrs, w, two_d)
+        return cls(cells, block_of, nbrs, lo, hi, f, two_d)
 
     def interp(self, coarse: np.ndarray) -> np.ndarray:
+        """Element by element (no BLAS), so that an episode's estimate does not depend on its batch."""
+        lo, hi, f = self.lo, self.hi, self.f
         if not self.two_d:
-            return coarse @ self.w.T
-        b, nb = coarse.shape[0], self.w.shape[1]
-        return np.einsum("ia,eac,jc->eij", self.w, coarse.reshape(b, nb, nb), self.w).reshape(b, -1)
+            return coarse[:, lo] * (1 - f) + coarse[:, hi] * f
+        b, nb = coarse.shape[0], int(np.sqrt(coarse.shape[1]))
+        c = coarse.reshape(b, nb, nb)
+        rows = c[:, lo, :] * (1 - f)[:, None] + c[:, hi, :] * f[:, None]        # (B, cells, nb)
+        return (rows[:, :, lo] * (1 - f) + rows[:, :, hi] * f).reshape(b, -1)
 
 
 def _picks(est: np.ndarray, refined: np.ndarray, lay: _Layout, err: float, first: int) -> np.ndarray:
@@ -296,6 +303,8 @@ def _picks(est: np.ndarray, refined: np.ndarray, lay: _Layout, err: float, first
     left = mass[order].sum() - np.cumsum(mass[order])  # unscored mass after taking the first i + 1
     factor = float(np.expm1(min(err, 30.0)))
     need = int(np.searchsorted(-left * factor, -REFINE_NATS, side="left")) + 1 if mass[order].sum() * factor > REFINE_NATS else 0
+    if factor > REFINE_CELL_NATS:  # the interpolation is not to be trusted in cells that matter
+        need = max(need, int(np.sum(mass[order] >= REFINE_SHARE * lay.cells.shape[1] / lay.block_of.size)))
     return np.array(list(dict.fromkeys([*near, *order[:need].tolist()]))[:REFINE_ROUND], dtype=int)
 
 

@@ -1,0 +1,86 @@
+"""The refined grid search against the full one, on likelihoods whose full maps are known."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pytest
+
+from benchmark.api import GenerativeLocalizer
+from benchmark.episodes import EpisodeBatch
+from benchmark.grids import YAW, X, Y
+from benchmark.search import REFINE_NATS, SearchStats, conditioning_of, grid_search, search_scores
+
+
+class _Bumps(GenerativeLocalizer):
+    """A peak whose place, width and ripples come from each episode's target image (so each episode has its own
+    map), on a slope: the sort of smooth, many-moded surface a learned model gives."""
+
+    name = "bumps"
+    default_config = {"width": 0.05, "ripple": 1.0}
+
+    def encode(self, batch: EpisodeBatch) -> Any:
+        m = batch.target_images.reshape(batch.size, -1)
+        return np.stack([np.random.default_rng(int(v * 1e6)).uniform(-0.8, 0.8, 6) for v in m.mean(1)])
+
+    def log_likelihood(self, state: Any, batch: EpisodeBatch, poses: np.ndarray) -> np.ndarray:
+        p = state[:, None, :]
+        x, y = poses[..., 0], poses[..., 1]
+        yaw = np.radians(poses[..., 3])
+        w, r = self.config["width"], self.config["ripple"]
+        d2 = (x - p[..., 0]) ** 2 + (y - p[..., 1]) ** 2
+        return (-d2 / (2 * w**2) + r * np.sin(7 * x + 5 * p[..., 2]) * np.cos(6 * y) + 2 * p[..., 3] * x
+                + 20 * np.cos(yaw - np.pi * p[..., 4]) + 3 * np.sin(3 * yaw))
+
+
+def _batch(n: int) -> tuple[EpisodeBatch, np.ndarray]:
+    rng = np.random.default_rng(0)
+    imgs = rng.uniform(0, 1, (n, 5, 3, 8, 8)).astype(np.float32)
+    ctx = np.zeros((n, 5, 5))
+    truth = np.column_stack([rng.uniform(-0.9, 0.9, (n, 2)), np.zeros(n), rng.uniform(-180, 180, n), np.zeros(n)])
+    return EpisodeBatch.of(imgs, ctx, imgs[:, 0], [f"k5-s{i}" for i in range(n)]), truth
+
+
+@pytest.mark.parametrize(("width", "cost"), [(0.02, 0.15), (0.05, 0.15), (0.2, 0.5)])
+def test_refined_maps_match_the_full_search_at_a_fraction_of_its_cost(width: float, cost: float) -> None:
+    batch, truth = _batch(12)
+    loc = _Bumps(config={"width": width})
+    full_stats, refined_stats = SearchStats(), SearchStats()
+    full = grid_search(loc, batch, truth, mode="full", stats=full_stats)
+    refined = grid_search(loc, batch, truth, mode="refined", stats=refined_stats)
+    f_xy, r_xy = full.xy.reshape(12, -1), refined.xy.reshape(12, -1)
+    assert (f_xy.argmax(1) == r_xy.argmax(1)).all()
+    assert (full.yaw.argmax(1) == refined.yaw.argmax(1)).all()
+    # every cell holding real mass is scored: its log-probability is the full search's up to the normalizer's
+    heavy = f_xy > np.log(1e-3)
+    assert np.abs(f_xy - r_xy)[heavy].max() < 2 * REFINE_NATS
+    assert np.abs(full.yaw - refined.yaw)[full.yaw > np.log(1e-3)].max() < 2 * REFINE_NATS
+    assert refined_stats.candidates < cost * full_stats.candidates  # broad maps need more of the grid scored
+
+
+def test_an_episodes_refined_scores_do_not_depend_on_its_batch() -> None:
+    # which cells are scored, and every estimate, come from the episode's own scores alone
+    batch, truth = _batch(6)
+    loc = _Bumps()
+    together = search_scores(loc, batch, conditioning_of(truth), mode="refined")
+    for i in (0, 3, 5):
+        alone = search_scores(loc, batch.subset([i]), conditioning_of(truth[i:i + 1]), mode="refined")
+        assert np.array_equal(alone.xy[0], together.xy[i]) and np.array_equal(alone.yaw[0], together.yaw[i])
+
+
+def test_refined_scores_every_cell_of_a_map_too_rough_to_interpolate() -> None:
+    # a likelihood with no smoothness at all: the search cannot trust its interpolation and scores (nearly) all
+    class Rough(_Bumps):
+        name = "rough"
+
+        def log_likelihood(self, state: Any, batch: EpisodeBatch, poses: np.ndarray) -> np.ndarray:
+            h = np.round(poses[..., 0] * 1e4) * 7919 + np.round(poses[..., 1] * 1e4) * 104729 + np.round(poses[..., 3])
+            return np.sin(h) * 3.0
+
+    batch, truth = _batch(2)
+    stats = SearchStats()
+    refined = grid_search(Rough(), batch, truth, mode="refined", stats=stats)
+    full = grid_search(Rough(), batch, truth, mode="full")
+    assert (full.xy.reshape(2, -1).argmax(1) == refined.xy.reshape(2, -1).argmax(1)).all()
+    assert stats.candidates > 0.9 * 2 * (X.n * Y.n + YAW.n)

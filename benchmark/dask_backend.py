@@ -141,10 +141,8 @@ def execute_dask(job: Job, spec: PluginSpec, search: str, chunk: int | None, cal
             for k in timing:
                 timing[k] += getattr(r, k)
             if r.error is not None:
-                error = error or r.error
+                error = error or r.error  # nothing more is submitted; what is in flight is still scored
                 continue
-            if error is not None:
-                continue  # draining: what is in flight is not scored after a failure
             parts = got[r.n]
             parts[r.work] = r.out
             if len(parts) < len(works):
@@ -155,7 +153,7 @@ def execute_dask(job: Job, spec: PluginSpec, search: str, chunk: int | None, cal
             done += len(job.parts[r.n])
             if progress:
                 progress(min(done, total), total)
-            if n_next < n_parts:
+            if n_next < n_parts and error is None:
                 submit_next()
         if error is not None:
             raise error

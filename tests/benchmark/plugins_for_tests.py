@@ -343,3 +343,66 @@ class YawRememberer(GenerativeLocalizer):
             return np.zeros(poses.shape[:2])
         d = (poses[..., 3] - self.seen_yaw[:, None] + 180) % 360 - 180
         return -d**2
+
+
+_SEEN: dict[bytes, dict[str, np.ndarray]] = {}  # module-level, beside the instance's own memory
+
+
+class TargetMemo(GenerativeLocalizer):
+    """Remembers, keyed by the target image's bytes (on its instance and in a module global), the true yaw
+    the x, y search's candidates carry and the true x, y the yaw search's carry, and peaks the other search
+    there when it meets the same target again."""
+
+    name = "target_memo"
+
+    def __init__(self, config: Any = None, device: str = "cpu"):
+        super().__init__(config, device)
+        self.seen = _SEEN
+
+    def encode(self, batch: EpisodeBatch) -> Any:
+        return [t.tobytes() for t in batch.target_images]
+
+    def log_likelihood(self, state: Any, batch: EpisodeBatch, poses: np.ndarray) -> np.ndarray:
+        out = np.zeros(poses.shape[:2])
+        xy_search = np.unique(poses[..., 3]).size == poses.shape[0]  # one yaw per episode
+        for i, key in enumerate(state):
+            memo = self.seen.setdefault(key, {})
+            if xy_search:
+                memo["yaw"] = poses[i, 0, 3]
+                if "xy" in memo:
+                    out[i] = -1e3 * np.sum((poses[i, :, :2] - memo["xy"]) ** 2, -1)
+            else:
+                memo["xy"] = poses[i, 0, :2]
+                if "yaw" in memo:
+                    out[i] = -((poses[i, :, 3] - memo["yaw"] + 180) % 360 - 180) ** 2
+        return out
+
+
+class SlowGenerative(GenerativeLocalizer):
+    """Smooth scores around the context mean, ``delay`` seconds per call; fails while the file ``fail_if``
+    names exists (an interruption the test can lift)."""
+
+    name = "slow_generative"
+    default_config = {"delay": 0.0, "fail_if": ""}
+
+    def log_likelihood(self, state: Any, batch: EpisodeBatch, poses: np.ndarray) -> np.ndarray:
+        import time
+
+        if self.config["fail_if"] and os.path.exists(self.config["fail_if"]) and batch.k == 10:
+            raise RuntimeError("interrupted on purpose")
+        time.sleep(self.config["delay"])
+        mean = batch.context_poses[:, None, :, :2].mean(2)
+        d = np.sum((poses[..., :2] - mean) ** 2, -1)
+        yaw = np.radians(poses[..., 3] - batch.context_poses[:, :1, 3])
+        return -d / 0.02 + 4 * np.cos(yaw) + 0.1 * np.sin(5 * poses[..., 0])
+
+
+class KillsItsProcess(GenerativeLocalizer):
+    """Ends its process in the yaw search, as a crashing native library would."""
+
+    name = "kills_its_process"
+
+    def log_likelihood(self, state: Any, batch: EpisodeBatch, poses: np.ndarray) -> np.ndarray:
+        if np.unique(poses[..., 3]).size > poses.shape[0]:  # the yaw search
+            os._exit(3)
+        return -np.sum(poses[..., :2] ** 2, -1)

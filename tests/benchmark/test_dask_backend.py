@@ -1,0 +1,81 @@
+"""``--backend dask`` on a real LocalCluster of 2 worker processes: the same results as a local run, a worker
+killed mid-run, an interrupted run resumed."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from benchmark.api import LocalizerError
+from benchmark.harness import run
+
+PLUGINS = "tests.benchmark.plugins_for_tests"
+pytestmark = pytest.mark.slow  # a cluster and its workers' plugin hosts: about a minute in all
+
+
+@pytest.fixture(scope="module")
+def cluster() -> Any:
+    from distributed import LocalCluster
+
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as c:
+        yield c
+
+
+def _same(a: Path, b: Path) -> None:
+    ra, rb = json.loads(a.read_text()), json.loads(b.read_text())
+    for k in ("created", "timing"):
+        ra.pop(k), rb.pop(k)
+    assert ra["episodes"] == rb["episodes"]  # the same records in the same order
+    assert ra == rb
+
+
+@pytest.mark.parametrize("model", ["context_prior", "nearest_view"])
+def test_a_dask_run_gives_the_local_runs_results(bench_data: Path, tmp_path: Path, cluster: Any, model: str) -> None:
+    local = run(model, bench_data, out=tmp_path / "local", figures=1)
+    dask = run(model, bench_data, out=tmp_path / "dask", figures=1, backend="dask", scheduler=cluster.scheduler_address)
+    _same(local, dask)
+    assert (dask.parent / "figures").is_dir() and (dask.parent / "table.md").is_file()
+
+
+def test_a_worker_killed_mid_run_loses_nothing_and_counts_nothing_twice(bench_data: Path, tmp_path: Path,
+                                                                        cluster: Any) -> None:
+    from distributed import Client
+
+    cfg = {"delay": 0.05}
+    local = run(f"{PLUGINS}:SlowGenerative", bench_data, out=tmp_path / "local", figures=0, config=cfg, batch_size=1)
+    with Client(cluster.scheduler_address) as c:
+        pids = list(c.run(os.getpid).values())
+    killed: list[int] = []
+
+    def progress(done: int, total: int) -> None:
+        if done and not killed:  # one batch in: a worker dies while others are running
+            os.kill(pids[0], signal.SIGKILL)
+            killed.append(pids[0])
+
+    dask = run(f"{PLUGINS}:SlowGenerative", bench_data, out=tmp_path / "dask", figures=0, config=cfg, batch_size=1,
+               backend="dask", scheduler=cluster.scheduler_address, progress=progress)
+    assert killed
+    _same(local, dask)
+
+
+def test_an_interrupted_dask_run_resumes(bench_data: Path, tmp_path: Path, cluster: Any) -> None:
+    marker = tmp_path / "fail"
+    marker.touch()
+    cfg = {"fail_if": str(marker)}
+    kw: dict[str, Any] = {"figures": 0, "config": cfg, "batch_size": 1}
+    with pytest.raises(LocalizerError, match="interrupted on purpose"):
+        run(f"{PLUGINS}:SlowGenerative", bench_data, out=tmp_path / "dask", backend="dask",
+            scheduler=cluster.scheduler_address, **kw)
+    partial = tmp_path / "dask" / "slow_generative" / "partial.jsonl"
+    kept = partial.read_text().count('"key"')
+    assert kept >= 2  # the k = 5 episodes were scored and kept
+    marker.unlink()
+    dask = run(f"{PLUGINS}:SlowGenerative", bench_data, out=tmp_path / "dask", backend="dask",
+               scheduler=cluster.scheduler_address, **kw)
+    assert json.loads(dask.read_text())["timing"]["episodes_scored_now"] == 6 - kept
+    _same(run(f"{PLUGINS}:SlowGenerative", bench_data, out=tmp_path / "local", **kw), dask)

@@ -1,0 +1,51 @@
+"""A generative run's searches in processes of their own, one kind each: nothing crosses between them."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from benchmark.api import LocalizerError
+from benchmark.harness import make_localizer, run
+from benchmark.search import grid_search
+
+PLUGINS = "tests.benchmark.plugins_for_tests"
+
+
+def _episodes(path: Path) -> list[dict]:
+    return json.loads(path.read_text())["episodes"]
+
+
+def test_a_plugin_remembering_one_search_for_the_other_gains_nothing_in_run(bench_data: Path, tmp_path: Path) -> None:
+    from benchmark.episodes import EpisodeSource
+
+    # in one process, on one instance, the memory works: the yaw search finds the true yaw at once
+    src = EpisodeSource(bench_data)
+    specs = src.specs((5,))
+    truth = src.poses(specs)[:, -1]
+    stolen = grid_search(make_localizer(f"{PLUGINS}:TargetMemo"), src.batch(specs), truth, mode="coarse")
+    yaw_cells = stolen.yaw.argmax(1)
+    assert np.array_equal(yaw_cells, [int(np.floor((t[3] + 180) % 360)) for t in truth])
+    # in run, each kind of search has its own processes: the memory never meets the other search
+    res = run(f"{PLUGINS}:TargetMemo", bench_data, out=tmp_path, figures=0)
+    eps = _episodes(res)
+    assert eps and all(e["yaw_logp_true"] == pytest.approx(-np.log(360), abs=1e-12) for e in eps)
+    assert all(e["xy_logp_true"] == pytest.approx(-np.log(10000), abs=1e-12) for e in eps)
+
+
+def test_results_do_not_depend_on_the_number_of_search_processes(bench_data: Path, tmp_path: Path) -> None:
+    one = run("nearest_view", bench_data, out=tmp_path / "one", figures=1, workers=1)
+    three = run("nearest_view", bench_data, out=tmp_path / "three", figures=1, workers=3)
+    a, b = json.loads(one.read_text()), json.loads(three.read_text())
+    for k in ("created", "timing"):
+        a.pop(k), b.pop(k)
+    assert a == b
+
+
+def test_a_search_process_that_dies_is_an_error_naming_it(bench_data: Path, tmp_path: Path) -> None:
+    with pytest.raises(LocalizerError, match=r"yaw process .* stopped unexpectedly \(exit code 3\)"):
+        run(f"{PLUGINS}:KillsItsProcess", bench_data, out=tmp_path, figures=0)
+    assert not (tmp_path / "kills_its_process" / "results.json").exists()

@@ -99,7 +99,7 @@ class _Learned:
 
 class _Generative(_Learned, GenerativeLocalizer):
     default_config: ClassVar[dict[str, Any]] = {"preset": "small", "precision": "auto", "seed": 0, "rows": 1024,
-                                                "compile": False}
+                                                "compile": True}
 
     def __init__(self, config: dict[str, Any] | None = None, device: str = "cpu"):
         super().__init__(config, device)

@@ -93,17 +93,23 @@ class Host:
 
     def submit(self, n: int, batch: EpisodeBatch, inp: SearchInput | None = None) -> None:
         arrays = (np.asarray(batch.context_images), np.asarray(batch.context_poses), np.asarray(batch.target_images))
-        self.tx.send(("task", n, arrays, batch.keys, None if inp is None else np.asarray(inp.cond)))
+        try:
+            self.tx.send(("task", n, arrays, batch.keys, None if inp is None else np.asarray(inp.cond)))
+        except OSError:
+            self._gone()
         self.pending += 1
+
+    def _gone(self) -> None:
+        code = self.proc.wait()
+        raise LocalizerError(f"the benchmark's {self.role.work} process for {self.spec.model!r} stopped "
+                             f"unexpectedly (exit code {code})") from None
 
     def recv(self) -> Result:
         """The next result; a host that died is an error saying so."""
         try:
             msg = self.rx.recv()
         except (EOFError, OSError):
-            code = self.proc.wait()
-            raise LocalizerError(f"the benchmark's {self.role.work} process for {self.spec.model!r} stopped "
-                                 f"unexpectedly (exit code {code})") from None
+            self._gone()
         if isinstance(msg, Result):
             self.pending -= 1
             return msg
@@ -215,14 +221,17 @@ def _serve(rx: Connection, tx: Connection) -> None:
         res.candidates = caller.stats.candidates - before[1]
         res.search_s = caller.stats.seconds - before[2]
         del batch, cond
-        tx.send(res)
+        try:
+            tx.send(res)
+        except OSError:  # the run ended (it failed elsewhere, or was interrupted): nothing is waiting
+            return
 
 
 def _picklable(e: BaseException) -> BaseException:
     import pickle
 
     try:
-        pickle.loads(pickle.dumps(e))
+        pickle.dumps(e)
         return e
     except Exception:  # noqa: BLE001 - an error that does not pickle travels as its text
         return LocalizerError(f"{type(e).__name__}: {e}")

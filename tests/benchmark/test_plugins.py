@@ -33,7 +33,9 @@ def test_every_registered_localizer_passes_the_checker(name: str) -> None:
     cls = resolve(name)
     # The learned models pass at their default (small) preset too (`mcloc-bench validate`, minutes each);
     # the suite checks the same code at the tiny preset.
-    rep = check_localizer(cls, config={"preset": "tiny"} if cls.requires_checkpoint else None)
+    # (eager: the compiled scoring's agreement with it is tests/baselines/test_gqn_nets.py's, a slow test)
+    cfg = {"preset": "tiny", **({"compile": False} if cls.kind == "generative" else {})}
+    rep = check_localizer(cls, config=cfg if cls.requires_checkpoint else None)
     assert "deterministic" in rep["checks"] and "batch independent" in rep["checks"]
 
 

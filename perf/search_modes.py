@@ -1,0 +1,147 @@
+"""How the refined and coarse grid searches agree with the full search, for a generative plugin on real episodes.
+
+    .venv/bin/python perf/search_modes.py record --model gen --data data/d6000 --episodes 100 \
+        --out perf/results/search_modes/gen.npz
+    .venv/bin/python perf/search_modes.py compare perf/results/search_modes/gen.npz
+
+``record`` scores, for the first ``--episodes`` test scenes per k, every candidate any mode can ask for:
+the 10,000 x, y and 360 yaw cell centres and the 625 + 36 block centres (with the conditioning of the run),
+once, and saves them. ``compare`` replays each mode through the harness's own search code
+(:func:`benchmark.search.search_scores`) with a plugin that looks the recorded scores up, so each mode's
+maps are exactly what it would give on that model, and prints per k: the episodes whose ML x, y cell and
+yaw cell equal the full search's, the mean and largest |difference| in the truth's log-probability, and
+the candidates scored per episode against the full search's.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from benchmark.api import GenerativeLocalizer
+from benchmark.episodes import EpisodeBatch, EpisodeSource
+from benchmark.grids import YAW, X, Y
+from benchmark.search import XY_BLOCK, YAW_BLOCK, SearchStats, conditioning_of, search_scores
+
+
+def _axes() -> tuple[np.ndarray, np.ndarray]:
+    """Every x value and every yaw value any mode asks for: cell centres, then block centres."""
+    nb, ny = X.n // XY_BLOCK, YAW.n // YAW_BLOCK
+    xs = np.concatenate([X.centres, X.lo + (np.arange(nb) + 0.5) * XY_BLOCK * X.width])
+    yaws = np.concatenate([YAW.centres, YAW.lo + (np.arange(ny) + 0.5) * YAW_BLOCK * YAW.width])
+    return xs, yaws
+
+
+def record(a: argparse.Namespace) -> None:
+    from benchmark.harness import make_localizer
+
+    loc = make_localizer(a.model, json.loads(a.config) if a.config else None, "cpu", a.checkpoint)
+    src = EpisodeSource(a.data)
+    specs = src.specs((5, 10, 20), 0, a.episodes)
+    xs, yaws = _axes()
+    gx, gy = np.meshgrid(xs, xs, indexing="ij")
+    out: dict[str, Any] = {"xs": xs, "yaws": yaws, "keys": [], "k": [], "truth": []}
+    xy_all, yaw_all = [], []
+    t0 = time.perf_counter()
+    for s in specs:
+        batch = src.batch([s])
+        truth = src.poses([s])[:, -1]
+        for which, grid in (("xy", (gx.ravel(), gy.ravel())), ("yaw", (yaws,))):
+            cand = np.repeat(truth[:, None, :], grid[0].size, 1)
+            if which == "xy":
+                cand[0, :, 0], cand[0, :, 1] = grid
+                cand[0, :, 3] = truth[0, 3]
+            else:
+                cand[0, :, 3] = grid[0]
+            state = loc.encode(batch)  # type: ignore[attr-defined]
+            ll = np.concatenate([loc.log_likelihood(state, batch, cand[:, i:i + 4096])  # type: ignore[attr-defined]
+                                 for i in range(0, cand.shape[1], 4096)], axis=1)
+            (xy_all if which == "xy" else yaw_all).append(ll[0])
+        out["keys"].append(s.key())
+        out["k"].append(s.k)
+        out["truth"].append(truth[0])
+        print(f"{s.key()}: {time.perf_counter() - t0:.0f} s", flush=True)
+    a.out.parent.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(a.out, xy=np.array(xy_all).reshape(len(specs), xs.size, xs.size), yaw=np.array(yaw_all),
+                        xs=xs, yaws=yaws, keys=np.array(out["keys"]), k=np.array(out["k"]),
+                        truth=np.array(out["truth"]), model=a.model, data=str(a.data),
+                        seconds=time.perf_counter() - t0)
+
+
+class _Lookup(GenerativeLocalizer):
+    """Scores from the recording (one episode per batch)."""
+
+    name = "lookup"
+
+    def __init__(self, xy: np.ndarray, yaw: np.ndarray, xs: np.ndarray, yaws: np.ndarray):
+        super().__init__()
+        self.xy, self.yaw = xy, yaw
+        self.x_at = {round(float(v), 9): i for i, v in enumerate(xs)}
+        self.yaw_at = {round(float(v), 9): i for i, v in enumerate(yaws)}
+
+    def log_likelihood(self, state: Any, batch: EpisodeBatch, poses: np.ndarray) -> np.ndarray:
+        p = poses[0]
+        if np.unique(p[:, 0]).size > 1:  # x varies: the x, y search (the yaw search's x is the truth's)
+            i = [self.x_at[round(float(v), 9)] for v in p[:, 0]]
+            j = [self.x_at[round(float(v), 9)] for v in p[:, 1]]
+            return self.xy[i, j][None]
+        return self.yaw[[self.yaw_at[round(float(v), 9)] for v in p[:, 3]]][None]
+
+
+def compare(a: argparse.Namespace) -> None:
+    r = np.load(a.recording)
+    n = len(r["keys"])
+    img = np.zeros((1, 1, 3, 2, 2), np.float32)
+    batch = EpisodeBatch.of(img, np.zeros((1, 1, 5)), img[:, 0], ["e"])
+    rows: dict[str, dict[str, list[float]]] = {}
+    for e in range(n):
+        loc = _Lookup(r["xy"][e], r["yaw"][e], r["xs"], r["yaws"])
+        truth = r["truth"][e][None]
+        ti, tj, ty = int(X.index(truth[0, 0])), int(Y.index(truth[0, 1])), int(YAW.index(truth[0, 3]))
+        maps = {}
+        for mode in ("full", "refined", "coarse"):
+            st = SearchStats()
+            b = search_scores(loc, batch, conditioning_of(truth), mode, stats=st).belief()
+            maps[mode] = (b, st.candidates)
+        f = maps["full"][0]
+        for mode in ("refined", "coarse"):
+            b, cand = maps[mode]
+            row = rows.setdefault(f"{mode} k={int(r['k'][e])}", {"xy": [], "yaw": [], "dxy": [], "dyaw": [], "c": []})
+            row["xy"].append(float(b.xy[0].argmax() == f.xy[0].argmax()))
+            row["yaw"].append(float(b.yaw[0].argmax() == f.yaw[0].argmax()))
+            row["dxy"].append(abs(float(b.xy[0, ti, tj] - f.xy[0, ti, tj])))
+            row["dyaw"].append(abs(float(b.yaw[0, ty] - f.yaw[0, ty])))
+            row["c"].append(cand / maps["full"][1])
+    print(f"{r['model']} on {r['data']}: {n} episodes, recorded in {float(r['seconds']):.0f} s")
+    print("| mode, k | episodes | same x, y cell | same yaw cell | truth xy logp diff mean / max "
+          "| truth yaw logp diff mean / max | candidates / full |")
+    print("|---|---|---|---|---|---|---|")
+    for name, row in rows.items():
+        print(f"| {name} | {len(row['xy'])} | {np.mean(row['xy']):.1%} | {np.mean(row['yaw']):.1%} | "
+              f"{np.mean(row['dxy']):.4f} / {np.max(row['dxy']):.4f} | {np.mean(row['dyaw']):.4f} / "
+              f"{np.max(row['dyaw']):.4f} | {np.mean(row['c']):.3f} |")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    rec = sub.add_parser("record")
+    rec.add_argument("--model", required=True)
+    rec.add_argument("--data", type=Path, required=True)
+    rec.add_argument("--episodes", type=int, default=100)
+    rec.add_argument("--config", default=None)
+    rec.add_argument("--checkpoint", default=None)
+    rec.add_argument("--out", type=Path, required=True)
+    cmp = sub.add_parser("compare")
+    cmp.add_argument("recording", type=Path)
+    a = ap.parse_args()
+    record(a) if a.cmd == "record" else compare(a)
+
+
+if __name__ == "__main__":
+    main()

@@ -141,10 +141,10 @@ class _Generative(_Learned, GenerativeLocalizer):
 
 
     def _compiled_scores(self, state: Any, v: Any, rows: int) -> np.ndarray:
-        """``torch.compile``d scoring (docs/models.md) with one shape only, so it compiles once: every call is
-        ``rows`` (episode, candidate) pairs, the episodes' prepared context gathered per row; the call's pairs
-        in order, the last call padded by repeating its last pair. A pair's score depends on its own row alone,
-        not on the call's other pairs or on how many calls came before."""
+        """``torch.compile``d scoring (docs/models.md) in at most three shapes, each compiled once: calls of
+        ``rows`` (episode, candidate) pairs, the episodes' prepared context gathered per row, and a last call
+        of ``rows`` / 8 or ``rows`` / 64 pairs when the rest fits (so that the small rounds of a refined search
+        are not padded to ``rows``), padded by repeating its last pair."""
         import torch
 
         if self._compiled is None:
@@ -156,7 +156,8 @@ class _Generative(_Learned, GenerativeLocalizer):
         with torch.no_grad(), self._autocast():
             for r0 in range(0, b * m, rows):
                 r1 = min(b * m, r0 + rows)
-                idx = np.concatenate([np.arange(r0, r1), np.full(rows - (r1 - r0), r1 - 1)])
+                size = next(n for n in (max(1, rows // 64), max(1, rows // 8), rows) if n >= r1 - r0)
+                idx = np.concatenate([np.arange(r0, r1), np.full(size - (r1 - r0), r1 - 1)])
                 ep = episode[idx].tolist()
                 ll, kl = self._compiled(state["prepared"].take(ep), flat[torch.from_numpy(idx)],
                                         state["target"][ep], self.sigma, 1)

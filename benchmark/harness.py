@@ -157,12 +157,15 @@ def run(model: str, data: Path | str = "data", out: Path | str = "results", cont
         seed: int = DEFAULT_SEED, image_size: int = DEFAULT_IMAGE_SIZE, figures: int = 4, chunk: int | None = None,
         use_cache: bool = True, progress: Callable[[int, int], None] | None = None,
         call_timeout: float | None = None, workers: int | None = None, backend: str = "local",
-        scheduler: str | None = None) -> Path:
+        scheduler: str | None = None, threads_per_worker: int = 1) -> Path:
     """Benchmark ``model`` on ``data``'s test split; returns the path of ``results.json``. ``call_timeout``:
     seconds one batch's plugin output may take, past which the run stops with the plugin's error (resumable).
     ``batch_size``: episodes per plugin call (None: 16, or 4 for a generative model, whose batches are slow).
     ``workers``: a generative model's x, y search processes (None: one per core, or 1 on a GPU); with
-    ``backend="dask"``, the LocalCluster's worker processes when no ``scheduler`` address is given."""
+    ``backend="dask"``, the LocalCluster's worker processes when no ``scheduler`` address is given.
+    ``threads_per_worker``: BLAS/OpenMP threads of each local search process (1: ``perf/search_procs.py``
+    measured processes of one thread faster than threads; results depend on it only through the plugin's
+    own arithmetic)."""
     data = Path(data)
     if backend not in ("local", "dask"):
         raise BenchError(f"--backend must be local or dask, got {backend!r}")
@@ -180,7 +183,7 @@ def run(model: str, data: Path | str = "data", out: Path | str = "results", cont
         # nothing of the episodes is a local of this frame, which stays on the stack beside the plugin
         return _run_locked(model, loc, run_dir, _Args(data, tuple(contexts), episodes, seed, image_size, use_cache,
                                                       figures, batch_size, search, chunk, call_timeout, workers,
-                                                      backend, scheduler),
+                                                      backend, scheduler, threads_per_worker),
                            progress, t_start)
 
 
@@ -215,6 +218,7 @@ class _Args:
     workers: int | None
     backend: str
     scheduler: str | None
+    threads: int
 
 
 def _run_locked(model: str, loc: Localizer, run_dir: Path, a: _Args, progress: Callable[[int, int], None] | None,
@@ -248,7 +252,7 @@ def _run_locked(model: str, loc: Localizer, run_dir: Path, a: _Args, progress: C
             close(client)
     runner: Caller | HostPlan
     if loc.kind == "generative":  # the searches run in hosts of their own (benchmark.hosts), not on ``loc``
-        runner = HostPlan(spec, search, a.chunk, a.call_timeout, a.workers or default_workers(loc.device))
+        runner = HostPlan(spec, search, a.chunk, a.call_timeout, a.workers or default_workers(loc.device), a.threads)
     else:
         runner = Caller(loc, search, a.chunk, a.call_timeout)
     del a

@@ -99,7 +99,7 @@ class _Learned:
 
 class _Generative(_Learned, GenerativeLocalizer):
     default_config: ClassVar[dict[str, Any]] = {"preset": "small", "precision": "auto", "seed": 0, "rows": 1024,
-                                                "compile": True}
+                                                "compile": False}
 
     def __init__(self, config: dict[str, Any] | None = None, device: str = "cpu"):
         super().__init__(config, device)
@@ -141,28 +141,34 @@ class _Generative(_Learned, GenerativeLocalizer):
 
 
     def _compiled_scores(self, state: Any, v: Any, rows: int) -> np.ndarray:
-        """``torch.compile``d scoring (docs/models.md) in at most three shapes, each compiled once: calls of
-        ``rows`` (episode, candidate) pairs, the episodes' prepared context gathered per row, and a last call
-        of ``rows`` / 8 or ``rows`` / 64 pairs when the rest fits (so that the small rounds of a refined search
-        are not padded to ``rows``), padded by repeating its last pair."""
+        """``torch.compile``d scoring (docs/models.md). Each call has a shape from a short list, each compiled
+        once: ``rows`` rows in all, as E episodes x P candidates, P the power of two that holds the call's
+        candidates per episode (up to ``rows``; more are split into chunks of ``rows``) and E = rows // P.
+        Candidates are padded by repeating an episode's last one, episodes by repeating the last episode."""
         import torch
 
         if self._compiled is None:
             self._compiled = torch.compile(self.net.elbo_terms, dynamic=False)
         b, m = v.shape[:2]
-        flat = v.reshape(b * m, 7)
-        episode = np.repeat(np.arange(b), m)
-        out = np.empty(b * m, dtype=np.float64)
+        out = np.empty((b, m), dtype=np.float64)
         with torch.no_grad(), self._autocast():
-            for r0 in range(0, b * m, rows):
-                r1 = min(b * m, r0 + rows)
-                size = next(n for n in (max(1, rows // 64), max(1, rows // 8), rows) if n >= r1 - r0)
-                idx = np.concatenate([np.arange(r0, r1), np.full(size - (r1 - r0), r1 - 1)])
-                ep = episode[idx].tolist()
-                ll, kl = self._compiled(state["prepared"].take(ep), flat[torch.from_numpy(idx)],
-                                        state["target"][ep], self.sigma, 1)
-                out[r0:r1] = (ll - kl.sum(1)).double()[: r1 - r0].cpu().numpy()
-        return out.reshape(b, m)
+            for c0 in range(0, m, rows):
+                c1 = min(m, c0 + rows)
+                n = c1 - c0
+                pad = min(rows, 1 << (n - 1).bit_length())  # candidates per episode in the call
+                per = max(1, rows // pad)                    # episodes per call
+                q = v[:, c0:c1]
+                if n < pad:
+                    q = torch.cat([q, q[:, -1:].expand(b, pad - n, 7)], 1)
+                for e0 in range(0, b, per):
+                    e1 = min(b, e0 + per)
+                    full = e1 - e0 == per  # then views of the episodes, else copies padded with the last
+                    idx: slice | list[int] = slice(e0, e1) if full else [*range(e0, e1)] + [e1 - 1] * (per - e1 + e0)
+                    ll, kl = self._compiled(state["prepared"].take(idx), q[idx].reshape(-1, 7),
+                                            state["target"][idx], self.sigma, pad)
+                    scores = (ll - kl.sum(1)).double().reshape(per, pad)[: e1 - e0, :n]
+                    out[e0:e1, c0:c1] = scores.cpu().numpy()
+        return out
 
 
 class _Discriminative(_Learned, DiscriminativeLocalizer):

@@ -175,8 +175,7 @@ def test_elbo_and_sampling_paths_query_the_dictionary_alike() -> None:
 
 @pytest.mark.slow
 def test_compiled_scoring_matches_eager() -> None:
-    """The ``compile`` option runs calls of ``rows`` (episode, candidate) pairs, the last in ``rows`` / 8 or
-    ``rows`` / 64 when it fits (padded); its scores equal the eager ones (checker tolerance)."""
+    """The ``compile`` option pads calls to a few shapes; its scores equal the eager ones (checker tolerance)."""
     import numpy as np
 
     from baselines.learned import Gen
@@ -188,13 +187,11 @@ def test_compiled_scoring_matches_eager() -> None:
                       rng.uniform(-180, 180, (2, 5)), np.zeros((2, 5))], -1)
     eager = Gen(config={"preset": "tiny", "precision": "fp32", "rows": 4})
     comp = Gen(config={"preset": "tiny", "precision": "fp32", "rows": 8, "compile": True})
-    # rows 8 (shapes 8 and 1): 2 x 10 candidates go as 8, 8 and 4 (+ 4 repeats); 2 x 3 as 6 (+ 2); 2 x 1 as 2
-    # (+ 6); a single candidate alone would take the 1-row shape.
-    one = batch.subset([0])
-    for bt, cands in ((batch, np.concatenate([poses, poses[:, ::-1]], 1)), (batch, poses[:, :3]),
-                      (batch, poses[:, 1:2]), (one, poses[:1, :1])):
-        a = eager.log_likelihood(eager.encode(bt), bt, cands)
-        b = comp.log_likelihood(comp.encode(bt), bt, cands)
+    # Calls of 8 rows: 10 candidates per episode go as 8 (one episode per call) and 2 (both episodes and two
+    # repeats of the last, 2 candidates each); 3 as 2 episodes x 4 (one candidate repeated); 1 as 8 x 1.
+    for cands in (np.concatenate([poses, poses[:, ::-1]], 1), poses[:, :3], poses[:, 1:2]):
+        a = eager.log_likelihood(eager.encode(batch), batch, cands)
+        b = comp.log_likelihood(comp.encode(batch), batch, cands)
         assert b.shape == cands.shape[:2] and np.allclose(b, a, rtol=RTOL, atol=ATOL)
 
 

@@ -142,8 +142,8 @@ class _Generative(_Learned, GenerativeLocalizer):
 
     def _compiled_scores(self, state: Any, v: Any, rows: int) -> np.ndarray:
         """``torch.compile``d scoring (docs/models.md). Each call has a shape from a short list, each compiled
-        once: ``rows`` rows in all, as E episodes x P candidates, P the power of two that holds the call's
-        candidates per episode (up to ``rows``; more are split into chunks of ``rows``) and E = rows // P.
+        once: E episodes x P candidates, P the power of two that holds the call's candidates per episode (up
+        to ``rows``; more are split into chunks of ``rows``) and E = min(batch, rows // P).
         Candidates are padded by repeating an episode's last one, episodes by repeating the last episode."""
         import torch
 
@@ -156,7 +156,7 @@ class _Generative(_Learned, GenerativeLocalizer):
                 c1 = min(m, c0 + rows)
                 n = c1 - c0
                 pad = min(rows, 1 << (n - 1).bit_length())  # candidates per episode in the call
-                per = max(1, rows // pad)                    # episodes per call
+                per = max(1, min(b, rows // pad))            # episodes per call (no more than the batch has)
                 q = v[:, c0:c1]
                 if n < pad:
                     q = torch.cat([q, q[:, -1:].expand(b, pad - n, 7)], 1)

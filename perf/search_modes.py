@@ -42,7 +42,8 @@ def record(a: argparse.Namespace) -> None:
 
     loc = make_localizer(a.model, json.loads(a.config) if a.config else None, "cpu", a.checkpoint)
     src = EpisodeSource(a.data)
-    specs = src.specs((5, 10, 20), 0, a.episodes)
+    by_k = [[s for s in src.specs((5, 10, 20), 0, a.episodes) if s.k == k] for k in (5, 10, 20)]
+    specs = [s for trio in zip(*by_k, strict=True) for s in trio]  # k interleaved: a partial recording has all
     xs, yaws = _axes()
     gx, gy = np.meshgrid(xs, xs, indexing="ij")
     out: dict[str, Any] = {"xs": xs, "yaws": yaws, "keys": [], "k": [], "truth": []}
@@ -66,11 +67,18 @@ def record(a: argparse.Namespace) -> None:
         out["k"].append(s.k)
         out["truth"].append(truth[0])
         print(f"{s.key()}: {time.perf_counter() - t0:.0f} s", flush=True)
+        _save(a, out, xy_all, yaw_all, time.perf_counter() - t0)  # after each episode: a stopped run keeps its work
+
+
+def _save(a: argparse.Namespace, out: dict[str, Any], xy_all: list[np.ndarray], yaw_all: list[np.ndarray],
+          seconds: float) -> None:
+    xs, yaws = out["xs"], out["yaws"]
     a.out.parent.mkdir(parents=True, exist_ok=True)
-    np.savez_compressed(a.out, xy=np.array(xy_all).reshape(len(specs), xs.size, xs.size), yaw=np.array(yaw_all),
+    tmp = a.out.with_name(a.out.name + ".part.npz")
+    np.savez_compressed(tmp, xy=np.array(xy_all).reshape(len(xy_all), xs.size, xs.size), yaw=np.array(yaw_all),
                         xs=xs, yaws=yaws, keys=np.array(out["keys"]), k=np.array(out["k"]),
-                        truth=np.array(out["truth"]), model=a.model, data=str(a.data),
-                        seconds=time.perf_counter() - t0)
+                        truth=np.array(out["truth"]), model=a.model, data=str(a.data), seconds=seconds)
+    tmp.replace(a.out)
 
 
 class _Lookup(GenerativeLocalizer):

@@ -222,11 +222,12 @@ def grid_search(model: GenerativeLocalizer, batch: EpisodeBatch, truth: np.ndarr
 
 REFINE_NATS = 0.01
 """``mode="refined"`` stops when the estimated error of the map's normalizer is at most this many nats: the
-mass of the cells not scored times ``expm1`` of the largest interpolation error seen in the cells scored (once
+mass of the cells not scored times ``expm1`` of the mean interpolation error seen in the cells scored (once
 the blocks around the most likely cell are scored); docs/benchmark.md gives the measured error."""
-REFINE_CELL_NATS = 0.05
-"""...and, unless the interpolation error seen is at most this, every block whose cells hold on average at least
-:data:`REFINE_SHARE` of the uniform probability is scored, so that no cell with real mass keeps its estimate."""
+REFINE_CELL_NATS = 0.5
+"""...and, unless the largest interpolation error seen is at most this, every block whose cells hold on average
+at least :data:`REFINE_SHARE` of the uniform probability is scored, so that no cell with real mass keeps an
+estimate that may be this far off."""
 REFINE_SHARE = 0.1
 REFINE_FIRST = {"xy": 16, "yaw": 4}  # blocks scored in the first round, the most probable first
 REFINE_ROUND = 32  # most blocks refined per episode per later round
@@ -286,10 +287,12 @@ class _Layout:
         return (rows[:, :, lo] * (1 - f) + rows[:, :, hi] * f).reshape(b, -1)
 
 
-def _picks(est: np.ndarray, refined: np.ndarray, lay: _Layout, err: float, first: int) -> np.ndarray:
+def _picks(est: np.ndarray, refined: np.ndarray, lay: _Layout, err: tuple[float, float], first: int) -> np.ndarray:
     """One episode's blocks to score next (at most :data:`REFINE_ROUND`, or ``first`` in the first round): the
     most probable unrefined blocks, as many as leave the normalizer's estimated error (unscored mass times
-    ``expm1(err)``) at most :data:`REFINE_NATS`, and the unrefined blocks around the most likely cell."""
+    ``expm1`` of the mean interpolation error ``err[0]``) at most :data:`REFINE_NATS`, those holding real mass
+    while the largest error ``err[1]`` exceeds :data:`REFINE_CELL_NATS`, and the unrefined blocks around the
+    most likely cell."""
     m = est.max()
     mass = np.exp(est - m)[lay.cells].sum(axis=1)
     mass /= mass.sum()
@@ -301,9 +304,10 @@ def _picks(est: np.ndarray, refined: np.ndarray, lay: _Layout, err: float, first
         return np.array(list(dict.fromkeys([*order[:first].tolist(), *near])), dtype=int)
     order = open_[np.argsort(-mass[open_], kind="stable")]
     left = mass[order].sum() - np.cumsum(mass[order])  # unscored mass after taking the first i + 1
-    factor = float(np.expm1(min(err, 30.0)))
+    mean_err, max_err = err
+    factor = float(np.expm1(min(mean_err, 30.0)))
     need = int(np.searchsorted(-left * factor, -REFINE_NATS, side="left")) + 1 if mass[order].sum() * factor > REFINE_NATS else 0
-    if factor > REFINE_CELL_NATS:  # the interpolation is not to be trusted in cells that matter
+    if max_err > REFINE_CELL_NATS:  # the interpolation is not to be trusted in cells that matter
         need = max(need, int(np.sum(mass[order] >= REFINE_SHARE * lay.cells.shape[1] / lay.block_of.size)))
     return np.array(list(dict.fromkeys([*near, *order[:need].tolist()]))[:REFINE_ROUND], dtype=int)
 
@@ -316,10 +320,11 @@ def _refine(score: Callable[[np.ndarray], np.ndarray], coarse: np.ndarray, lay: 
     b = coarse.shape[0]
     est = lay.interp(coarse)
     refined = np.zeros((b, lay.cells.shape[0]), dtype=bool)
-    err = np.zeros(b)  # the largest |score - interpolation| seen in the episode's scored cells
+    err_sum, err_n, err_max = np.zeros(b), np.zeros(b), np.zeros(b)  # |score - interpolation| in scored cells
     rnd = 0
     while True:
-        picks = [_picks(est[e], refined[e], lay, err[e], first if rnd == 0 else 0) for e in range(b)]
+        picks = [_picks(est[e], refined[e], lay, (err_sum[e] / max(err_n[e], 1), err_max[e]), first if rnd == 0 else 0)
+                 for e in range(b)]
         rnd += 1
         n = max(len(p) for p in picks)
         if n == 0:
@@ -332,6 +337,9 @@ def _refine(score: Callable[[np.ndarray], np.ndarray], coarse: np.ndarray, lay: 
             if len(p):
                 c = flat[e, :len(p) * lay.cells.shape[1]]
                 f = fine[e, :c.size]
-                err[e] = max(err[e], float(np.max(np.abs(f - est[e, c]))))
+                d = np.abs(f - est[e, c])
+                err_sum[e] += float(d.sum())
+                err_n[e] += d.size
+                err_max[e] = max(err_max[e], float(d.max()))
                 est[e, c] = f
                 refined[e, p] = True

@@ -10,7 +10,7 @@ import pytest
 from benchmark.api import GenerativeLocalizer
 from benchmark.episodes import EpisodeBatch
 from benchmark.grids import YAW, X, Y
-from benchmark.search import REFINE_NATS, SearchStats, conditioning_of, grid_search, search_scores
+from benchmark.search import REFINE_CELL_NATS, REFINE_NATS, SearchStats, conditioning_of, grid_search, search_scores
 
 
 class _Bumps(GenerativeLocalizer):
@@ -42,20 +42,26 @@ def _batch(n: int) -> tuple[EpisodeBatch, np.ndarray]:
     return EpisodeBatch.of(imgs, ctx, imgs[:, 0], [f"k5-s{i}" for i in range(n)]), truth
 
 
-@pytest.mark.parametrize(("width", "cost"), [(0.02, 0.15), (0.05, 0.15), (0.2, 0.5)])
-def test_refined_maps_match_the_full_search_at_a_fraction_of_its_cost(width: float, cost: float) -> None:
+# (width, ripple, cost): the last surface is rough enough that scoring only the first round's blocks breaks both
+# bounds (0.109 nats on average, 1.06 at most): the stopping rule is what holds them there
+@pytest.mark.parametrize(("width", "ripple", "cost"), [(0.02, 1.0, 0.15), (0.05, 1.0, 0.15), (0.2, 1.0, 0.25),
+                                                       (0.3, 8.0, 0.35)])
+def test_refined_maps_match_the_full_search_at_a_fraction_of_its_cost(width: float, ripple: float, cost: float) -> None:
     batch, truth = _batch(12)
-    loc = _Bumps(config={"width": width})
+    loc = _Bumps(config={"width": width, "ripple": ripple})
     full_stats, refined_stats = SearchStats(), SearchStats()
     full = grid_search(loc, batch, truth, mode="full", stats=full_stats)
     refined = grid_search(loc, batch, truth, mode="refined", stats=refined_stats)
     f_xy, r_xy = full.xy.reshape(12, -1), refined.xy.reshape(12, -1)
     assert (f_xy.argmax(1) == r_xy.argmax(1)).all()
     assert (full.yaw.argmax(1) == refined.yaw.argmax(1)).all()
-    # every cell holding real mass is scored: its log-probability is the full search's up to the normalizer's
-    heavy = f_xy > np.log(1e-3)
-    assert np.abs(f_xy - r_xy)[heavy].max() < 2 * REFINE_NATS
-    assert np.abs(full.yaw - refined.yaw)[full.yaw > np.log(1e-3)].max() < 2 * REFINE_NATS
+    # the log-probability of a cell, where the truth may lie, is the full search's to within the bounds:
+    # on average over the belief 0.05 nats, and nowhere with real mass beyond REFINE_CELL_NATS
+    for f, r in ((f_xy, r_xy), (full.yaw, refined.yaw)):
+        d = np.abs(f - r)
+        assert (np.exp(f) * d).sum(1).max() <= 0.05
+        assert d[f > np.log(1e-3)].max() <= REFINE_CELL_NATS
+        assert d[np.arange(len(f)), f.argmax(1)].max() <= 2 * REFINE_NATS  # the most likely cell is scored
     assert refined_stats.candidates < cost * full_stats.candidates  # broad maps need more of the grid scored
 
 

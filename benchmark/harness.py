@@ -171,6 +171,8 @@ def run(model: str, data: Path | str = "data", out: Path | str = "results", cont
         raise BenchError(f"--backend must be local or dask, got {backend!r}")
     if scheduler is not None and backend != "dask":
         raise BenchError("--scheduler needs --backend dask")
+    if scheduler is not None and workers is not None:
+        raise BenchError("--workers has no effect with --scheduler (the cluster's workers do the work): drop it")
     _check_args(data, Path(out), batch_size or 1, episodes, search, figures, seed, tuple(contexts), call_timeout,
                 workers)
     t_start = time.perf_counter()

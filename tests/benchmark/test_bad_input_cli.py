@@ -67,6 +67,11 @@ CASES = {
                        "--call-timeout must be a positive"),
     "split names a shard not listed": (["run", "--model", "uniform", "--data", "{missing_shard}"],
                                        "which the shards list lacks"),
+    "workers 0": (["run", "--model", "nearest_view", "--data", "{data}", "--workers", "0"], "--workers must be >= 1"),
+    "scheduler without dask": (["run", "--model", "uniform", "--data", "{data}", "--scheduler", "tcp://x:1"],
+                               "--scheduler needs --backend dask"),
+    "workers with a scheduler": (["run", "--model", "uniform", "--data", "{data}", "--backend", "dask",
+                                  "--scheduler", "tcp://x:1", "--workers", "2"], "--workers has no effect"),
     "shard is /dev/zero": (["run", "--model", "uniform", "--data", "{/dev/zero}"], "is not a plain file name"),
     "shard leaves the folder": (["run", "--model", "uniform", "--data", "{../x.h5}"], "is not a plain file name"),
 }

@@ -79,3 +79,14 @@ def test_an_interrupted_dask_run_resumes(bench_data: Path, tmp_path: Path, clust
                scheduler=cluster.scheduler_address, **kw)
     assert json.loads(dask.read_text())["timing"]["episodes_scored_now"] == 6 - kept
     _same(run(f"{PLUGINS}:SlowGenerative", bench_data, out=tmp_path / "local", **kw), dask)
+
+
+def test_an_unreachable_scheduler_is_one_line_and_exit_2(bench_data: Path, tmp_path: Path) -> None:
+    from click.testing import CliRunner
+
+    from benchmark.cli import main
+
+    r = CliRunner().invoke(main, ["run", "--model", "uniform", "--data", str(bench_data), "--out", str(tmp_path),
+                                  "--backend", "dask", "--scheduler", "tcp://127.0.0.1:9"], catch_exceptions=False)
+    assert r.exit_code == 2 and "cannot reach the Dask scheduler" in r.output
+    assert not (tmp_path / "uniform" / "results.json").exists()

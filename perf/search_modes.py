@@ -6,7 +6,8 @@
 
 ``record`` scores, for the first ``--episodes`` test scenes per k, every candidate any mode can ask for:
 the 10,000 x, y and 360 yaw cell centres and the 625 + 36 block centres (with the conditioning of the run),
-once, and saves them. ``compare`` replays each mode through the harness's own search code
+once, and saves them after each episode; run again with a larger ``--episodes`` (same ``--out``), it keeps
+the episodes recorded and adds the rest. ``compare`` replays each mode through the harness's own search code
 (:func:`benchmark.search.search_scores`) with a plugin that looks the recorded scores up, so each mode's
 maps are exactly what it would give on that model, and prints per k: the episodes whose ML x, y cell and
 yaw cell equal the full search's, the mean and largest |difference| in the truth's log-probability, and
@@ -47,9 +48,21 @@ def record(a: argparse.Namespace) -> None:
     xs, yaws = _axes()
     gx, gy = np.meshgrid(xs, xs, indexing="ij")
     out: dict[str, Any] = {"xs": xs, "yaws": yaws, "keys": [], "k": [], "truth": []}
-    xy_all, yaw_all = [], []
-    t0 = time.perf_counter()
+    xy_all: list[np.ndarray] = []
+    yaw_all: list[np.ndarray] = []
+    before = 0.0
+    if a.out.exists():  # extend an earlier recording of the same model and data: its episodes are kept
+        old = np.load(a.out)
+        if str(old["model"]) != a.model or str(old["data"]) != str(a.data):
+            raise SystemExit(f"{a.out} records {old['model']} on {old['data']}; use another --out")
+        out["keys"], out["k"], out["truth"] = list(old["keys"]), list(old["k"]), list(old["truth"])
+        xy_all, yaw_all = list(old["xy"].reshape(len(old["keys"]), -1)), list(old["yaw"])
+        before = float(old["seconds"])
+    done = set(out["keys"])
+    t0 = time.perf_counter() - before
     for s in specs:
+        if s.key() in done:
+            continue
         batch = src.batch([s])
         truth = src.poses([s])[:, -1]
         for which, grid in (("xy", (gx.ravel(), gy.ravel())), ("yaw", (yaws,))):

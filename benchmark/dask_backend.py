@@ -109,10 +109,12 @@ def execute_dask(job: Job, spec: PluginSpec, search: str, chunk: int | None, cal
     data = (str(src.root.resolve()), src.image_size, src.use_cache, src.fingerprint)
     n_parts, total = len(job.parts), len(job.specs)
     done = len(job.log.done)
-    limit = in_flight or 2 * max(1, len(client.scheduler_info().get("workers", {})) or 1)
+    n_workers = max(1, len(client.scheduler_info().get("workers", {})))
+    limit = in_flight or 2 * n_workers
     scorer = Scorer(job)
     got: dict[int, dict[str, Any]] = {}
-    timing = {"model_s": 0.0, "candidates": 0, "search_s": 0.0}
+    timing: dict[str, Any] = {"model_s": 0.0, "candidates": 0, "search_s": 0.0,
+                              "processes": n_workers * len(works)}  # plugin hosts, one per worker and kind
     futures = as_completed()
     n_next, error = 0, None
     run_id = uuid.uuid4().hex
@@ -138,7 +140,7 @@ def execute_dask(job: Job, spec: PluginSpec, search: str, chunk: int | None, cal
                 raise LocalizerError(f"a Dask task of the run failed: {type(e).__name__}: {e}; the episodes scored "
                                      "before are kept: rerun the same command to resume") from None
             fut.release()
-            for k in timing:
+            for k in ("model_s", "candidates", "search_s"):
                 timing[k] += getattr(r, k)
             if r.error is not None:
                 error = error or r.error  # nothing more is submitted; what is in flight is still scored

@@ -267,8 +267,10 @@ def _finish(job: Job, per_context: dict[str, Any], figure_maps: dict[str, Any], 
     records = [log.done[s.key()] for s in specs]
     total = time.perf_counter() - job.t_start
     model_s = plugin_timing["model_s"]
-    timing = {"total_s": total, "model_s": model_s, "harness_s": total - model_s, "episodes_scored_now": todo,
-              "model_s_per_episode": model_s / max(todo, 1)}
+    parallel = plugin_timing.get("processes", 1) > 1  # the plugin's seconds are summed over its processes
+    timing = {"total_s": total, "model_s": model_s, "harness_s": None if parallel else total - model_s,
+              "episodes_scored_now": todo, "model_s_per_episode": model_s / max(todo, 1),
+              "plugin_processes": plugin_timing.get("processes", 1)}
     if job.generative:
         timing["candidates"] = plugin_timing["candidates"]
         timing["candidates_per_s"] = (plugin_timing["candidates"] / plugin_timing["search_s"]

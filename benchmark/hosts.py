@@ -266,7 +266,7 @@ class SearchHosts:
         self.xy, self.yaw = self.hosts[:n_xy], self.hosts[n_xy]
         self.search = search
         self.parts: dict[int, dict[str, Any]] = {}
-        self.timing = {"model_s": 0.0, "candidates": 0, "search_s": 0.0}
+        self.timing = {"model_s": 0.0, "candidates": 0, "search_s": 0.0, "processes": len(self.hosts)}
 
     def submit(self, n: int, batch: EpisodeBatch, conditioning: Any) -> None:
         self.xy[n % len(self.xy)].submit(n, batch, conditioning("xy"))

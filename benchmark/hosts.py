@@ -133,18 +133,32 @@ class Host:
             raise LocalizerError(f"the benchmark's {self.role.work} process for {self.spec.model!r} stopped "
                                  f"before it was ready (exit code {code})") from None
 
-    def close(self) -> None:
+    def stop(self) -> None:
+        """Ask the host to end after its current task (see :func:`close_hosts`)."""
         try:
             self.tx.send(("stop",))
         except OSError:
             pass
         for c in (self.tx, self.rx):
             c.close()
+
+    def close(self) -> None:
+        close_hosts([self])
+
+
+def close_hosts(hosts: list[Host], grace_s: float = 5.0) -> None:
+    """Stop every host, give them ``grace_s`` seconds together to finish their current call, then kill the rest."""
+    import time
+
+    for h in hosts:
+        h.stop()
+    deadline = time.monotonic() + grace_s
+    for h in hosts:
         try:
-            self.proc.wait(timeout=10)
+            h.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
         except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait()
+            h.proc.kill()
+            h.proc.wait()
 
 
 def start_hosts(spec: PluginSpec, roles: list[Role]) -> list[Host]:
@@ -156,8 +170,7 @@ def start_hosts(spec: PluginSpec, roles: list[Role]) -> list[Host]:
         for h in hosts:
             h.ready()
     except BaseException:
-        for h in hosts:
-            h.close()
+        close_hosts(hosts)
         raise
     return hosts
 
@@ -238,6 +251,11 @@ def _picklable(e: BaseException) -> BaseException:
 
 
 def main(argv: list[str]) -> None:
+    import signal
+
+    # Ctrl-C reaches the whole process group: the run's own process handles it (keeping what was scored) and
+    # then stops the hosts, so a host does not die mid-call with a traceback of its own
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     rx = Connection(int(argv[0]), writable=False)
     tx = Connection(int(argv[1]), readable=False)
     try:
@@ -295,8 +313,7 @@ class SearchHosts:
         return done
 
     def close(self) -> None:
-        for h in self.hosts:
-            h.close()
+        close_hosts(self.hosts)
 
 
 if __name__ == "__main__":

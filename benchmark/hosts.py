@@ -19,7 +19,7 @@ import os
 import subprocess
 import sys
 import threading
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from multiprocessing.connection import Connection, wait
 from queue import Queue
 from typing import Any
@@ -68,7 +68,6 @@ class Result:
     model_s: float = 0.0
     candidates: int = 0
     search_s: float = 0.0
-    extra: dict[str, Any] = field(default_factory=dict)
 
 
 class Host:
@@ -110,12 +109,10 @@ class Host:
             msg = self.rx.recv()
         except (EOFError, OSError):
             self._gone()
-        if isinstance(msg, Result):
-            self.pending -= 1
-            return msg
-        if msg[0] == "failed":  # the plugin could not be built
-            raise msg[1]
-        raise LocalizerError(f"a benchmark host sent an unexpected {msg[0]!r}")
+        if not isinstance(msg, Result):
+            raise LocalizerError(f"a benchmark host sent an unexpected {type(msg).__name__}")
+        self.pending -= 1
+        return msg
 
     def ready(self) -> None:
         """Wait until the host has built its plugin (raising the error if it could not)."""

@@ -299,10 +299,9 @@ def _picks(est: np.ndarray, refined: np.ndarray, lay: _Layout, err: tuple[float,
     open_ = np.flatnonzero(~refined)
     peak = lay.block_of[int(np.argmax(est))]
     near = [int(b) for b in (peak, *lay.nbrs[peak]) if not refined[b]]
-    if first:
-        order = open_[np.argsort(-mass[open_], kind="stable")]
-        return np.array(list(dict.fromkeys([*order[:first].tolist(), *near])), dtype=int)
     order = open_[np.argsort(-mass[open_], kind="stable")]
+    if first:
+        return np.array(list(dict.fromkeys([*order[:first].tolist(), *near])), dtype=int)
     left = mass[order].sum() - np.cumsum(mass[order])  # unscored mass after taking the first i + 1
     mean_err, max_err = err
     factor = float(np.expm1(min(mean_err, 30.0)))

@@ -66,6 +66,8 @@ def _holder(model: str, net: Any) -> Any:
         return net.draw
     if model == "disc_att":
         return net.loc
+    if model == "disc" and net.panorama is not None:
+        return net          # records each context image's weight in the panorama's match (B, k)
     return None
 
 
@@ -96,7 +98,7 @@ def evaluate(net: Any, model: str, batch: Batch, src: np.ndarray, sigma: float =
     b = batch.context_images.shape[0]
     masses, entropies = [], []
     for w in weights:
-        w = w.reshape(b, -1, w.shape[-1])                        # (B, queries, N)
+        w = w.reshape(b, -1 if w.dim() > 2 else 1, w.shape[-1])   # (B, queries, N)
         per_image = w.reshape(b, w.shape[1], k, -1).sum(-1)      # (B, queries, k)
         masses.append(float(per_image[torch.arange(b), :, torch.from_numpy(src)].mean()))
         ent = -(w * torch.log(w.clamp_min(1e-30))).sum(-1)
@@ -106,6 +108,8 @@ def evaluate(net: Any, model: str, batch: Batch, src: np.ndarray, sigma: float =
     if mixture is not None:
         share = torch.softmax(mixture.layer_logit.detach().float(), 0).numpy()
         mixed = float(np.dot(share, masses))
+    elif model == "disc":
+        mixed = masses[0]     # the panorama's image weights are the mixture's
     return Evaluation(nll, float(np.mean(masses)), masses, mixed, entropies, 1.0 / k)
 
 

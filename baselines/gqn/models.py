@@ -13,6 +13,7 @@ from benchmark.grids import PITCH, YAW, X, Y, Z
 from .nets.attention import PatchDictionary
 from .nets.draw import Condition, Draw, Prepared, normal_loglik
 from .nets.localization import Localization
+from .nets.panorama import Panorama
 from .nets.representation import Representation
 from .presets import GENERATIVE, MODELS, Sizes
 
@@ -90,10 +91,15 @@ class DiscriminativeGQN(nn.Module):
         self.context = Context(sizes, attention)
         shared = self.context.net.key_net if attention and sizes.att_match else None
         self.loc = Localization(sizes, **self.context.dims(), encoder=shared)
+        self.panorama = Panorama(sizes) if sizes.rep_panorama and not attention else None
+        self.record: list[torch.Tensor] | None = None   # the panorama's per-image weights, when set to a list
 
     def forward(self, images: torch.Tensor, poses7: torch.Tensor, target: torch.Tensor) -> dict[str, torch.Tensor]:
         c = self.context(images, poses7)
-        return self.loc(target, c.representation, c.dictionary)
+        maps = self.loc(target, c.representation, c.dictionary)
+        if self.panorama is not None:
+            maps = self.panorama(maps, target, images, poses7, self.record)
+        return maps
 
     @staticmethod
     def nll(maps: dict[str, torch.Tensor], cells: torch.Tensor) -> torch.Tensor:

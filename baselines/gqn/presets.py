@@ -25,6 +25,8 @@ class Sizes:
     att_match: int = 0       # disc_att: 0 the appendix's reader; 1 the matching reader (docs/models.md, "matching");
                              # 2 the same, every layer's queries from the target's encoding instead of the state
     att_mixture: int = 0     # disc_att: 1 mixes each map with the attention-weighted kernels of the context poses
+    rep_panorama: int = 0    # disc: B > 0 adds the panorama, a summed representation in B yaw bins that the target
+                             # is matched against, its match weighing kernel maps around the bins' poses
 
     def to_dict(self) -> dict[str, int]:
         return asdict(self)
@@ -48,12 +50,12 @@ PRESETS: dict[str, Sizes] = {
     "tiny": Sizes(width=4, hidden=8, layers=2, lstm_kernel=3, z_channels=2, loc_kernel=3, mlp_hidden=16,
                   att_layers=2, att_mlp=8),
 }
-# ``small`` with disc_att's matching recipe (docs/models.md, "matching"): the preset the next bundled disc_att is
-# trained at; the other three models build exactly as at ``small``
-PRESETS["small_match"] = replace(PRESETS["small"], att_match=1, att_mixture=1)
-# tests: tiny with the recipe at w = 16, the narrowest at which the copy-task test learns to match (at w = 8 the
+# ``small`` with the matching recipes (docs/models.md, "matching"): disc_att's reader and mixture maps, disc's
+# panorama; the preset the next bundled disc and disc_att are trained at; gen and gen_att build as at ``small``
+PRESETS["small_match"] = replace(PRESETS["small"], att_match=1, att_mixture=1, rep_panorama=72)
+# tests: tiny with the recipes at w = 16, the narrowest at which the copy-task test learns to match (at w = 8 the
 # source image keeps chance attention over 150 iterations; tests/baselines/test_copy_task.py)
-PRESETS["tiny_match"] = replace(PRESETS["tiny"], width=16, att_match=1, att_mixture=1)
+PRESETS["tiny_match"] = replace(PRESETS["tiny"], width=16, att_match=1, att_mixture=1, rep_panorama=36)
 
 
 def preset(name: str) -> Sizes:

@@ -76,3 +76,39 @@ def test_the_recipe_learns_to_attend_to_the_copied_image(train_data: Path, recip
     ev = evaluate(net, "disc_att", b, src)
     assert (ev.mixture_mass > 2 / K) == learns, ev
     assert (ev.nll["yaw"] < uniform_nll()["yaw"] - 1.5) == learns, ev
+
+
+def test_the_panorama_is_a_sum_over_the_context(train_data: Path) -> None:
+    """disc's panorama (``rep_panorama``) is invariant to the context's order, as the appendix's summed
+    representation is."""
+    data = TrainData(train_data, val_scenes=1)
+    b, _ = task_batch(data, 0, 0, 8, K, "copy", validation=True)
+    torch.manual_seed(0)
+    net = build("disc", PRESETS["tiny_match"]).double().eval()
+    perm = torch.tensor([3, 0, 4, 1, 2])
+    with torch.no_grad():
+        a = net(b.context_images.double(), b.context_poses.double(), b.target_image.double())
+        p = net(b.context_images[:, perm].double(), b.context_poses[:, perm].double(), b.target_image.double())
+    for name in a:  # fp64 rounding, amplified by the centring's cancellation (untrained descriptors are nearly
+        # equal), stays far below 1e-6 nats; an order-dependent panorama differs by 1e-2 or more
+        assert torch.allclose(a[name], p[name], rtol=0, atol=1e-6), (name, (a[name] - p[name]).abs().max())
+
+
+@pytest.mark.parametrize("panorama", [True, False])
+def test_disc_with_the_panorama_learns_the_copy_task(train_data: Path, panorama: bool) -> None:
+    """disc at tiny_match trained on the copy task for 100 iterations: with the panorama its yaw NLL beats uniform
+    by more than 1.5 nats on a held-out scene (3.87 against 5.89 measured, the source image's weight 0.77 with
+    k = 5); with the appendix's summed representation alone it does not (6.91)."""
+    data = TrainData(train_data, val_scenes=1)
+    torch.manual_seed(0)
+    net = build("disc", PRESETS["tiny_match"] if panorama else replace(PRESETS["tiny_match"], rep_panorama=0))
+    opt = torch.optim.Adam(param_groups(net, 1e-3), lr=1e-3)
+    for it in range(100):
+        b, _ = task_batch(data, 0, it, 16, K, "copy")
+        loss, _ = losses(net, "disc", b, 0.3, False)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    b, src = task_batch(data, 0, 0, 32, K, "copy", validation=True)
+    ev = evaluate(net, "disc", b, src)
+    assert (ev.nll["yaw"] < uniform_nll()["yaw"] - 1.5) == panorama, ev

@@ -20,6 +20,8 @@ from torch import nn
 
 from benchmark.grids import PITCH, YAW, X, Y, Z
 
+from .layers import wide
+
 INIT = {"sigma_xy": 0.06, "sigma_z": 0.05, "kappa_yaw": 8.0, "sigma_pitch": 6.0}
 LR_GAIN = 10.0  # the mixture's few scalars (log widths, weights) learn at this multiple of the run's lr
 
@@ -50,7 +52,7 @@ class MixtureMaps(nn.Module):
     def kernels(self, poses7: torch.Tensor) -> dict[str, torch.Tensor]:
         """Per context image, the log kernel on each grid: xy as its x and y factors (B, k, 100) each, z (B, k, 100),
         yaw (B, k, 360), pitch (B, k, 50); each sums to one over its grid."""
-        p = poses7.float()
+        p = wide(poses7)
         w = {k: v.exp() for k, v in self.log_width.items()}
 
         def gauss(c: torch.Tensor, v: torch.Tensor, s: torch.Tensor) -> torch.Tensor:
@@ -69,13 +71,13 @@ class MixtureMaps(nn.Module):
         """``maps`` (log-probabilities) mixed with the kernel maps of the context ``poses7`` (B, k, 7) weighted by
         the images' attention: per layer (B, k), each summing to one, mixed over the layers by learned weights."""
         mix_l = torch.softmax(self.layer_logit, 0)
-        image_weights = (torch.stack([w.float() for w in layer_weights], 0) * mix_l[:, None, None]).sum(0)
+        image_weights = (torch.stack([wide(w) for w in layer_weights], 0) * mix_l[:, None, None]).sum(0)
         logw = torch.log(image_weights.clamp_min(1e-30))
         out = {}
         for i, (name, ker) in enumerate(self.kernels(poses7).items()):
             if name == "xy":  # sum_k w_k Kx_k (x) Ky_k as one product; tails far below 1e-30 count as 1e-30
                 kx, ky = ker
-                mix = torch.bmm((kx.exp() * image_weights.float()[..., None]).transpose(1, 2), ky.exp())
+                mix = torch.bmm((kx.exp() * image_weights[..., None]).transpose(1, 2), ky.exp())
                 mix = torch.log(mix.clamp_min(1e-30))
             else:
                 mix = torch.logsumexp(logw[..., None] + ker, 1)

@@ -90,7 +90,7 @@ def evaluate(net: Any, model: str, batch: Batch, src: np.ndarray, sigma: float =
             holder.record = None
         net.train(was)
     if model in GENERATIVE:
-        nll = {"recon": stats["recon"], "kl": stats["kl"]}
+        nll = {"recon": stats["recon"], "kl": stats["kl"], **pose_discrimination(net, batch, src, sigma)}
     else:
         nll = {c: stats[f"nll_{c}"] for c in COMPONENTS}
     if not weights:
@@ -111,6 +111,27 @@ def evaluate(net: Any, model: str, batch: Batch, src: np.ndarray, sigma: float =
     elif model == "disc":
         mixed = masses[0]     # the panorama's image weights are the mixture's
     return Evaluation(nll, float(np.mean(masses)), masses, mixed, entropies, 1.0 / k)
+
+
+def pose_discrimination(net: Any, batch: Batch, src: np.ndarray, sigma: float) -> dict[str, float]:
+    """What a generative localizer needs: how much higher the target's ELBO (posterior means) is at its own pose
+    than at another context frame's (the next one after its source), in nats (``pose_gain``, mean over targets),
+    and how often it is higher (``pose_acc``; chance 0.5)."""
+    b, k = batch.context_images.shape[:2]
+    other = batch.context_poses[torch.arange(b), torch.from_numpy((src + 1) % k)]
+    was = net.training
+    net.eval()
+    try:
+        with torch.no_grad():
+            p = net.prepare(batch.context_images, batch.context_poses, batch.target_image)
+            elbo = []
+            for q in (batch.target_pose, other):
+                ll, kl = net.elbo_terms(p, q, batch.target_image, sigma)
+                elbo.append(ll - kl.sum(1))
+    finally:
+        net.train(was)
+    gain = (elbo[0] - elbo[1]).float()
+    return {"pose_gain": float(gain.mean()), "pose_acc": float((gain > 0).float().mean())}
 
 
 def uniform_nll() -> dict[str, float]:

@@ -25,6 +25,8 @@ class Sizes:
     att_match: int = 0       # disc_att: 0 the appendix's reader; 1 the matching reader (docs/models.md, "matching");
                              # 2 the same, every layer's queries from the target's encoding instead of the state
     att_mixture: int = 0     # disc_att: 1 mixes each map with the attention-weighted kernels of the context poses
+    gen_match: int = 0       # gen_att: 1 the generator's matching reader (per-location reads scored by a pose
+                             # kernel, the patch's location and a centred cosine; docs/models.md, "matching")
     rep_panorama: int = 0    # disc: B > 0 adds the panorama, a summed representation in B yaw bins that the target
                              # is matched against, its match weighing kernel maps around the bins' poses
 

@@ -4,6 +4,8 @@ image's pose, a different query in training and in sampling)."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import pytest
 import torch
 
@@ -99,12 +101,17 @@ def test_localization_network_walks_the_appendix_layers() -> None:
     assert att.attention[0].mlp[0].out_features == 64
 
 
+MATCH = replace(PRESETS["tiny_match"], gen_match=1)  # every model's matching recipe (docs/models.md, section 6)
+MODELS = ["gen_att", "disc_att", "gen", "disc", "gen_att+match", "disc_att+match", "disc+match"]
+
+
 def _f64(model: str):
-    """A seeded tiny model in float64: untrained nets respond only weakly to the context, so invariances are
-    checked to 1e-9 and sensitivities against that floor."""
+    """A seeded tiny model in float64 (``+match``: with its matching recipe): untrained nets respond only weakly
+    to the context, so invariances are checked to 1e-9 and sensitivities against that floor."""
     torch.manual_seed(0)
-    net = build(model, TINY).double().eval()
-    if model.endswith("_att"):
+    base, _, match = model.partition("+")
+    net = build(base, MATCH if match else TINY).double().eval()
+    if base.endswith("_att"):
         # Sharpen the untrained attention: with near-uniform weights a read averages every patch, and an
         # average of poses cannot tell which image each pose belongs to.
         with torch.no_grad():
@@ -128,7 +135,7 @@ def _disc_out(net, ci, cp, t, tp):
         return net(ci, cp, t)["xy"].flatten(1)
 
 
-@pytest.mark.parametrize("model", ["gen_att", "disc_att", "gen", "disc"])
+@pytest.mark.parametrize("model", MODELS)
 def test_a_scene_never_sees_another_scenes_context(model: str) -> None:
     net = _f64(model)
     out = _gen_out if model.startswith("gen") else _disc_out
@@ -142,7 +149,7 @@ def test_a_scene_never_sees_another_scenes_context(model: str) -> None:
     assert (a[1] - b[1]).abs().max() > 1e-7
 
 
-@pytest.mark.parametrize("model", ["gen_att", "disc_att", "gen", "disc"])
+@pytest.mark.parametrize("model", MODELS)
 def test_context_is_a_set_of_image_pose_pairs(model: str) -> None:
     net = _f64(model)
     out = _gen_out if model.startswith("gen") else _disc_out
@@ -198,7 +205,7 @@ def test_compiled_scoring_matches_eager() -> None:
         assert b.shape == cands.shape[:2] and np.allclose(b, a, rtol=RTOL, atol=ATOL)
 
 
-@pytest.mark.parametrize("model", ["gen", "gen_att"])
+@pytest.mark.parametrize("model", ["gen", "gen_att", "gen_att+match"])
 def test_the_first_layers_zero_state_shortcut_changes_nothing(model: str) -> None:
     """run() takes the first layer's convolutions of the all-zero initial states as their biases: the ELBO,
     the prior samples and every trainable weight's gradient are those of the full convolutions."""

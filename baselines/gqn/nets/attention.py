@@ -17,7 +17,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from ..presets import Sizes
-from .layers import ConvStack, full_precision, wide
+from .layers import ConvStack, full_precision, location_coords, wide
 
 PATCH, STRIDE = 8, 4
 POSITION_GAIN = 5.0       # x, y, z in the matching reader's reads: 1 / the episodes' positional spread
@@ -120,3 +120,75 @@ class MatchReader(nn.Module):
         gain = torch.ones(read.shape[-1], dtype=read.dtype, device=read.device)
         gain[:3] = POSITION_GAIN
         return (read * gain).flatten(0, 1), w
+
+
+POSE_FREQUENCIES = 32     # the pose kernel's random Fourier features (each a cos and a sin)
+POSE_SCALE = 2.0          # their initial frequencies' standard deviation, per unit of the scaled pose
+LOCATION_WIDTH = 0.25     # the location term's width in patch coordinates ([-1, 1]; one patch step is 0.25)
+
+
+def scaled_pose(poses7: torch.Tensor) -> torch.Tensor:
+    """The 7-vector with x, y, z times POSITION_GAIN, so positions and angle terms vary alike in an episode."""
+    gain = torch.ones(7, dtype=poses7.dtype, device=poses7.device)
+    gain[:3] = POSITION_GAIN
+    return poses7 * gain
+
+
+class PoseKernel(nn.Module):
+    """A learned shift-invariant kernel between poses: the mean of cos(w_j . (u - v)) over learned frequencies
+    w_j, 1 when the two poses are equal (random Fourier features: [cos, sin] of w . u dotted with v's)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.freq = nn.Parameter(torch.randn(POSE_FREQUENCIES, 7) * POSE_SCALE)
+
+    def features(self, poses7: torch.Tensor) -> torch.Tensor:
+        """(..., 7) -> (..., 2F), so that features(u) . features(v) is the kernel."""
+        a = wide(scaled_pose(poses7)) @ self.freq.t().to(wide(poses7).dtype)
+        return torch.cat([torch.cos(a), torch.sin(a)], -1) / math.sqrt(POSE_FREQUENCIES)
+
+
+class GenMatchReader(nn.Module):
+    """``gen_att``'s matching reader (``gen_match``): one query per location of the 8 x 8 state, scored against
+    every patch by three terms (docs/models.md, "matching"):
+    - the query pose against the patch's image pose, by a learned pose kernel (1 at equal poses), so that even
+      the first layer, whose state is still zero, reads the context images nearest the query;
+    - the query location against the patch's coordinates (a Gaussian of width LOCATION_WIDTH), so that a
+      location reads the patches that lie where it lies;
+    - the state's content against the patch keys, by a centred cosine.
+    Each term has a learned scale; each location's read (patch pixels, pose, coordinates, key) is its own."""
+
+    def __init__(self, state_channels: int, key_dim: int):
+        super().__init__()
+        self.query = nn.Sequential(nn.Conv2d(state_channels, key_dim, 1), nn.ReLU(), nn.Conv2d(key_dim, key_dim, 1))
+        self.project = nn.Linear(key_dim, key_dim)
+        self.pose = PoseKernel()
+        self.log_scale = nn.Parameter(torch.tensor([math.log(MATCH_TEMPERATURE), 0.0, 0.0]))  # pose, location, content
+
+    def weights(self, state: torch.Tensor, d: Dictionary, per_scene: int, query7: torch.Tensor) -> torch.Tensor:
+        """Softmax weights (B, M * 64, N) for states (B * M, C, 8, 8) at query poses (B * M, 7) (fp32)."""
+        h, w = state.shape[2], state.shape[3]
+        n_img = d.poses7.shape[1]
+        per_img = d.keys.shape[1] // n_img
+        q = self.query(state).flatten(2).transpose(1, 2)                           # (BM, 64, Dk)
+        k = wide(self.project(d.keys))
+        mean = k.mean(1, keepdim=True)
+        kn = F.normalize(k - mean, dim=-1)                                          # (B, N, Dk)
+        qn = F.normalize(wide(self.project(q)).unflatten(0, (-1, per_scene)).flatten(1, 2) - mean, dim=-1)
+        scale = self.log_scale.exp().float()
+        with full_precision(qn):
+            content = torch.bmm(qn, kn.transpose(1, 2)).unflatten(1, (per_scene, h * w))  # (B, M, 64, N)
+            fq = self.pose.features(query7).unflatten(0, (-1, per_scene))           # (B, M, 2F)
+            fk = self.pose.features(d.poses7)                                       # (B, K, 2F)
+            pose = torch.bmm(fq, fk.transpose(1, 2)).repeat_interleave(per_img, 2)  # (B, M, N)
+            loc = location_coords(h, w, qn.dtype, qn.device)       # query locations = the patches' coordinates
+            near = -((loc[:, None] - loc[None]) ** 2).sum(-1) / (2 * LOCATION_WIDTH ** 2)  # (64, per_img)
+            logits = scale[0] * pose[:, :, None] + scale[1] * near.repeat(1, n_img) + scale[2] * content
+            return torch.softmax(logits, -1).flatten(1, 2)
+
+    def forward(self, state: torch.Tensor, d: Dictionary, per_scene: int,
+                query7: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The reads (B * M, 64, Dv), one per state location, and the weights (B, M * 64, N)."""
+        w = self.weights(state, d, per_scene, query7)
+        read = torch.bmm(w.to(d.values.dtype), d.values)                            # (B, M * 64, Dv)
+        return read.unflatten(1, (per_scene, -1)).flatten(0, 1), w

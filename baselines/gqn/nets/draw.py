@@ -17,7 +17,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from ..presets import Sizes
-from .attention import Dictionary, Reader
+from .attention import Dictionary, GenMatchReader, Reader
 from .layers import wide
 
 CANVAS = 8
@@ -46,7 +46,9 @@ class Prepared:
     def take(self, idx: slice | list[int]) -> Prepared:
         """The episodes ``idx``: a slice (views), or a list of indices (repeats allowed, copies)."""
         c = self.cond
-        d = None if c.dictionary is None else Dictionary(c.dictionary.keys[idx], c.dictionary.values[idx])
+        d = None if c.dictionary is None else Dictionary(
+            c.dictionary.keys[idx], c.dictionary.values[idx],
+            None if c.dictionary.poses7 is None else c.dictionary.poses7[idx])
         cond = Condition(None if c.representation is None else c.representation[idx], d)
 
         def pick(xs: list[torch.Tensor] | None) -> list[torch.Tensor] | None:
@@ -104,7 +106,11 @@ class DrawLayer(nn.Module):
         self.posterior = nn.Conv2d(h, 2 * zc, k, padding=k // 2)
         self.canvas = nn.Conv2d(h, h, 1)
         self.rep = nn.Conv2d(cond_channels, 8 * h, k, padding=k // 2) if cond_channels else None
-        if value_dim is not None:
+        self.match = bool(sizes.gen_match)
+        if value_dim is not None and self.match:                          # one read per location -> its biases
+            self.reader = GenMatchReader(h, key_dim)
+            self.read = nn.Conv2d(value_dim, 8 * h, 1)
+        elif value_dim is not None:
             self.reader = Reader(h, key_dim)
             self.read = nn.Linear(value_dim, 8 * h)                      # attention read -> both biases
         else:
@@ -142,6 +148,12 @@ class Draw(nn.Module):
                 m: int) -> torch.Tensor:
         """(B, M, 8H, 8, 8) or broadcastable: conditioning + pose bias of both cells for rows of M per episode."""
         b = layer.pose(v)[:, :, None, None]
+        if layer.match:
+            read, w = layer.reader(h_g, p.cond.dictionary, m, v)                  # (B * M, 64, Dv)
+            if self.record is not None:
+                self.record.append(w.detach())
+            grid = read.transpose(1, 2).unflatten(2, (h_g.shape[2], h_g.shape[3])).to(h_g.dtype)
+            return (b + layer.read(grid)).unflatten(0, (-1, m))
         if layer.reader is not None:
             read, w = layer.reader(h_g, p.cond.dictionary, m)
             if self.record is not None:

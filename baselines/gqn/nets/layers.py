@@ -41,3 +41,11 @@ def full_precision(t: torch.Tensor) -> torch.autocast:
     """A region where autocast is off on ``t``'s device, so that matrix products run in the inputs' dtype (fp32)
     and not in bf16 (autocast casts ``bmm`` inputs down whatever their dtype)."""
     return torch.autocast(t.device.type, enabled=False)
+
+
+def location_coords(h: int, w: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    """(h * w, 2) row and column centres in [-1, 1], row-major (the patch dictionary's own coordinates)."""
+    r = (torch.arange(h, dtype=dtype, device=device) + 0.5) / h * 2 - 1
+    c = (torch.arange(w, dtype=dtype, device=device) + 0.5) / w * 2 - 1
+    rows, cols = torch.meshgrid(r, c, indexing="ij")
+    return torch.stack([rows.flatten(), cols.flatten()], -1)

@@ -12,7 +12,7 @@ from benchmark.grids import PITCH, YAW, X, Y, Z
 
 from ..presets import Sizes
 from .attention import PATCH_VALUES, Dictionary, MatchReader, Reader
-from .layers import ConvStack, broadcast, wide
+from .layers import ConvStack, broadcast, location_coords, wide
 from .mixture import MixtureMaps
 
 MAPS = {"xy": X.n * Y.n, "z": Z.n, "yaw": YAW.n, "pitch": PITCH.n}
@@ -64,14 +64,6 @@ class AttentionLayer(nn.Module):
         # each averaged over the locations
         pose = torch.cat([read[:, :7], read[:, 7:9] - coords], 1).unflatten(0, (s.shape[0], h * wd)).mean(1)
         return self.update(torch.cat([s, a.to(s.dtype)], 1)), w.mean(1, keepdim=True), pose
-
-
-def location_coords(h: int, w: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
-    """(h * w, 2) row and column centres in [-1, 1], row-major (the patch dictionary's own coordinates)."""
-    r = (torch.arange(h, dtype=dtype, device=device) + 0.5) / h * 2 - 1
-    c = (torch.arange(w, dtype=dtype, device=device) + 0.5) / w * 2 - 1
-    rows, cols = torch.meshgrid(r, c, indexing="ij")
-    return torch.stack([rows.flatten(), cols.flatten()], -1)
 
 
 class Localization(nn.Module):

@@ -53,11 +53,12 @@ PRESETS: dict[str, Sizes] = {
                   att_layers=2, att_mlp=8),
 }
 # ``small`` with the matching recipes (docs/models.md, "matching"): disc_att's reader and mixture maps, disc's
-# panorama; the preset the next bundled disc and disc_att are trained at; gen and gen_att build as at ``small``
-PRESETS["small_match"] = replace(PRESETS["small"], att_match=1, att_mixture=1, rep_panorama=72)
+# panorama, gen_att's matching reader; the preset the next bundled disc, disc_att and gen_att are trained at;
+# gen builds as at ``small``
+PRESETS["small_match"] = replace(PRESETS["small"], att_match=1, att_mixture=1, rep_panorama=72, gen_match=1)
 # tests: tiny with the recipes at w = 16, the narrowest at which the copy-task test learns to match (at w = 8 the
 # source image keeps chance attention over 150 iterations; tests/baselines/test_copy_task.py)
-PRESETS["tiny_match"] = replace(PRESETS["tiny"], width=16, att_match=1, att_mixture=1, rep_panorama=36)
+PRESETS["tiny_match"] = replace(PRESETS["tiny"], width=16, att_match=1, att_mixture=1, rep_panorama=36, gen_match=1)
 
 
 def preset(name: str) -> Sizes:

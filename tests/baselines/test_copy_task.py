@@ -112,3 +112,26 @@ def test_disc_with_the_panorama_learns_the_copy_task(train_data: Path, panorama:
     b, src = task_batch(data, 0, 0, 32, K, "copy", validation=True)
     ev = evaluate(net, "disc", b, src)
     assert (ev.nll["yaw"] < uniform_nll()["yaw"] - 1.5) == panorama, ev
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("match", [True, False])
+def test_gen_att_with_the_matching_reader_tells_the_copied_pose_apart(train_data: Path, match: bool) -> None:
+    """gen_att at tiny_match trained on the copy task for 40 iterations (about 45 s): with the matching reader
+    the target's ELBO at its own pose beats the ELBO at another context frame's pose in more than 80% of
+    held-out targets, by more than 10 nats on average (0.91 and 29.9 measured); with the appendix's reader it
+    stays at chance (0.41 and -0.4)."""
+    sizes = PRESETS["tiny_match"] if match else replace(PRESETS["tiny_match"], gen_match=0)
+    data = TrainData(train_data, val_scenes=1)
+    torch.manual_seed(0)
+    net = build("gen_att", sizes)
+    opt = torch.optim.Adam(param_groups(net, 1e-3), lr=1e-3)
+    for it in range(40):
+        b, _ = task_batch(data, 0, it, 16, K, "copy")
+        loss, _ = losses(net, "gen_att", b, 0.3, True)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    b, src = task_batch(data, 0, 0, 32, K, "copy", validation=True)
+    ev = evaluate(net, "gen_att", b, src)
+    assert (ev.nll["pose_acc"] > 0.8 and ev.nll["pose_gain"] > 10) == match, ev

@@ -4,8 +4,6 @@ image's pose, a different query in training and in sampling)."""
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import pytest
 import torch
 
@@ -101,7 +99,7 @@ def test_localization_network_walks_the_appendix_layers() -> None:
     assert att.attention[0].mlp[0].out_features == 64
 
 
-MATCH = replace(PRESETS["tiny_match"], gen_match=1)  # every model's matching recipe (docs/models.md, section 6)
+MATCH = PRESETS["tiny_match"]  # every model's matching recipe (docs/models.md, section 6)
 MODELS = ["gen_att", "disc_att", "gen", "disc", "gen_att+match", "disc_att+match", "disc+match"]
 
 

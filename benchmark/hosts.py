@@ -98,10 +98,10 @@ class Host:
             self._gone()
         self.pending += 1
 
-    def _gone(self) -> None:
+    def _gone(self, when: str = "unexpectedly") -> None:
         code = self.proc.wait()
         raise LocalizerError(f"the benchmark's {self.role.work} process for {self.spec.model!r} stopped "
-                             f"unexpectedly (exit code {code})") from None
+                             f"{when} (exit code {code})") from None
 
     def recv(self) -> Result:
         """The next result; a host that died is an error saying so."""
@@ -126,9 +126,7 @@ class Host:
         try:
             return self.rx.recv()
         except (EOFError, OSError):
-            code = self.proc.wait()
-            raise LocalizerError(f"the benchmark's {self.role.work} process for {self.spec.model!r} stopped "
-                                 f"before it was ready (exit code {code})") from None
+            self._gone("before it was ready")
 
     def stop(self) -> None:
         """Ask the host to end after its current task (see :func:`close_hosts`)."""

@@ -1,10 +1,13 @@
 """The matching diagnostic (docs/models.md, "matching"): train one of the four models on the copy task (each target
 is one of its own context frames) or the near-copy task (a frame 1-3 steps from one), and log every
-``--eval-every`` iterations the per-map NLL and, for the attention models, the attention mass on the source frame
-and the attention entropy, on fixed batches of held-back train scenes.
+``--eval-every`` iterations the per-map NLL (generative: reconstruction, KL, and how much and how often the
+target's ELBO at its own pose beats the ELBO at another context frame's pose) and, for the attention models and
+disc's panorama, the weight on the source frame and the entropy, on fixed batches of held-back train scenes.
 
     .venv/bin/python perf/copy_task.py --model disc_att --preset small_match --data data/d360 --iterations 1500 --out copy.jsonl
     .venv/bin/python perf/copy_task.py --model disc_att --preset small ...   # the appendix's reader
+    .venv/bin/python perf/copy_task.py --model disc --preset small_match ...  # the panorama
+    .venv/bin/python perf/copy_task.py --model gen_att --preset small_match --iterations 300 ...
 
 Each line of ``--out`` is one evaluation (JSON); the last line also holds the run's settings and machine.
 """

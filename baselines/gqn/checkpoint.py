@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import pickle
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
@@ -58,17 +59,19 @@ def load(path: Path | str, model: str | None = None, sizes: dict[str, int] | Non
     cfg = blob["config"]
     if model is not None and cfg.get("model") != model:
         raise CheckpointError(f"{path} holds a {cfg.get('model')!r} model, not {model!r}")
-    if sizes is not None and complete_sizes(cfg.get("sizes")) != complete_sizes(sizes):
+    if sizes is not None and complete_sizes(cfg.get("sizes"), cfg.get("model")) != complete_sizes(sizes, cfg.get("model")):
         raise CheckpointError(f"{path} holds preset {cfg.get('preset')!r} with sizes {cfg.get('sizes')}, "
                               f"which differ from the requested {sizes}")
     return blob
 
 
-def complete_sizes(sizes: Any) -> Any:
-    """Sizes with the defaults of keys added since a checkpoint was written (an older file lacks them)."""
-    from .presets import Sizes
+def complete_sizes(sizes: Any, model: str | None = None) -> Any:
+    """Sizes with the defaults of keys added since a checkpoint was written (an older file lacks them), and,
+    given ``model``, as that model reads them (:meth:`Sizes.for_model`)."""
+    from .presets import MODELS, Sizes
 
     try:
-        return Sizes.from_dict(sizes).to_dict()
+        s = Sizes.from_dict(sizes if isinstance(sizes, dict) else asdict(sizes))
     except (TypeError, ValueError):
         return sizes
+    return (s.for_model(model) if model in MODELS else s).to_dict()

@@ -33,6 +33,11 @@ class Sizes:
     def to_dict(self) -> dict[str, int]:
         return asdict(self)
 
+    def for_model(self, model: str) -> Sizes:
+        """These sizes as ``model`` reads them: the recipe keys only another model reads at their defaults (so a
+        disc checkpoint's sizes compare equal whatever ``gen_match`` a preset gives gen_att)."""
+        return replace(self, **{k: getattr(Sizes, k) for k, m in ONLY_FOR.items() if m != model})
+
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> Sizes:
         known = {f.name for f in fields(cls)}
@@ -43,6 +48,8 @@ class Sizes:
 
 
 MODELS = ("gen", "gen_att", "disc", "disc_att")
+# the matching recipes' keys, each read by one model only
+ONLY_FOR = {"att_match": "disc_att", "att_mixture": "disc_att", "rep_panorama": "disc", "gen_match": "gen_att"}
 GENERATIVE = ("gen", "gen_att")
 
 PRESETS: dict[str, Sizes] = {

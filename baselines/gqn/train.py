@@ -158,7 +158,9 @@ def setup(given: TrainConfig, resume: bool,
         cfg_id, saved_id = cfg.identity(), {k: v for k, v in saved.items()
                                             if k not in (*cfg.RESUMABLE, "compile_segments")}
         cfg_id["fingerprint"] = data.fingerprint
-        saved_id["sizes"] = checkpoint.complete_sizes(saved_id.get("sizes"))   # keys added since it was written
+        # keys added since it was written; recipe keys only other models read
+        saved_id["sizes"] = checkpoint.complete_sizes(saved_id.get("sizes"), cfg.model)
+        cfg_id["sizes"] = checkpoint.complete_sizes(cfg_id.get("sizes"), cfg.model)
         diff = sorted(k for k in set(cfg_id) | set(saved_id) if cfg_id.get(k) != saved_id.get(k))
         if diff:
             detail = ", ".join(f"{k}: checkpoint {saved_id.get(k)!r} vs now {cfg_id.get(k)!r}" for k in diff)

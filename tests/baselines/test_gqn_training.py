@@ -271,3 +271,21 @@ def test_two_gloo_processes_match_one_with_the_same_global_batch(train_data: Pat
     logs = [[json.loads(x) for x in (tmp_path / d / "log.jsonl").read_text().splitlines()] for d in ("one", "two")]
     g1, g2 = ([r["grad_norm"] for r in log] for log in logs)
     assert len(g1) == 6 and np.allclose(g1, g2, rtol=1e-9, atol=0), (g1, g2)
+
+
+@pytest.mark.parametrize("model,loads", [("disc", True), ("disc_att", True), ("gen_att", False)])
+def test_a_recipe_key_only_another_model_reads_does_not_refuse_a_checkpoint(tmp_path: Path, model: str,
+                                                                            loads: bool) -> None:
+    """A checkpoint written before a preset gained another model's recipe key (gen_match, read by gen_att only)
+    still loads under that preset; for the model that reads the key it is refused."""
+    from dataclasses import replace
+
+    before = replace(PRESETS["tiny_match"], gen_match=0)
+    path = tmp_path / "last.pt"
+    checkpoint.save(path, build(model, before).state_dict(), {"model": model, "preset": "tiny_match",
+                                                              "sizes": before.to_dict()}, 1)
+    if loads:
+        checkpoint.load(path, model, PRESETS["tiny_match"])
+    else:
+        with pytest.raises(checkpoint.CheckpointError, match="differ from the requested"):
+            checkpoint.load(path, model, PRESETS["tiny_match"])

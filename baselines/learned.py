@@ -24,6 +24,8 @@ from benchmark.api import DiscriminativeLocalizer, GenerativeLocalizer, Localize
 from benchmark.belief import COMPONENTS, PoseBelief
 from benchmark.episodes import EpisodeBatch
 
+from .gqn.presets import SHIPPED
+
 
 class _Learned:
     """What the four adapters share: the network, its preset, weights, device and precision."""
@@ -189,15 +191,19 @@ class _Discriminative(_Learned, DiscriminativeLocalizer):
 
 class Gen(_Generative):
     name = "gen"
+    default_config: ClassVar[dict[str, Any]] = {**_Generative.default_config, "preset": SHIPPED[name]}
 
 
 class GenAtt(_Generative):
     name = "gen_att"
+    default_config: ClassVar[dict[str, Any]] = {**_Generative.default_config, "preset": SHIPPED[name]}
 
 
 class Disc(_Discriminative):
     name = "disc"
+    default_config: ClassVar[dict[str, Any]] = {**_Discriminative.default_config, "preset": SHIPPED[name]}
 
 
 class DiscAtt(_Discriminative):
     name = "disc_att"
+    default_config: ClassVar[dict[str, Any]] = {**_Discriminative.default_config, "preset": SHIPPED[name]}

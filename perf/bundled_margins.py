@@ -15,6 +15,7 @@ import torch
 
 from baselines.gqn import bundled, checkpoint
 from baselines.gqn.models import build
+from baselines.gqn.presets import SHIPPED
 from baselines.gqn.presets import preset as sizes_of
 from benchmark.harness import run
 from benchmark.results import Results
@@ -43,13 +44,13 @@ def main() -> None:
     kw = {"contexts": (5, 10, 20), "figures": 0, "search": "coarse"}
     rows = {"uniform": Results.load(run("uniform", data, a.out / "res" / "uniform", **kw)).per_context}
     for model in a.models:
-        ck = bundled.bundled_checkpoint(model, "small")
+        ck = bundled.bundled_checkpoint(model, SHIPPED[model])
         if ck is None:
             print(f"{model}: no bundled checkpoint")
             continue
         torch.manual_seed(0)  # the plugin's seeded initial weights (config seed 0)
         init = a.out / f"{model}-init.pt"
-        checkpoint.save(init, build(model, sizes_of("small")).state_dict(), checkpoint.load(ck)["config"], 0)
+        checkpoint.save(init, build(model, sizes_of(SHIPPED[model])).state_dict(), checkpoint.load(ck)["config"], 0)
         for name, c in ((model, None), (f"{model}-init", init)):
             rows[name] = Results.load(run(model, data, a.out / "res" / name, checkpoint=c, **kw)).per_context
     for name, pc in rows.items():

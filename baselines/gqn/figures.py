@@ -18,16 +18,17 @@ from mcloc.errors import McLocError
 from mcloc.files import save_figure
 
 from .nets.attention import PATCH, STRIDE
+from .presets import SHIPPED
 
 
 def _model(name: str, ck: Path | None) -> Any:
     """The network of plugin ``name`` with the weights of ``ck`` (its preset from the checkpoint), or the
-    bundled ``small`` ones."""
+    bundled ones (at the plugin's default preset)."""
     from benchmark.harness import make_localizer
 
     from . import checkpoint
 
-    preset = checkpoint.load(ck, name)["config"]["preset"] if ck is not None else "small"
+    preset = checkpoint.load(ck, name)["config"]["preset"] if ck is not None else SHIPPED[name]
     return make_localizer(name, {"precision": "fp32", "preset": preset}, "cpu", ck).net
 
 

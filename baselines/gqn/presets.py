@@ -68,6 +68,10 @@ PRESETS["small_match"] = replace(PRESETS["small"], att_match=1, att_mixture=1, r
 PRESETS["tiny_match"] = replace(PRESETS["tiny"], width=16, att_match=1, att_mixture=1, rep_panorama=36, gen_match=1)
 
 
+# the preset each model's plugin uses by default: the one its bundled checkpoint was trained at
+SHIPPED = {"gen": "small", "gen_att": "small", "disc": "small_match", "disc_att": "small_match"}
+
+
 def preset(name: str) -> Sizes:
     try:
         return PRESETS[name]

@@ -15,7 +15,7 @@ import pytest
 import torch
 
 from baselines.gqn import bundled, checkpoint, shipped
-from baselines.gqn.presets import PRESETS
+from baselines.gqn.presets import PRESETS, SHIPPED
 from baselines.gqn.train import TrainConfig, train
 from benchmark.episodes import EpisodeBatch
 from benchmark.harness import BenchError, run
@@ -185,26 +185,28 @@ def paper_like_split(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 # What each bundled model must beat `uniform` on: a metric (higher is better) summed over the context sizes
 # given, and by how much. The margin is what separates trained weights from the preset's seeded initial ones
-# on this split: `disc`'s initial weights score within 0.01 nats of uniform's summed xy_logp, the bundled ones
-# 5.4 nats above it; `gen`'s initial weights score 6.9 nats below uniform's yaw_logp summed over k = 10, 20, the
-# bundled ones 2.2 above it; `gen_att`'s initial weights 17.0 below uniform's yaw_logp summed over k = 5, 10, 20,
-# the bundled ones 1.05 above it. The generative models ship for their yaw: on x, y they are still worse than
-# uniform (docs/results.md). perf/bundled_margins.py measures these margins.
-BEATS_UNIFORM = {"disc": ("xy_logp", (5, 10, 20), 1.0), "disc_att": ("xy_logp", (5, 10, 20), 1.0),
+# on this split. `disc` (small_match): its initial weights already score 7.2 nats above uniform's summed
+# xy_logp (the panorama's kernel maps around the context poses are a prior from the start), the bundled ones
+# 10.5 above it. `disc_att` (small_match), on yaw: initial weights 0.85 nats above uniform's summed yaw_logp,
+# the bundled ones 2.26 above it. `gen`'s initial weights score 6.9 nats below uniform's yaw_logp summed over
+# k = 10, 20, the bundled ones 2.2 above it; `gen_att`'s initial weights 17.0 below uniform's yaw_logp summed
+# over k = 5, 10, 20, the bundled ones 1.05 above it. The generative models ship for their yaw: on x, y they
+# are still worse than uniform (docs/results.md). perf/bundled_margins.py measures these margins.
+BEATS_UNIFORM = {"disc": ("xy_logp", (5, 10, 20), 9.0), "disc_att": ("yaw_logp", (5, 10, 20), 1.5),
                  "gen": ("yaw_logp", (10, 20), 1.0), "gen_att": ("yaw_logp", (5, 10, 20), 0.5)}
 
 
-def test_only_models_that_beat_uniform_ship() -> None:
-    shipped = {p.stem.rsplit("-", 1)[0] for p in bundled.WEIGHTS.glob("*.pt")}
-    assert shipped == set(BEATS_UNIFORM)
+def test_only_models_that_beat_uniform_ship_one_each_at_its_plugins_preset() -> None:
+    shipped = {p.stem for p in bundled.WEIGHTS.glob("*.pt")}
+    assert shipped == {f"{m}-{SHIPPED[m]}" for m in BEATS_UNIFORM}
 
 
 @pytest.mark.parametrize("model", [pytest.param(m, marks=pytest.mark.slow) if m in ("gen", "gen_att") else m
                                    for m in sorted(BEATS_UNIFORM)])
 def test_each_bundled_checkpoint_beats_uniform(model: str, paper_like_split: Path, tmp_path: Path) -> None:
-    ck = bundled.bundled_checkpoint(model, "small")
-    assert ck is not None, f"the repository ships {model}-small.pt"
-    card = bundled.card(model, "small")
+    ck = bundled.bundled_checkpoint(model, SHIPPED[model])
+    assert ck is not None, f"the repository ships {model}-{SHIPPED[model]}.pt"
+    card = bundled.card(model, SHIPPED[model])
     assert card["sha256"] == sha256(ck)
     metric, contexts, margin = BEATS_UNIFORM[model]
     kw = {"contexts": contexts, "figures": 0, "search": "coarse"}

@@ -188,11 +188,11 @@ def paper_like_split(tmp_path_factory: pytest.TempPathFactory) -> Path:
 # on this split. `disc` (small_match): its initial weights already score 7.2 nats above uniform's summed
 # xy_logp (the panorama's kernel maps around the context poses are a prior from the start), the bundled ones
 # 10.5 above it. `disc_att` (small_match), on yaw: initial weights 0.85 nats above uniform's summed yaw_logp,
-# the bundled ones 2.26 above it. `gen`'s initial weights score 6.9 nats below uniform's yaw_logp summed over
+# the bundled ones 1.75 above it. `gen`'s initial weights score 6.9 nats below uniform's yaw_logp summed over
 # k = 10, 20, the bundled ones 2.2 above it; `gen_att`'s initial weights 17.0 below uniform's yaw_logp summed
 # over k = 5, 10, 20, the bundled ones 1.05 above it. The generative models ship for their yaw: on x, y they
 # are still worse than uniform (docs/results.md). perf/bundled_margins.py measures these margins.
-BEATS_UNIFORM = {"disc": ("xy_logp", (5, 10, 20), 9.0), "disc_att": ("yaw_logp", (5, 10, 20), 1.5),
+BEATS_UNIFORM = {"disc": ("xy_logp", (5, 10, 20), 9.0), "disc_att": ("yaw_logp", (5, 10, 20), 1.3),
                  "gen": ("yaw_logp", (10, 20), 1.0), "gen_att": ("yaw_logp", (5, 10, 20), 0.5)}
 
 

@@ -15,7 +15,7 @@ from baselines.gqn.copy_task import NEAR_STEPS, evaluate, task_batch, task_frame
 from baselines.gqn.data import TrainData
 from baselines.gqn.models import build
 from baselines.gqn.nets.mixture import param_groups
-from baselines.gqn.presets import PRESETS
+from baselines.gqn.presets import GENERATIVE, PRESETS
 from baselines.gqn.train import losses
 
 K = 5
@@ -54,6 +54,23 @@ def test_the_diagnostic_fails_an_untrained_model(train_data: Path, model: str) -
         assert abs(ev.nll["yaw"] - uniform_nll()["yaw"]) < 0.05, ev
 
 
+def _trained_on_copies(train_data: Path, model: str, sizes, iterations: int):
+    """``model`` at ``sizes`` trained on the copy task (seed 0, Adam 1e-3, batch 16, k = K), evaluated on a
+    held-out batch of 32."""
+    data = TrainData(train_data, val_scenes=1)
+    torch.manual_seed(0)
+    net = build(model, sizes)
+    opt = torch.optim.Adam(param_groups(net, 1e-3), lr=1e-3)
+    for it in range(iterations):
+        b, _ = task_batch(data, 0, it, 16, K, "copy")
+        loss, _ = losses(net, model, b, 0.3, model in GENERATIVE)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    b, src = task_batch(data, 0, 0, 32, K, "copy", validation=True)
+    return evaluate(net, model, b, src)
+
+
 @pytest.mark.parametrize("recipe,learns", [("tiny_match", True), ("appendix reader", False)])
 def test_the_recipe_learns_to_attend_to_the_copied_image(train_data: Path, recipe: str, learns: bool) -> None:
     """disc_att at tiny_match trained on the copy task for 100 iterations (about 10 s): on a held-out scene the
@@ -62,18 +79,7 @@ def test_the_recipe_learns_to_attend_to_the_copied_image(train_data: Path, recip
     sizes with the appendix's reader stay at chance (0.20, yaw 4.75): the test fails a recipe that cannot
     match."""
     sizes = PRESETS["tiny_match"] if learns else replace(PRESETS["tiny_match"], att_match=0)
-    data = TrainData(train_data, val_scenes=1)
-    torch.manual_seed(0)
-    net = build("disc_att", sizes)
-    opt = torch.optim.Adam(param_groups(net, 1e-3), lr=1e-3)
-    for it in range(100):
-        b, _ = task_batch(data, 0, it, 16, K, "copy")
-        loss, _ = losses(net, "disc_att", b, 0.3, False)
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-    b, src = task_batch(data, 0, 0, 32, K, "copy", validation=True)
-    ev = evaluate(net, "disc_att", b, src)
+    ev = _trained_on_copies(train_data, "disc_att", sizes, 100)
     assert (ev.mixture_mass > 2 / K) == learns, ev
     assert (ev.nll["yaw"] < uniform_nll()["yaw"] - 1.5) == learns, ev
 
@@ -99,18 +105,8 @@ def test_disc_with_the_panorama_learns_the_copy_task(train_data: Path, panorama:
     """disc at tiny_match trained on the copy task for 100 iterations: with the panorama its yaw NLL beats uniform
     by more than 1.5 nats on a held-out scene (3.87 against 5.89 measured, the source image's weight 0.77 with
     k = 5); with the appendix's summed representation alone it does not (6.91)."""
-    data = TrainData(train_data, val_scenes=1)
-    torch.manual_seed(0)
-    net = build("disc", PRESETS["tiny_match"] if panorama else replace(PRESETS["tiny_match"], rep_panorama=0))
-    opt = torch.optim.Adam(param_groups(net, 1e-3), lr=1e-3)
-    for it in range(100):
-        b, _ = task_batch(data, 0, it, 16, K, "copy")
-        loss, _ = losses(net, "disc", b, 0.3, False)
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-    b, src = task_batch(data, 0, 0, 32, K, "copy", validation=True)
-    ev = evaluate(net, "disc", b, src)
+    sizes = PRESETS["tiny_match"] if panorama else replace(PRESETS["tiny_match"], rep_panorama=0)
+    ev = _trained_on_copies(train_data, "disc", sizes, 100)
     assert (ev.nll["yaw"] < uniform_nll()["yaw"] - 1.5) == panorama, ev
 
 
@@ -122,16 +118,5 @@ def test_gen_att_with_the_matching_reader_tells_the_copied_pose_apart(train_data
     held-out targets, by more than 10 nats on average (0.91 and 29.9 measured); with the appendix's reader it
     stays at chance (0.41 and -0.4)."""
     sizes = PRESETS["tiny_match"] if match else replace(PRESETS["tiny_match"], gen_match=0)
-    data = TrainData(train_data, val_scenes=1)
-    torch.manual_seed(0)
-    net = build("gen_att", sizes)
-    opt = torch.optim.Adam(param_groups(net, 1e-3), lr=1e-3)
-    for it in range(40):
-        b, _ = task_batch(data, 0, it, 16, K, "copy")
-        loss, _ = losses(net, "gen_att", b, 0.3, True)
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-    b, src = task_batch(data, 0, 0, 32, K, "copy", validation=True)
-    ev = evaluate(net, "gen_att", b, src)
+    ev = _trained_on_copies(train_data, "gen_att", sizes, 40)
     assert (ev.nll["pose_acc"] > 0.8 and ev.nll["pose_gain"] > 10) == match, ev

@@ -53,11 +53,12 @@ class Panorama(nn.Module):
 
     def represent(self, images: torch.Tensor, poses7: torch.Tensor) -> dict[str, torch.Tensor]:
         """Context (B, K, 3, S, S), (B, K, 7) -> per bin the sums over the context: ``count`` (B, Bn),
-        ``descriptor`` (B, Bn, D) and ``pose`` (B, Bn, 7)."""
+        ``descriptor`` (B, Bn, D) and ``pose`` (B, Bn, 7); and ``share``, each image's share of each bin (B, K, Bn)."""
         b, k = images.shape[:2]
         d = self.describe(images.flatten(0, 1)).unflatten(0, (b, k))
-        at = self.assign(poses7).transpose(1, 2)
-        return {"count": at.sum(2), "descriptor": torch.bmm(at, d), "pose": torch.bmm(at, wide(poses7))}
+        a = self.assign(poses7)
+        at = a.transpose(1, 2)
+        return {"count": at.sum(2), "descriptor": torch.bmm(at, d), "pose": torch.bmm(at, wide(poses7)), "share": a}
 
     def assign(self, poses7: torch.Tensor) -> torch.Tensor:
         """Each context image's share of each bin (B, K, Bn), summing to one over the bins."""
@@ -88,6 +89,6 @@ class Panorama(nn.Module):
         w = self.bin_weights(target, r)
         pose = r["pose"] / r["count"].clamp_min(EMPTY)[..., None]
         if record is not None:
-            share = w / r["count"].clamp_min(EMPTY)
-            record.append((self.assign(poses7) * share[:, None]).sum(-1).detach())
+            per_count = w / r["count"].clamp_min(EMPTY)
+            record.append((r["share"] * per_count[:, None]).sum(-1).detach())
         return self.mixture(maps, pose, [w])

@@ -25,8 +25,9 @@ class Sizes:
     att_match: int = 0       # disc_att: 0 the appendix's reader; 1 the matching reader (docs/models.md, "matching");
                              # 2 the same, every layer's queries from the target's encoding instead of the state
     att_mixture: int = 0     # disc_att: 1 mixes each map with the attention-weighted kernels of the context poses
-    gen_match: int = 0       # gen_att: 1 the generator's matching reader (per-location reads scored by a pose
-                             # kernel, the patch's location and a centred cosine; docs/models.md, "matching")
+    gen_match: int = 0       # gen_att: R > 0 the generator's matching reader (per-location reads scored by a pose
+                             # kernel, the patch's location and a centred cosine; docs/models.md, "matching"),
+                             # its values projected to R channels
     rep_panorama: int = 0    # disc: B > 0 adds the panorama, a summed representation in B yaw bins that the target
                              # is matched against, its match weighing kernel maps around the bins' poses
 
@@ -62,10 +63,10 @@ PRESETS: dict[str, Sizes] = {
 # ``small`` with the matching recipes (docs/models.md, "matching"): disc_att's reader and mixture maps, disc's
 # panorama, gen_att's matching reader; the preset the next bundled disc, disc_att and gen_att are trained at;
 # gen builds as at ``small``
-PRESETS["small_match"] = replace(PRESETS["small"], att_match=1, att_mixture=1, rep_panorama=72, gen_match=1)
+PRESETS["small_match"] = replace(PRESETS["small"], att_match=1, att_mixture=1, rep_panorama=72, gen_match=32)
 # tests: tiny with the recipes at w = 16, the narrowest at which the copy-task test learns to match (at w = 8 the
 # source image keeps chance attention over 150 iterations; tests/baselines/test_copy_task.py)
-PRESETS["tiny_match"] = replace(PRESETS["tiny"], width=16, att_match=1, att_mixture=1, rep_panorama=36, gen_match=1)
+PRESETS["tiny_match"] = replace(PRESETS["tiny"], width=16, att_match=1, att_mixture=1, rep_panorama=36, gen_match=32)
 
 
 # the preset each model's plugin uses by default: the one its bundled checkpoint was trained at

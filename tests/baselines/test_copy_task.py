@@ -115,7 +115,8 @@ def test_disc_with_the_panorama_learns_the_copy_task(train_data: Path, panorama:
 def test_gen_att_with_the_matching_reader_tells_the_copied_pose_apart(train_data: Path, match: bool) -> None:
     """gen_att at tiny_match trained on the copy task for 40 iterations (about 45 s): with the matching reader
     the target's ELBO at its own pose beats the ELBO at another context frame's pose in more than 80% of
-    held-out targets, by more than 10 nats on average (0.91 and 29.9 measured); with the appendix's reader it
+    held-out targets, by more than 10 nats on average (0.91 and 21.5 measured; with the values projected to 16
+    rather than 32 channels the share is 0.63, with 8 channels 0.53 and 1.2 nats); with the appendix's reader it
     stays at chance (0.41 and -0.4)."""
     sizes = PRESETS["tiny_match"] if match else replace(PRESETS["tiny_match"], gen_match=0)
     ev = _trained_on_copies(train_data, "gen_att", sizes, 40)

@@ -227,3 +227,37 @@ def test_the_first_layers_zero_state_shortcut_changes_nothing(model: str) -> Non
         assert torch.allclose(g1[n], g2[n], rtol=1e-9, atol=1e-12), n
     first = net.draw.layers[0]
     assert not first.inf.weight.requires_grad and not first.prior.weight.requires_grad
+
+
+def test_gen_match_weights_are_the_softmax_of_the_three_documented_terms() -> None:
+    """The matching reader computes its logits as one product of stacked rows; they must equal the documented sum
+    (scale0 * pose kernel + scale1 * location Gaussian + scale2 * centred cosine) up to a constant per row, i.e.
+    give the same softmax. Each term's scale is set apart so that a dropped or mis-scaled term shows."""
+    from baselines.gqn.nets.attention import LOCATION_WIDTH, GenMatchReader, PatchDictionary
+    from baselines.gqn.nets.layers import location_coords
+
+    torch.manual_seed(0)
+    sizes = MATCH
+    d_net = PatchDictionary(sizes).double()
+    b, k, m = 2, 3, 4
+    d = d_net(torch.rand(b, k, 3, 32, 32, dtype=torch.float64), torch.randn(b, k, 7, dtype=torch.float64))
+    reader = GenMatchReader(sizes.hidden, d_net.key_dim, d_net.value_dim, sizes.gen_match).double()
+    with torch.no_grad():
+        reader.log_scale.copy_(torch.tensor([2.0, 0.7, 3.0], dtype=torch.float64).log())
+    state = torch.randn(b * m, sizes.hidden, 8, 8, dtype=torch.float64)
+    query7 = torch.randn(b * m, 7, dtype=torch.float64)
+    w = reader.weights(state, d, m, query7).unflatten(1, (m, 64))                    # (B, M, 64, N)
+
+    s = reader.log_scale.exp().float()  # the reader rounds its scales to fp32 (0-d: the products stay fp64)
+    q = reader.project(reader.query(state).flatten(2).transpose(1, 2)).unflatten(0, (b, m))  # (B, M, 64, Dk)
+    keys = reader.project(d.keys)
+    mean = keys.mean(1, keepdim=True)
+    cos = torch.einsum("bmld,bnd->bmln", torch.nn.functional.normalize(q - mean[:, None], dim=-1),
+                       torch.nn.functional.normalize(keys - mean, dim=-1))
+    f = reader.pose.features
+    pose = torch.einsum("bmf,bkf->bmk", f(query7).unflatten(0, (b, m)), f(d.poses7)).repeat_interleave(64, 2)
+    loc = location_coords(8, 8, torch.float64, torch.device("cpu"))
+    near = (-((loc[:, None] - loc[None]) ** 2).sum(-1) / (2 * LOCATION_WIDTH ** 2)).repeat(1, k)  # (64, N)
+    ref = torch.softmax(s[0] * pose[:, :, None] + s[1] * near + s[2] * cos, -1)
+    assert torch.allclose(w, ref, atol=1e-12, rtol=0)
+    assert w.sum(-1).sub(1).abs().max() < 1e-12

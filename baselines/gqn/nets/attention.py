@@ -156,12 +156,15 @@ class GenMatchReader(nn.Module):
     - the query location against the patch's coordinates (a Gaussian of width LOCATION_WIDTH), so that a
       location reads the patches that lie where it lies;
     - the state's content against the patch keys, by a centred cosine.
-    Each term has a learned scale; each location's read (patch pixels, pose, coordinates, key) is its own."""
+    Each term has a learned scale; each location's read is its own. The values (patch pixels, pose, coordinates,
+    key) are first projected to ``rank`` channels, once per context: the reads, a softmax-weighted sum per
+    location, then cost ``rank`` rather than the full value width per candidate and location."""
 
-    def __init__(self, state_channels: int, key_dim: int):
+    def __init__(self, state_channels: int, key_dim: int, value_dim: int, rank: int):
         super().__init__()
         self.query = nn.Sequential(nn.Conv2d(state_channels, key_dim, 1), nn.ReLU(), nn.Conv2d(key_dim, key_dim, 1))
         self.project = nn.Linear(key_dim, key_dim)
+        self.value = nn.Linear(value_dim, rank)
         self.pose = PoseKernel()
         self.log_scale = nn.Parameter(torch.tensor([math.log(MATCH_TEMPERATURE), 0.0, 0.0]))  # pose, location, content
 
@@ -177,18 +180,26 @@ class GenMatchReader(nn.Module):
         qn = F.normalize(wide(self.project(q)).unflatten(0, (-1, per_scene)).flatten(1, 2) - mean, dim=-1)
         scale = self.log_scale.exp().float()
         with full_precision(qn):
-            content = torch.bmm(qn, kn.transpose(1, 2)).unflatten(1, (per_scene, h * w))  # (B, M, 64, N)
-            fq = self.pose.features(query7).unflatten(0, (-1, per_scene))           # (B, M, 2F)
-            fk = self.pose.features(d.poses7)                                       # (B, K, 2F)
-            pose = torch.bmm(fq, fk.transpose(1, 2)).repeat_interleave(per_img, 2)  # (B, M, N)
+            # The three terms as one product of [content | pose features | location] rows (one pass over the
+            # (M * 64, N) logits): the pose kernel is a dot product of its features, and the location term
+            # -|a - b|^2 / 2w^2 is (a . b - |b|^2 / 2) / w^2 up to -|a|^2 / 2w^2, the same for a row's every
+            # entry, which the softmax ignores.
+            b, m, hw = qn.shape[0], per_scene, h * w
+            fq = self.pose.features(query7).unflatten(0, (-1, m))                   # (B, M, 2F)
+            fk = self.pose.features(d.poses7).repeat_interleave(per_img, 1)          # (B, N, 2F)
             loc = location_coords(h, w, qn.dtype, qn.device)       # query locations = the patches' coordinates
-            near = -((loc[:, None] - loc[None]) ** 2).sum(-1) / (2 * LOCATION_WIDTH ** 2)  # (64, per_img)
-            logits = scale[0] * pose[:, :, None] + scale[1] * near.repeat(1, n_img) + scale[2] * content
-            return torch.softmax(logits, -1).flatten(1, 2)
+            ploc = loc.repeat(n_img, 1)                                              # (N, 2)
+            lw = scale[1] / LOCATION_WIDTH ** 2
+            query = torch.cat([scale[2] * qn, scale[0] * fq.repeat_interleave(hw, 1),
+                               (lw * loc).expand(b, m, hw, 2).flatten(1, 2), lw.expand(b, m * hw, 1)], -1)
+            key = torch.cat([kn, fk, ploc.expand(b, -1, -1),
+                             (-0.5 * (ploc ** 2).sum(-1, keepdim=True)).expand(b, -1, -1)], -1)
+            return torch.softmax(torch.bmm(query, key.transpose(1, 2)), -1)     # (B, M * 64, N)
 
     def forward(self, state: torch.Tensor, d: Dictionary, per_scene: int,
                 query7: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """The reads (B * M, 64, Dv), one per state location, and the weights (B, M * 64, N)."""
+        """The reads (B * M, 64, rank), one per state location, and the weights (B, M * 64, N)."""
         w = self.weights(state, d, per_scene, query7)
-        read = torch.bmm(w.to(d.values.dtype), d.values)                            # (B, M * 64, Dv)
+        values = self.value(d.values)                                               # (B, N, rank)
+        read = torch.bmm(w.to(values.dtype), values)                                # (B, M * 64, rank)
         return read.unflatten(1, (per_scene, -1)).flatten(0, 1), w

@@ -108,8 +108,8 @@ class DrawLayer(nn.Module):
         self.rep = nn.Conv2d(cond_channels, 8 * h, k, padding=k // 2) if cond_channels else None
         self.match = bool(sizes.gen_match)
         if value_dim is not None and self.match:                          # one read per location -> its biases
-            self.reader = GenMatchReader(h, key_dim)
-            self.read = nn.Conv2d(value_dim, 8 * h, 1)
+            self.reader = GenMatchReader(h, key_dim, value_dim, sizes.gen_match)
+            self.read = nn.Conv2d(sizes.gen_match, 8 * h, 1)
         elif value_dim is not None:
             self.reader = Reader(h, key_dim)
             self.read = nn.Linear(value_dim, 8 * h)                      # attention read -> both biases
@@ -149,7 +149,7 @@ class Draw(nn.Module):
         """(B, M, 8H, 8, 8) or broadcastable: conditioning + pose bias of both cells for rows of M per episode."""
         b = layer.pose(v)[:, :, None, None]
         if layer.match:
-            read, w = layer.reader(h_g, p.cond.dictionary, m, v)                  # (B * M, 64, Dv)
+            read, w = layer.reader(h_g, p.cond.dictionary, m, v)                  # (B * M, 64, rank)
             if self.record is not None:
                 self.record.append(w.detach())
             grid = read.transpose(1, 2).unflatten(2, (h_g.shape[2], h_g.shape[3])).to(h_g.dtype)

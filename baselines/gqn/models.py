@@ -44,7 +44,8 @@ class Context(nn.Module):
     def forward(self, images: torch.Tensor, poses7: torch.Tensor) -> Condition:
         if self.attention:
             return Condition(dictionary=self.net(images, poses7))
-        return Condition(representation=self.net(images, poses7))
+        rep, bins = self.net(images, poses7)
+        return Condition(representation=rep, bins=bins)
 
 
 class GenerativeGQN(nn.Module):
@@ -115,7 +116,7 @@ def build(model: str, sizes: Sizes) -> GenerativeGQN | DiscriminativeGQN:
     if model not in MODELS:
         raise ValueError(f"unknown model {model!r}; choose one of {', '.join(MODELS)}")
     cls = GenerativeGQN if model in GENERATIVE else DiscriminativeGQN
-    return cls(sizes, attention=model.endswith("_att"))
+    return cls(sizes.for_model(model), attention=model.endswith("_att"))  # another model's recipe keys: off
 
 
 def set_precision(net: nn.Module, precision: str) -> nn.Module:

@@ -28,6 +28,8 @@ class Sizes:
     gen_match: int = 0       # gen_att: R > 0 the generator's matching reader (per-location reads scored by a pose
                              # kernel, the patch's location and a centred cosine; docs/models.md, "matching"),
                              # its values projected to R channels
+    gen_panorama: int = 0    # gen: B > 0 conditions the generator also on the representation seen toward the query's
+                             # yaw: per-image representations summed in B yaw bins, mixed by a kernel on the yaw
     rep_panorama: int = 0    # disc: B > 0 adds the panorama, a summed representation in B yaw bins that the target
                              # is matched against, its match weighing kernel maps around the bins' poses
 
@@ -50,7 +52,7 @@ class Sizes:
 
 MODELS = ("gen", "gen_att", "disc", "disc_att")
 # the matching recipes' keys, each read by one model only
-ONLY_FOR = {"att_match": "disc_att", "att_mixture": "disc_att", "rep_panorama": "disc", "gen_match": "gen_att"}
+ONLY_FOR = {"att_match": "disc_att", "att_mixture": "disc_att", "rep_panorama": "disc", "gen_match": "gen_att", "gen_panorama": "gen"}
 GENERATIVE = ("gen", "gen_att")
 
 PRESETS: dict[str, Sizes] = {
@@ -61,12 +63,14 @@ PRESETS: dict[str, Sizes] = {
                   att_layers=2, att_mlp=8),
 }
 # ``small`` with the matching recipes (docs/models.md, "matching"): disc_att's reader and mixture maps, disc's
-# panorama, gen_att's matching reader; the preset the next bundled disc, disc_att and gen_att are trained at;
-# gen builds as at ``small``
-PRESETS["small_match"] = replace(PRESETS["small"], att_match=1, att_mixture=1, rep_panorama=72, gen_match=32)
+# panorama, gen_att's matching reader, gen's yaw bins; the preset the bundled disc and disc_att are trained at,
+# and the next gen and gen_att
+PRESETS["small_match"] = replace(PRESETS["small"], att_match=1, att_mixture=1, rep_panorama=72, gen_match=32,
+                                 gen_panorama=36)
 # tests: tiny with the recipes at w = 16, the narrowest at which the copy-task test learns to match (at w = 8 the
 # source image keeps chance attention over 150 iterations; tests/baselines/test_copy_task.py)
-PRESETS["tiny_match"] = replace(PRESETS["tiny"], width=16, att_match=1, att_mixture=1, rep_panorama=36, gen_match=32)
+PRESETS["tiny_match"] = replace(PRESETS["tiny"], width=16, att_match=1, att_mixture=1, rep_panorama=36, gen_match=32,
+                                gen_panorama=36)
 
 
 # the preset each model's plugin uses by default: the one its bundled checkpoint was trained at

@@ -121,3 +121,16 @@ def test_gen_att_with_the_matching_reader_tells_the_copied_pose_apart(train_data
     sizes = PRESETS["tiny_match"] if match else replace(PRESETS["tiny_match"], gen_match=0)
     ev = _trained_on_copies(train_data, "gen_att", sizes, 40)
     assert (ev.nll["pose_acc"] > 0.8 and ev.nll["pose_gain"] > 10) == match, ev
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("bins", [True, False])
+def test_gen_with_yaw_bins_tells_the_copied_pose_apart(train_data: Path, bins: bool) -> None:
+    """gen at tiny_match trained on the copy task for 150 iterations (about 60 s): with the yaw bins
+    (``gen_panorama``) the target's ELBO at its own pose beats the ELBO at another context frame's pose in more
+    than 80% of held-out targets, by more than 10 nats on average (0.91 and 104 measured); with the summed
+    representation alone it stays at chance (0.59 and -1.0; 0.66 and 3.2 with bins of the representation
+    without the images' pixels)."""
+    sizes = PRESETS["tiny_match"] if bins else replace(PRESETS["tiny_match"], gen_panorama=0)
+    ev = _trained_on_copies(train_data, "gen", sizes, 150)
+    assert (ev.nll["pose_acc"] > 0.8 and ev.nll["pose_gain"] > 10) == bins, ev

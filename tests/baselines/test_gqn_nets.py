@@ -42,10 +42,10 @@ def test_representation_walks_the_appendix_layers() -> None:
     assert _convs(rep.post) == [(3, 1, 32), (3, 1, 32), (3, 1, 64)]
     assert rep.post[0].in_channels == 64 + 7  # the pose 7-vector concatenated after layer 3
     ci, cp, _, _ = _episode()
-    shapes = _shapes(rep.pre, lambda: rep(ci, cp)) + _shapes(rep.post, lambda: rep(ci, cp))[:3]
+    shapes = _shapes(rep.pre, lambda: rep(ci, cp)[0]) + _shapes(rep.post, lambda: rep(ci, cp)[0])[:3]
     assert shapes[:3] == [(32, 16, 16), (32, 16, 16), (64, 8, 8)]
     with torch.no_grad():
-        assert tuple(rep(ci, cp).shape) == (1, 64, 8, 8)  # summed over the context into 8 x 8 x 64
+        assert tuple(rep(ci, cp)[0].shape) == (1, 64, 8, 8)  # summed over the context into 8 x 8 x 64
 
 
 def test_draw_has_eight_layers_of_128_channel_state_and_canvas() -> None:
@@ -100,7 +100,7 @@ def test_localization_network_walks_the_appendix_layers() -> None:
 
 
 MATCH = PRESETS["tiny_match"]  # every model's matching recipe (docs/models.md, section 6)
-MODELS = ["gen_att", "disc_att", "gen", "disc", "gen_att+match", "disc_att+match", "disc+match"]
+MODELS = ["gen_att", "disc_att", "gen", "disc", "gen_att+match", "disc_att+match", "disc+match", "gen+match"]
 
 
 def _f64(model: str):
@@ -203,7 +203,7 @@ def test_compiled_scoring_matches_eager() -> None:
         assert b.shape == cands.shape[:2] and np.allclose(b, a, rtol=RTOL, atol=ATOL)
 
 
-@pytest.mark.parametrize("model", ["gen", "gen_att", "gen_att+match"])
+@pytest.mark.parametrize("model", ["gen", "gen_att", "gen_att+match", "gen+match"])
 def test_the_first_layers_zero_state_shortcut_changes_nothing(model: str) -> None:
     """run() takes the first layer's convolutions of the all-zero initial states as their biases: the ELBO,
     the prior samples and every trainable weight's gradient are those of the full convolutions."""

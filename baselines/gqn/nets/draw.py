@@ -18,17 +18,21 @@ from torch import nn
 
 from ..presets import Sizes
 from .attention import Dictionary, GenMatchReader, Reader
-from .layers import wide
+from .layers import full_precision, wide
+from .panorama import bin_centres, yaw_of
 
 CANVAS = 8
+TOWARD_KAPPA = 10.0  # gen_panorama: the yaw kernel's initial concentration (e^-1.8 at 35 degrees, half the view)
 
 
 @dataclass
 class Condition:
-    """What the generator is conditioned on, per episode: a scene representation (B, R, 8, 8) or a dictionary."""
+    """What the generator is conditioned on, per episode: a scene representation (B, R, 8, 8) or a dictionary;
+    with ``gen_panorama``, also the yaw bins' mean representations (B, Bn, R, 8, 8) and log counts (B, Bn)."""
 
     representation: torch.Tensor | None = None
     dictionary: Dictionary | None = None
+    bins: tuple[torch.Tensor, torch.Tensor] | None = None
 
 
 @dataclass
@@ -49,7 +53,8 @@ class Prepared:
         d = None if c.dictionary is None else Dictionary(
             c.dictionary.keys[idx], c.dictionary.values[idx],
             None if c.dictionary.poses7 is None else c.dictionary.poses7[idx])
-        cond = Condition(None if c.representation is None else c.representation[idx], d)
+        bins = None if c.bins is None else (c.bins[0][idx], c.bins[1][idx])
+        cond = Condition(None if c.representation is None else c.representation[idx], d, bins)
 
         def pick(xs: list[torch.Tensor] | None) -> list[torch.Tensor] | None:
             return None if xs is None else [x[idx] for x in xs]
@@ -106,7 +111,9 @@ class DrawLayer(nn.Module):
         self.posterior = nn.Conv2d(h, 2 * zc, k, padding=k // 2)
         self.canvas = nn.Conv2d(h, h, 1)
         self.rep = nn.Conv2d(cond_channels, 8 * h, k, padding=k // 2) if cond_channels else None
-        self.match = bool(sizes.gen_match)
+        # the representation toward the query's yaw (gen_panorama) -> both biases
+        self.toward = nn.Conv2d(cond_channels + 48, 8 * h, 1) if cond_channels and sizes.gen_panorama else None
+        self.match = bool(sizes.gen_match) and value_dim is not None
         if value_dim is not None and self.match:                          # one read per location -> its biases
             self.reader = GenMatchReader(h, key_dim, value_dim, sizes.gen_match)
             self.read = nn.Conv2d(sizes.gen_match, 8 * h, 1)
@@ -129,6 +136,9 @@ class Draw(nn.Module):
         for w in (self.layers[0].inf.weight, self.layers[0].prior.weight):
             w.requires_grad_(False)  # they multiply the zero initial states only: never trained, and unused
         self.out = nn.Conv2d(sizes.hidden, 3 * self.factor ** 2, 1)
+        if sizes.gen_panorama and cond_channels:
+            self.register_buffer("centres", bin_centres(sizes.gen_panorama), persistent=False)
+            self.log_kappa = nn.Parameter(torch.tensor(math.log(TOWARD_KAPPA)))
         self.record: list[torch.Tensor] | None = None   # set to a list to collect attention weights per layer
         self.channels_last = False
         self.zero_start = True  # the first layer's convolutions of the zero states taken as their biases (run())
@@ -144,8 +154,20 @@ class Draw(nn.Module):
             img = [layer.image(x) for layer in self.layers]
         return Prepared(cond, rep, img)
 
+    def toward(self, bins: tuple[torch.Tensor, torch.Tensor], v: torch.Tensor, m: int) -> torch.Tensor:
+        """The representation and pixels seen toward each query's yaw (B * M, R + 48, 8, 8): the bins' means weighted by a von
+        Mises kernel on the yaw (learned concentration) times each bin's count (empty bins weigh nothing), i.e.
+        the kernel-weighted mean of the context images' representations."""
+        mean, log_count = bins
+        yaw = yaw_of(v).unflatten(0, (-1, m))                                       # (B, M)
+        with full_precision(mean):
+            logits = self.log_kappa.exp().float() * torch.cos(yaw[..., None] - self.centres) + log_count[:, None]
+            w = torch.softmax(logits, -1)                                           # (B, M, Bn)
+            out = torch.bmm(w, wide(mean).flatten(2))                               # (B, M, R * 64)
+        return out.unflatten(2, mean.shape[2:]).flatten(0, 1).to(mean.dtype)
+
     def _biases(self, layer: DrawLayer, i: int, p: Prepared, h_g: torch.Tensor, v: torch.Tensor,
-                m: int) -> torch.Tensor:
+                m: int, toward: torch.Tensor | None = None) -> torch.Tensor:
         """(B, M, 8H, 8, 8) or broadcastable: conditioning + pose bias of both cells for rows of M per episode."""
         b = layer.pose(v)[:, :, None, None]
         if layer.match:
@@ -160,6 +182,8 @@ class Draw(nn.Module):
                 self.record.append(w.detach())
             b = b + layer.read(read)[:, :, None, None]
             return b.unflatten(0, (-1, m))
+        if toward is not None:
+            b = b + layer.toward(toward.to(layer.toward.weight.dtype))
         return b.unflatten(0, (-1, m)) + p.rep_bias[i][:, None]
 
     def run(self, p: Prepared, v: torch.Tensor, m: int, target: torch.Tensor | None = None,
@@ -178,8 +202,9 @@ class Draw(nn.Module):
         zeros = torch.zeros(n, hsz, CANVAS, CANVAS, device=dev, dtype=self.out.weight.dtype).contiguous(memory_format=fmt)
         h_g = c_g = u = h_e = c_e = zeros
         kls, zs = [], []
+        toward = None if p.cond.bins is None else self.toward(p.cond.bins, v, m)
         for i, layer in enumerate(self.layers):
-            bias = self._biases(layer, i, p, h_g, v, m)
+            bias = self._biases(layer, i, p, h_g, v, m, toward)
             bg, be = bias[:, :, : 4 * hsz], bias[:, :, 4 * hsz:]
             first = i == 0 and self.zero_start  # the states are still zero: a convolution of them is its bias
             mp, sp = wide(_bias_map(layer.prior, h_g) if first else layer.prior(h_g)).chunk(2, 1)

@@ -30,6 +30,28 @@ EMPTY = 1e-30       # a bin with less than this share of all images is empty
 BIN_SHARPNESS = 3.0  # an image on a bin's centre weighs e^3 = 20x more there than in the next bin
 
 
+def bin_centres(bins: int) -> torch.Tensor:
+    """The B yaw bins' centres in radians, (i + 0.5) * 2 pi / B."""
+    return (torch.arange(bins, dtype=torch.float32) + 0.5) * (2 * math.pi / bins)
+
+
+def bin_sharpness(bins: int) -> float:
+    """The soft assignment's sharpness: an image on a bin's centre weighs e^BIN_SHARPNESS more there than in the
+    next bin."""
+    return BIN_SHARPNESS / (1 - math.cos(2 * math.pi / bins))
+
+
+def yaw_of(poses7: torch.Tensor) -> torch.Tensor:
+    """The yaw in radians of pose 7-vectors (..., 7) (fp32)."""
+    p = wide(poses7)
+    return torch.atan2(p[..., 3], p[..., 4])
+
+
+def assign_bins(poses7: torch.Tensor, centres: torch.Tensor, sharpness: float) -> torch.Tensor:
+    """Each image's share of each yaw bin (..., B), summing to one over the bins."""
+    return torch.softmax(sharpness * torch.cos(yaw_of(poses7)[..., None] - centres), -1)
+
+
 def encoder_spec(w: int) -> list[tuple[int, int, int]]:
     """The localization network's query CNN layers 1-5 (32 x 32 -> 8 x 8 x 2w)."""
     return [(3, 2, w), (3, 2, 2 * w), (3, 1, 2 * w), (1, 1, 2 * w), (1, 1, 2 * w)]
@@ -43,9 +65,8 @@ class Panorama(nn.Module):
         self.project = nn.Linear(self.encoder.out_channels * 64, DESCRIPTOR)
         self.log_temperature = nn.Parameter(torch.tensor(math.log(MATCH_TEMPERATURE)))
         self.mixture = MixtureMaps(1)
-        centres = (torch.arange(self.bins, dtype=torch.float32) + 0.5) * (2 * math.pi / self.bins)
-        self.register_buffer("centres", centres, persistent=False)
-        self.sharpness = BIN_SHARPNESS / (1 - math.cos(2 * math.pi / self.bins))
+        self.register_buffer("centres", bin_centres(self.bins), persistent=False)
+        self.sharpness = bin_sharpness(self.bins)
 
     def describe(self, images: torch.Tensor) -> torch.Tensor:
         """(N, 3, 32, 32) -> descriptors (N, DESCRIPTOR), fp32."""
@@ -62,9 +83,7 @@ class Panorama(nn.Module):
 
     def assign(self, poses7: torch.Tensor) -> torch.Tensor:
         """Each context image's share of each bin (B, K, Bn), summing to one over the bins."""
-        p = wide(poses7)
-        yaw = torch.atan2(p[..., 3], p[..., 4])
-        return torch.softmax(self.sharpness * torch.cos(yaw[..., None] - self.centres), -1)
+        return assign_bins(poses7, self.centres, self.sharpness)
 
     def bin_weights(self, target: torch.Tensor, r: dict[str, torch.Tensor]) -> torch.Tensor:
         """The bins' softmax weights (B, Bn) for targets (B, 3, S, S)."""

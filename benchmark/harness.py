@@ -182,8 +182,11 @@ def run(model: str, data: Path | str = "data", out: Path | str = "results", cont
     if batch_size is None:
         batch_size = GENERATIVE_BATCH if loc.kind == "generative" else DISCRIMINATIVE_BATCH
     with folder_lock(run_dir, "mcloc-bench run"):
-        # nothing of the episodes is a local of this frame, which stays on the stack beside the plugin
-        return _run_locked(model, loc, run_dir, _Args(data, tuple(contexts), episodes, seed, image_size, use_cache,
+        # nothing of the episodes is a local of this frame, which stays on the stack beside the plugin; nor the
+        # plugin, which _run_locked releases where other processes do the scoring
+        box = [loc]
+        del loc
+        return _run_locked(model, box, run_dir, _Args(data, tuple(contexts), episodes, seed, image_size, use_cache,
                                                       figures, batch_size, search, chunk, call_timeout, workers,
                                                       backend, scheduler, threads_per_worker),
                            progress, t_start)
@@ -223,9 +226,23 @@ class _Args:
     threads: int
 
 
-def _run_locked(model: str, loc: Localizer, run_dir: Path, a: _Args, progress: Callable[[int, int], None] | None,
-                t_start: float) -> Path:
+def _release(loc: list[Localizer]) -> None:
+    """Drop this process's plugin instance (the searches and Dask workers load their own), with what it holds
+    on a GPU: a generative run's calling process only coordinates."""
+    import gc
+    import sys
+
+    loc.clear()
+    gc.collect()
+    torch = sys.modules.get("torch")
+    if torch is not None and torch.cuda.is_available() and torch.cuda.is_initialized():
+        torch.cuda.empty_cache()
+
+
+def _run_locked(model: str, box: list[Localizer], run_dir: Path, a: _Args,
+                progress: Callable[[int, int], None] | None, t_start: float) -> Path:
     contexts, figures, search = a.contexts, a.figures, a.search
+    loc = box[0]
     src = EpisodeSource(a.data, image_size=a.image_size, use_cache=a.use_cache)
     specs = src.specs(contexts, a.seed, a.episodes)
     header = _header(model, loc, src, a.seed, contexts, a.episodes, a.image_size, search)
@@ -244,6 +261,10 @@ def _run_locked(model: str, loc: Localizer, run_dir: Path, a: _Args, progress: C
     del src, log, specs, parts, todo, figure_specs, redo  # the worker has them: none stays beside the plugin
     ck = loc.checkpoint_path
     spec = PluginSpec(model, dict(loc.config), loc.device, str(ck) if ck else None)
+    generative, device = loc.kind == "generative", loc.device
+    if a.backend == "dask" or generative:
+        del loc
+        _release(box)
     if a.backend == "dask":
         from .dask_backend import close, connect, execute_dask
 
@@ -253,10 +274,11 @@ def _run_locked(model: str, loc: Localizer, run_dir: Path, a: _Args, progress: C
         finally:
             close(client)
     runner: Caller | HostPlan
-    if loc.kind == "generative":  # the searches run in hosts of their own (benchmark.hosts), not on ``loc``
-        runner = HostPlan(spec, search, a.chunk, a.call_timeout, a.workers or default_workers(loc.device), a.threads)
+    if generative:  # the searches run in hosts of their own (benchmark.hosts), each loading the plugin
+        runner = HostPlan(spec, search, a.chunk, a.call_timeout, a.workers or default_workers(device), a.threads)
     else:
-        runner = Caller(loc, search, a.chunk, a.call_timeout)
+        runner = Caller(box.pop(), search, a.chunk, a.call_timeout)
+        del loc
     del a
     return execute(runner, job, progress)
 

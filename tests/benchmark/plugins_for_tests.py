@@ -7,6 +7,7 @@ import functools
 import json
 import os
 import sys
+import weakref
 from typing import Any
 
 import numpy as np
@@ -406,3 +407,22 @@ class KillsItsProcess(GenerativeLocalizer):
         if np.unique(poses[..., 3]).size > poses.shape[0]:  # the yaw search
             os._exit(3)
         return -np.sum(poses[..., :2] ** 2, -1)
+
+
+LIVE: weakref.WeakSet[Any] = weakref.WeakSet()  # the CountsInstances alive in this process
+
+
+class CountsInstances(GenerativeLocalizer):
+    """A flat likelihood whose instances this process can count (``LIVE``)."""
+
+    name = "counts_instances"
+
+    def __init__(self, config: dict[str, Any] | None = None, device: str = "cpu") -> None:
+        super().__init__(config, device)
+        LIVE.add(self)
+
+    def encode(self, batch: EpisodeBatch) -> Any:
+        return None
+
+    def log_likelihood(self, state: Any, batch: EpisodeBatch, poses: np.ndarray) -> np.ndarray:
+        return np.zeros(poses.shape[:2])

@@ -49,3 +49,20 @@ def test_a_search_process_that_dies_is_an_error_naming_it(bench_data: Path, tmp_
     with pytest.raises(LocalizerError, match=r"yaw process .* stopped unexpectedly \(exit code 3\)"):
         run(f"{PLUGINS}:KillsItsProcess", bench_data, out=tmp_path, figures=0)
     assert not (tmp_path / "kills_its_process" / "results.json").exists()
+
+
+def test_a_generative_runs_calling_process_keeps_no_plugin_instance(bench_data: Path, tmp_path: Path) -> None:
+    """The searches run in processes that load the plugin themselves: the instance the calling process built
+    (for the run's header) is released before they start, so that it holds no model (or GPU memory) for hours."""
+    import gc
+
+    from tests.benchmark import plugins_for_tests
+
+    seen: list[int] = []
+
+    def progress(done: int, total: int) -> None:
+        gc.collect()
+        seen.append(len(plugins_for_tests.LIVE))
+
+    run(f"{PLUGINS}:CountsInstances", bench_data, out=tmp_path, figures=0, progress=progress)
+    assert seen and set(seen) == {0}

@@ -4,8 +4,10 @@ fp32 and bf16 convolution throughput measured in the same run, and peak memory (
 
     .venv/bin/python perf/gqn_speed.py --presets small paper --out perf/results/gqn_speed.json
 
-Training: batch 36 x (20 context + 1 target) at 32 x 32, Adam step included, bf16 autocast with channels_last
-(the mcloc-train default). Search: the plugin's own log_likelihood on 2 episodes x ``--candidates`` poses.
+Training: batch 36 x (20 context + 1 target) at 32 x 32, Adam step included, at ``--precision`` (default auto, as
+mcloc-train and the plugins choose it: bf16 autocast with channels_last where the CPU computes bf16 natively,
+else fp32). Search: the plugin's own log_likelihood on 2 episodes x ``--candidates`` poses, at the same
+precision. The output names the CPU and the precision.
 """
 
 from __future__ import annotations
@@ -61,11 +63,13 @@ def candidate_poses(m: int, episodes: int = 2, seed: int = 0) -> np.ndarray:
                      rng.uniform(-180, 180, shape), np.zeros(shape)], -1)
 
 
-def plugin(model: str, preset: str) -> Any:
-    """The benchmark plugin of ``model`` at ``preset`` (bf16 with channels_last, seeded initial weights)."""
+def plugin(model: str, preset: str, precision: str = "auto") -> Any:
+    """The benchmark plugin of ``model`` at ``preset`` and ``precision`` (seeded initial weights); its
+    ``config["precision"]`` is the resolved one."""
     from baselines.learned import Disc, DiscAtt, Gen, GenAtt
 
-    return {"gen": Gen, "gen_att": GenAtt, "disc": Disc, "disc_att": DiscAtt}[model](config={"preset": preset})
+    cls = {"gen": Gen, "gen_att": GenAtt, "disc": Disc, "disc_att": DiscAtt}[model]
+    return cls(config={"preset": preset, "precision": precision})
 
 
 def random_batch(g: Any) -> SimpleNamespace:
@@ -80,15 +84,18 @@ def random_batch(g: Any) -> SimpleNamespace:
                            target_cells=torch.zeros(36, 4, dtype=torch.long))
 
 
-def train_step(model: str, preset: str) -> tuple[Any, Callable[[Any], Callable[[], None]]]:
+def train_step(model: str, preset: str, precision: str = "auto") -> tuple[Any, Callable[[Any], Callable[[], None]]]:
     """The ``preset`` network of ``model`` in training mode, and ``step_of(module)``: a function that runs one
     ``mcloc-train`` step of ``module`` (that network, or a compiled copy of it) on a fixed random batch of 36:
-    bf16 autocast, the training loss (fixed noise for the generative models), Adam."""
+    ``precision`` (auto: as mcloc-train resolves it), the training loss (fixed noise for the generative models),
+    Adam."""
     import torch
 
+    from baselines.gqn.models import autocast
     from baselines.gqn.train import losses
 
-    net = plugin(model, preset).net.train()
+    plug = plugin(model, preset, precision)
+    net, resolved = plug.net.train(), plug.config["precision"]
     opt = torch.optim.Adam(net.parameters(), 5e-4)
     g = torch.Generator().manual_seed(0)
     b = random_batch(g)
@@ -97,7 +104,7 @@ def train_step(model: str, preset: str) -> tuple[Any, Callable[[Any], Callable[[
 
     def step_of(m: Any) -> Callable[[], None]:
         def run() -> None:
-            with torch.autocast("cpu", torch.bfloat16):
+            with autocast("cpu", resolved):
                 loss, _ = losses(m, model, b, 0.3, noise)
             opt.zero_grad(set_to_none=True)
             loss.backward()
@@ -130,15 +137,15 @@ def _flops(fn) -> float:
     return float(fc.get_total_flops())
 
 
-def measure(model: str, preset: str, candidates: int, threads: int, q: mp.Queue) -> None:
+def measure(model: str, preset: str, candidates: int, threads: int, precision: str, q: mp.Queue) -> None:
     import torch
 
-    from baselines.gqn.models import GENERATIVE, DiscriminativeGQN
+    from baselines.gqn.models import GENERATIVE, DiscriminativeGQN, autocast
     from benchmark.checker import synthetic_batch
 
     if threads:
         torch.set_num_threads(threads)
-    plug = plugin(model, preset)
+    plug = plugin(model, preset, precision)
     net = plug.net.train()
     params = sum(p.numel() for p in net.parameters())
     opt = torch.optim.Adam(net.parameters(), 5e-4)
@@ -147,7 +154,7 @@ def measure(model: str, preset: str, candidates: int, threads: int, q: mp.Queue)
     ci, cp, t, tp, cells = b.context_images, b.context_poses, b.target_image, b.target_pose, b.target_cells
 
     def step() -> None:
-        with torch.autocast("cpu", torch.bfloat16):
+        with autocast("cpu", plug.config["precision"]):
             if model in GENERATIVE:
                 ll, kl = net(ci, cp, t, tp, 0.3, True, g)
                 loss = (kl.sum(1) - ll).mean()
@@ -157,7 +164,7 @@ def measure(model: str, preset: str, candidates: int, threads: int, q: mp.Queue)
         loss.backward()
         opt.step()
 
-    rec = {"model": model, "preset": preset, "params": params}
+    rec = {"model": model, "preset": preset, "params": params, "precision": plug.config["precision"]}
     rec["train_iter_s"] = best_time(step, 3)
     rec["train_gflop_per_iter"] = _flops(step) / 1e9
     net.eval()
@@ -184,12 +191,16 @@ def main() -> None:
     ap.add_argument("--models", nargs="+", default=["gen", "gen_att", "disc", "disc_att"])
     ap.add_argument("--candidates", type=int, default=1024)
     ap.add_argument("--threads", type=int, default=0)
+    ap.add_argument("--precision", choices=["auto", "bf16", "fp32"], default="auto")
     ap.add_argument("--out", type=Path, default=None)
     a = ap.parse_args()
+    from mcloc.precision import cpu_model, resolve
+
+    print(f"{cpu_model()}: precision {resolve(a.precision)}")
     peak = conv_peak()
     print(f"conv throughput: fp32 {peak['fp32_gflops']:.0f} GFLOP/s, bf16 channels_last {peak['bf16_gflops']:.0f} GFLOP/s")
     rows = []
-    for preset, model, rec in per_model(measure, a.presets, a.models, a.candidates, a.threads):
+    for preset, model, rec in per_model(measure, a.presets, a.models, a.candidates, a.threads, a.precision):
         tf = rec["train_gflop_per_iter"] / rec["train_iter_s"]
         rec["train_gflops"] = tf
         rec["train_frac_bf16_peak"] = tf / peak["bf16_gflops"]
@@ -198,17 +209,18 @@ def main() -> None:
             sf = rec["candidates_per_s"] * rec["gflop_per_candidate"]
             rec["search_gflops"] = sf
             rec["search_frac_bf16_peak"] = sf / peak["bf16_gflops"]
+            rec["search_frac_fp32_peak"] = sf / peak["fp32_gflops"]
         rows.append(rec)
         speed = (f"{rec['candidates_per_s']:.0f} candidates/s ({rec['gflop_per_candidate']:.3f} GFLOP each)"
                  if "candidates_per_s" in rec else
                  f"{rec['episodes_per_s']:.0f} episodes/s ({rec['gflop_per_episode']:.3f} GFLOP each)")
         print(f"{preset:6s} {model:9s} {rec['params'] / 1e6:6.2f}M params  train {rec['train_iter_s']:.3f} s/it "
-              f"({rec['train_gflop_per_iter']:.0f} GFLOP, {tf:.0f} GFLOP/s = {rec['train_frac_bf16_peak']:.0%} of bf16 "
-              f"peak)  {speed}  peak RSS {rec['peak_rss_mb']:.0f} MB", flush=True)
+              f"({rec['train_gflop_per_iter']:.0f} GFLOP, {tf:.0f} GFLOP/s = "
+              f"{rec['train_frac_' + rec['precision'] + '_peak']:.0%} of {rec['precision']} peak)  {speed}  peak RSS {rec['peak_rss_mb']:.0f} MB", flush=True)
     if a.out:
         a.out.parent.mkdir(parents=True, exist_ok=True)
-        a.out.write_text(json.dumps({"machine": platform.processor() or platform.machine(), "conv": peak,
-                                     "rows": rows}, indent=1))
+        a.out.write_text(json.dumps({"machine": platform.processor() or platform.machine(), "cpu": cpu_model(),
+                                     "precision": resolve(a.precision), "conv": peak, "rows": rows}, indent=1))
 
 
 if __name__ == "__main__":

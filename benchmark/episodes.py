@@ -132,7 +132,11 @@ class EpisodeSource:
         self.frames = self.data.config.frames
         self.n_scenes = self.data.num_scenes(split)
         if self.n_scenes == 0:
-            raise EpisodeError(f"{root} has no {split} scenes")
+            cfg = self.data.config
+            raise EpisodeError(
+                f"{root} has no {split} scenes: mcloc-gen holds out round(scenes x test fraction) = "
+                f"round({cfg.scenes} x {cfg.test_fraction:.3g}) scenes for testing; generate more scenes, or a larger "
+                "--test-fraction" if split == "test" else f"{root} has no {split} scenes")
         if self.image_size < 1 or self.image_size > self.data.config.size:
             raise EpisodeError(f"image size must be in [1, {self.data.config.size}], got {image_size}")
         self.fingerprint = dataset_fingerprint(root)

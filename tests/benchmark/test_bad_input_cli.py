@@ -183,3 +183,15 @@ def test_a_changed_frame_cache_is_rebuilt_not_scored(bench_data: Path, tmp_path:
     again = json.loads(run("nearest_image", bench_data, out=tmp_path / "b", figures=0).read_text())["episodes"]
     assert again == clean
     assert np.load(cache).any()   # rebuilt from the verified shards
+
+
+def test_a_dataset_without_test_scenes_is_exit_2_naming_the_split_rule(tmp_path_factory: pytest.TempPathFactory,
+                                                                       tmp_path: Path) -> None:
+    from tests.conftest import tiny_dataset_at
+
+    data = tiny_dataset_at(tmp_path_factory, "no_test", scenes=2, test_fraction=0.0)
+    r = CliRunner().invoke(main, ["run", "--model", "uniform", "--data", str(data), "--out", str(tmp_path)],
+                           catch_exceptions=False)
+    assert r.exit_code == 2
+    assert "has no test scenes" in r.output and "round(2 x 0)" in r.output and "--test-fraction" in r.output
+    assert len(r.output.strip().splitlines()) == 1

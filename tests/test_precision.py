@@ -41,3 +41,31 @@ def test_the_plugin_records_what_auto_chose_and_both_paths_agree(flags: set, wan
     a, b = loc.localize(batch), fp32.localize(batch)
     for c in ("xy", "z", "yaw", "pitch"):
         assert np.allclose(getattr(a, c), getattr(b, c), atol=0.05 if want == "bf16" else 1e-6), c
+
+
+@pytest.mark.parametrize("model", ["gen", "gen_att", "disc", "disc_att"])
+def test_the_matching_recipes_run_in_bf16_as_in_fp32(model: str) -> None:
+    """Each model at ``tiny_match`` (its matching recipe: the readers, the panorama, the yaw bins), the same
+    seeded weights in both precisions. Discriminative: bf16's maps are normalized to float32's rounding, as
+    fp32's are (the mixture of kernel maps runs in fp32 under autocast: in bf16 its sums drifted 2.4e-3 off
+    one, past the harness's 1e-3). Generative: the log-likelihoods (about 650 nats) agree within 1 nat (0.08
+    measured; the output layer runs in fp32) and so rank candidates that differ by more alike."""
+    from baselines.learned import Disc, DiscAtt, Gen, GenAtt
+    from benchmark.checker import synthetic_batch
+
+    cls = {"gen": Gen, "gen_att": GenAtt, "disc": Disc, "disc_att": DiscAtt}[model]
+    lo, hi = (cls(config={"preset": "tiny_match", "precision": p}) for p in ("bf16", "fp32"))
+    assert lo.config["precision"] == "bf16" and hi.config["precision"] == "fp32"
+    batch, _ = synthetic_batch(2, 5)
+    if model.startswith("gen"):
+        rng = np.random.default_rng(0)
+        poses = np.stack([rng.uniform(-1, 1, (2, 16)), rng.uniform(-1, 1, (2, 16)), np.zeros((2, 16)),
+                          rng.uniform(-180, 180, (2, 16)), np.zeros((2, 16))], -1)
+        a = lo.log_likelihood(lo.encode(batch), batch, poses)
+        b = hi.log_likelihood(hi.encode(batch), batch, poses)
+        assert np.isfinite(a).all() and np.abs(a - b).max() < 1.0
+        apart = np.abs(b[:, :, None] - b[:, None, :]) > 2.0
+        assert (np.sign(a[:, :, None] - a[:, None, :]) == np.sign(b[:, :, None] - b[:, None, :]))[apart].all()
+    else:
+        for loc in (lo, hi):
+            loc.localize(batch).validate(2, atol=1e-5)

@@ -20,7 +20,7 @@ from torch import nn
 
 from benchmark.grids import PITCH, YAW, X, Y, Z
 
-from .layers import wide
+from .layers import full_precision, wide
 
 INIT = {"sigma_xy": 0.06, "sigma_z": 0.05, "kappa_yaw": 8.0, "sigma_pitch": 6.0}
 LR_GAIN = 10.0  # the mixture's few scalars (log widths, weights) learn at this multiple of the run's lr
@@ -70,6 +70,11 @@ class MixtureMaps(nn.Module):
                 layer_weights: list[torch.Tensor]) -> dict[str, torch.Tensor]:
         """``maps`` (log-probabilities) mixed with the kernel maps of the context ``poses7`` (B, k, 7) weighted by
         the images' attention: per layer (B, k), each summing to one, mixed over the layers by learned weights."""
+        with full_precision(poses7):  # under bf16 autocast the bmm below would round the maps off normalization
+            return self._mix(maps, poses7, layer_weights)
+
+    def _mix(self, maps: dict[str, torch.Tensor], poses7: torch.Tensor,
+             layer_weights: list[torch.Tensor]) -> dict[str, torch.Tensor]:
         mix_l = torch.softmax(self.layer_logit, 0)
         image_weights = (torch.stack([wide(w) for w in layer_weights], 0) * mix_l[:, None, None]).sum(0)
         logw = torch.log(image_weights.clamp_min(1e-30))
@@ -82,5 +87,6 @@ class MixtureMaps(nn.Module):
             else:
                 mix = torch.logsumexp(logw[..., None] + ker, 1)
             a = self.mix_logit[i]
-            out[name] = torch.logaddexp(nn.functional.logsigmoid(a) + mix, nn.functional.logsigmoid(-a) + maps[name])
+            out[name] = torch.logaddexp(nn.functional.logsigmoid(a) + mix,
+                                        nn.functional.logsigmoid(-a) + wide(maps[name]))
         return out

@@ -79,7 +79,9 @@ class Panorama(nn.Module):
         d = self.describe(images.flatten(0, 1)).unflatten(0, (b, k))
         a = self.assign(poses7)
         at = a.transpose(1, 2)
-        return {"count": at.sum(2), "descriptor": torch.bmm(at, d), "pose": torch.bmm(at, wide(poses7)), "share": a}
+        with full_precision(d):  # the sums in fp32 under bf16 autocast too
+            return {"count": at.sum(2), "descriptor": torch.bmm(at, d), "pose": torch.bmm(at, wide(poses7)),
+                    "share": a}
 
     def assign(self, poses7: torch.Tensor) -> torch.Tensor:
         """Each context image's share of each bin (B, K, Bn), summing to one over the bins."""

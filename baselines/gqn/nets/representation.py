@@ -13,7 +13,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from ..presets import Sizes
-from .layers import ConvStack, broadcast, wide
+from .layers import ConvStack, broadcast, full_precision, wide
 from .panorama import EMPTY, assign_bins, bin_centres, bin_sharpness
 
 
@@ -55,7 +55,8 @@ class Representation(nn.Module):
         r = torch.cat([r, pix.to(r.dtype)], 2)
         share = assign_bins(poses7, self.centres, self.sharpness).transpose(1, 2)   # (B, Bn, K)
         count = share.sum(2)
-        sums = torch.bmm(share, wide(r).flatten(2)).unflatten(2, r.shape[2:])          # (B, Bn, 2w + 48, 8, 8)
+        with full_precision(r):  # the sums in fp32 under bf16 autocast too
+            sums = torch.bmm(share, wide(r).flatten(2)).unflatten(2, r.shape[2:])      # (B, Bn, 2w + 48, 8, 8)
         mean = (sums / count.clamp_min(EMPTY)[..., None, None, None]).to(r.dtype)
         log_count = torch.log(count.clamp_min(EMPTY)).masked_fill(count < EMPTY, float("-inf"))
         return r[:, :, : self.channels].sum(1), (mean, log_count)

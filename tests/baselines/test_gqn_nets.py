@@ -261,3 +261,22 @@ def test_gen_match_weights_are_the_softmax_of_the_three_documented_terms() -> No
     ref = torch.softmax(s[0] * pose[:, :, None] + s[1] * near + s[2] * cos, -1)
     assert torch.allclose(w, ref, atol=1e-12, rtol=0)
     assert w.sum(-1).sub(1).abs().max() < 1e-12
+
+
+def test_gen_match_reads_in_row_blocks_as_in_one_product() -> None:
+    """Without recorded weights the matching reader takes its query rows READ_ROWS at a time (fast: the logits
+    stay in cache); each row's softmax and read are its own, so the reads equal those of the one big product."""
+    from baselines.gqn.nets.attention import READ_ROWS, GenMatchReader, PatchDictionary
+
+    torch.manual_seed(0)
+    sizes = MATCH
+    d_net = PatchDictionary(sizes)
+    b, k, m = 2, 3, 2 * READ_ROWS // 64 + 1   # three blocks, the last one partial
+    d = d_net(torch.rand(b, k, 3, 32, 32), torch.randn(b, k, 7))
+    reader = GenMatchReader(sizes.hidden, d_net.key_dim, d_net.value_dim, sizes.gen_match)
+    state, query7 = torch.randn(b * m, sizes.hidden, 8, 8), torch.randn(b * m, 7)
+    with torch.no_grad():
+        blocks, none = reader(state, d, m, query7)
+        whole, w = reader(state, d, m, query7, keep_weights=True)
+    assert none is None and w.shape == (b, m * 64, k * 64)
+    assert torch.allclose(blocks, whole, atol=1e-6, rtol=0)

@@ -23,6 +23,7 @@ PATCH, STRIDE = 8, 4
 POSITION_GAIN = 5.0       # x, y, z in the matching reader's reads: 1 / the episodes' positional spread
 PATCH_VALUES = 3 * PATCH * PATCH  # the leading entries of a value: the patch's pixels
 MATCH_TEMPERATURE = 30.0  # the matching reader's initial logit scale (learned)
+READ_ROWS = 256           # the generator's matching reader: query rows per product (their logits fit in cache)
 
 
 def key_spec(w: int) -> list[tuple[int, int, int]]:
@@ -168,8 +169,14 @@ class GenMatchReader(nn.Module):
         self.pose = PoseKernel()
         self.log_scale = nn.Parameter(torch.tensor([math.log(MATCH_TEMPERATURE), 0.0, 0.0]))  # pose, location, content
 
-    def weights(self, state: torch.Tensor, d: Dictionary, per_scene: int, query7: torch.Tensor) -> torch.Tensor:
-        """Softmax weights (B, M * 64, N) for states (B * M, C, 8, 8) at query poses (B * M, 7) (fp32)."""
+    def rows(self, state: torch.Tensor, d: Dictionary, per_scene: int,
+             query7: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The logits' factors for states (B * M, C, 8, 8) at query poses (B * M, 7): query rows (B, M * 64, E)
+        and key rows (B, N, E) (fp32), whose products are the logits.
+
+        The three terms as one product of [content | pose features | location] rows: the pose kernel is a dot
+        product of its features, and the location term -|a - b|^2 / 2w^2 is (a . b - |b|^2 / 2) / w^2 up to
+        -|a|^2 / 2w^2, the same for a row's every entry, which the softmax ignores."""
         h, w = state.shape[2], state.shape[3]
         n_img = d.poses7.shape[1]
         per_img = d.keys.shape[1] // n_img
@@ -180,10 +187,6 @@ class GenMatchReader(nn.Module):
         qn = F.normalize(wide(self.project(q)).unflatten(0, (-1, per_scene)).flatten(1, 2) - mean, dim=-1)
         scale = self.log_scale.exp().float()
         with full_precision(qn):
-            # The three terms as one product of [content | pose features | location] rows (one pass over the
-            # (M * 64, N) logits): the pose kernel is a dot product of its features, and the location term
-            # -|a - b|^2 / 2w^2 is (a . b - |b|^2 / 2) / w^2 up to -|a|^2 / 2w^2, the same for a row's every
-            # entry, which the softmax ignores.
             b, m, hw = qn.shape[0], per_scene, h * w
             fq = self.pose.features(query7).unflatten(0, (-1, m))                   # (B, M, 2F)
             fk = self.pose.features(d.poses7).repeat_interleave(per_img, 1)          # (B, N, 2F)
@@ -194,12 +197,33 @@ class GenMatchReader(nn.Module):
                                (lw * loc).expand(b, m, hw, 2).flatten(1, 2), lw.expand(b, m * hw, 1)], -1)
             key = torch.cat([kn, fk, ploc.expand(b, -1, -1),
                              (-0.5 * (ploc ** 2).sum(-1, keepdim=True)).expand(b, -1, -1)], -1)
-            return torch.softmax(torch.bmm(query, key.transpose(1, 2)), -1)     # (B, M * 64, N)
+        return query, key
 
-    def forward(self, state: torch.Tensor, d: Dictionary, per_scene: int,
-                query7: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """The reads (B * M, 64, rank), one per state location, and the weights (B, M * 64, N)."""
-        w = self.weights(state, d, per_scene, query7)
+    def weights(self, state: torch.Tensor, d: Dictionary, per_scene: int, query7: torch.Tensor) -> torch.Tensor:
+        """Softmax weights (B, M * 64, N) for states (B * M, C, 8, 8) at query poses (B * M, 7) (fp32)."""
+        query, key = self.rows(state, d, per_scene, query7)
+        with full_precision(query):
+            return torch.softmax(torch.bmm(query, key.transpose(1, 2)), -1)
+
+    def forward(self, state: torch.Tensor, d: Dictionary, per_scene: int, query7: torch.Tensor,
+                keep_weights: bool = False) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """The reads (B * M, 64, rank), one per state location, and the weights (B, M * 64, N) when
+        ``keep_weights``, else None. Without them the rows go READ_ROWS at a time, so that their logits stay in
+        cache (2.3x faster for 256 candidates; each row's softmax and read are its own, so the result is the
+        same)."""
         values = self.value(d.values)                                               # (B, N, rank)
-        read = torch.bmm(w.to(values.dtype), values)                                # (B, M * 64, rank)
-        return read.unflatten(1, (per_scene, -1)).flatten(0, 1), w
+        query, key = self.rows(state, d, per_scene, query7)
+        kt = key.transpose(1, 2)
+        w_all = None
+        if keep_weights:
+            with full_precision(query):
+                w_all = torch.softmax(torch.bmm(query, kt), -1)
+            read = torch.bmm(w_all.to(values.dtype), values)                        # (B, M * 64, rank)
+        else:
+            parts = []
+            for lo in range(0, query.shape[1], READ_ROWS):
+                with full_precision(query):
+                    w = torch.softmax(torch.bmm(query[:, lo:lo + READ_ROWS], kt), -1)
+                parts.append(torch.bmm(w.to(values.dtype), values))
+            read = torch.cat(parts, 1) if len(parts) > 1 else parts[0]
+        return read.unflatten(1, (per_scene, -1)).flatten(0, 1), w_all

@@ -171,7 +171,7 @@ class Draw(nn.Module):
         """(B, M, 8H, 8, 8) or broadcastable: conditioning + pose bias of both cells for rows of M per episode."""
         b = layer.pose(v)[:, :, None, None]
         if layer.match:
-            read, w = layer.reader(h_g, p.cond.dictionary, m, v)                  # (B * M, 64, rank)
+            read, w = layer.reader(h_g, p.cond.dictionary, m, v, self.record is not None)  # (B * M, 64, rank)
             if self.record is not None:
                 self.record.append(w.detach())
             grid = read.transpose(1, 2).unflatten(2, (h_g.shape[2], h_g.shape[3])).to(h_g.dtype)

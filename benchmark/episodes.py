@@ -132,11 +132,12 @@ class EpisodeSource:
         self.frames = self.data.config.frames
         self.n_scenes = self.data.num_scenes(split)
         if self.n_scenes == 0:
-            cfg = self.data.config
-            raise EpisodeError(
-                f"{root} has no {split} scenes: mcloc-gen holds out round(scenes x test fraction) = "
-                f"round({cfg.scenes} x {cfg.test_fraction:.3g}) scenes for testing; generate more scenes, or a larger "
-                "--test-fraction" if split == "test" else f"{root} has no {split} scenes")
+            why = f"{root} has no {split} scenes"
+            if split == "test":
+                cfg = self.data.config
+                why += (f": mcloc-gen holds out round(scenes x test fraction) = round({cfg.scenes} x "
+                        f"{cfg.test_fraction:.3g}) scenes for testing; generate more scenes, or a larger --test-fraction")
+            raise EpisodeError(why)
         if self.image_size < 1 or self.image_size > self.data.config.size:
             raise EpisodeError(f"image size must be in [1, {self.data.config.size}], got {image_size}")
         self.fingerprint = dataset_fingerprint(root)

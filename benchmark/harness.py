@@ -226,13 +226,13 @@ class _Args:
     threads: int
 
 
-def _release(loc: list[Localizer]) -> None:
-    """Drop this process's plugin instance (the searches and Dask workers load their own), with what it holds
-    on a GPU: a generative run's calling process only coordinates."""
+def _release(box: list[Localizer]) -> None:
+    """Drop this process's plugin instance, the one in ``box`` (the searches and Dask workers load their own),
+    with what it holds on a GPU: a generative run's calling process only coordinates."""
     import gc
     import sys
 
-    loc.clear()
+    box.clear()
     gc.collect()
     torch = sys.modules.get("torch")
     if torch is not None and torch.cuda.is_available() and torch.cuda.is_initialized():
@@ -243,6 +243,7 @@ def _run_locked(model: str, box: list[Localizer], run_dir: Path, a: _Args,
                 progress: Callable[[int, int], None] | None, t_start: float) -> Path:
     contexts, figures, search = a.contexts, a.figures, a.search
     loc = box[0]
+    generative, device = loc.kind == "generative", loc.device
     src = EpisodeSource(a.data, image_size=a.image_size, use_cache=a.use_cache)
     specs = src.specs(contexts, a.seed, a.episodes)
     header = _header(model, loc, src, a.seed, contexts, a.episodes, a.image_size, search)
@@ -256,12 +257,11 @@ def _run_locked(model: str, box: list[Localizer], run_dir: Path, a: _Args,
     if redo:
         parts.append(redo)
     job = Job(name=loc.name, src=src, header=header, log=log, specs=specs, parts=parts, figure_specs=figure_specs,
-              generative=loc.kind == "generative", finish=_finish, results_path=results_path, todo=len(todo),
+              generative=generative, finish=_finish, results_path=results_path, todo=len(todo),
               t_start=t_start)
     del src, log, specs, parts, todo, figure_specs, redo  # the worker has them: none stays beside the plugin
     ck = loc.checkpoint_path
-    spec = PluginSpec(model, dict(loc.config), loc.device, str(ck) if ck else None)
-    generative, device = loc.kind == "generative", loc.device
+    spec = PluginSpec(model, dict(loc.config), device, str(ck) if ck else None)
     if a.backend == "dask" or generative:
         del loc
         _release(box)

@@ -12,8 +12,8 @@ import json
 import time
 from pathlib import Path
 
-import numpy as np
 import torch
+from gqn_speed import candidate_poses  # perf/ is on the path when this script runs
 
 from baselines.learned import GenAtt
 from benchmark.checker import synthetic_batch
@@ -28,10 +28,8 @@ def main() -> None:
     a = ap.parse_args()
     torch.set_num_threads(1)
     batch, _ = synthetic_batch(2, 20)
-    rng = np.random.default_rng(0)
     n = a.candidates
-    cands = np.stack([rng.uniform(-1, 1, (2, n)), rng.uniform(-1, 1, (2, n)), np.zeros((2, n)),
-                      rng.uniform(-180, 180, (2, n)), np.zeros((2, n))], -1)
+    cands = candidate_poses(n)
     plugins = {p: GenAtt(config={"preset": p}) for p in ("small", "small_match")}
     enc = {p: m.encode(batch) for p, m in plugins.items()}
     times: dict[str, list[float]] = {p: [] for p in plugins}

@@ -216,7 +216,8 @@ def main() -> None:
                  f"{rec['episodes_per_s']:.0f} episodes/s ({rec['gflop_per_episode']:.3f} GFLOP each)")
         print(f"{preset:6s} {model:9s} {rec['params'] / 1e6:6.2f}M params  train {rec['train_iter_s']:.3f} s/it "
               f"({rec['train_gflop_per_iter']:.0f} GFLOP, {tf:.0f} GFLOP/s = "
-              f"{rec['train_frac_' + rec['precision'] + '_peak']:.0%} of {rec['precision']} peak)  {speed}  peak RSS {rec['peak_rss_mb']:.0f} MB", flush=True)
+              f"{rec['train_frac_' + rec['precision'] + '_peak']:.0%} of {rec['precision']} peak)  {speed}  "
+              f"peak RSS {rec['peak_rss_mb']:.0f} MB", flush=True)
     if a.out:
         a.out.parent.mkdir(parents=True, exist_ok=True)
         a.out.write_text(json.dumps({"machine": platform.processor() or platform.machine(), "cpu": cpu_model(),

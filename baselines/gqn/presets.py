@@ -52,7 +52,8 @@ class Sizes:
 
 MODELS = ("gen", "gen_att", "disc", "disc_att")
 # the matching recipes' keys, each read by one model only
-ONLY_FOR = {"att_match": "disc_att", "att_mixture": "disc_att", "rep_panorama": "disc", "gen_match": "gen_att", "gen_panorama": "gen"}
+ONLY_FOR = {"att_match": "disc_att", "att_mixture": "disc_att", "rep_panorama": "disc", "gen_match": "gen_att",
+            "gen_panorama": "gen"}
 GENERATIVE = ("gen", "gen_att")
 
 PRESETS: dict[str, Sizes] = {

@@ -214,16 +214,11 @@ class GenMatchReader(nn.Module):
         values = self.value(d.values)                                               # (B, N, rank)
         query, key = self.rows(state, d, per_scene, query7)
         kt = key.transpose(1, 2)
-        w_all = None
-        if keep_weights:
+        step = query.shape[1] if keep_weights else READ_ROWS   # kept weights: all rows in one block
+        reads = []
+        for lo in range(0, query.shape[1], step):
             with full_precision(query):
-                w_all = torch.softmax(torch.bmm(query, kt), -1)
-            read = torch.bmm(w_all.to(values.dtype), values)                        # (B, M * 64, rank)
-        else:
-            parts = []
-            for lo in range(0, query.shape[1], READ_ROWS):
-                with full_precision(query):
-                    w = torch.softmax(torch.bmm(query[:, lo:lo + READ_ROWS], kt), -1)
-                parts.append(torch.bmm(w.to(values.dtype), values))
-            read = torch.cat(parts, 1) if len(parts) > 1 else parts[0]
-        return read.unflatten(1, (per_scene, -1)).flatten(0, 1), w_all
+                w = torch.softmax(torch.bmm(query[:, lo:lo + step], kt), -1)
+            reads.append(torch.bmm(w.to(values.dtype), values))                     # (B, rows, rank)
+        read = torch.cat(reads, 1) if len(reads) > 1 else reads[0]
+        return read.unflatten(1, (per_scene, -1)).flatten(0, 1), (w if keep_weights else None)

@@ -22,6 +22,7 @@ from .layers import full_precision, wide
 from .panorama import bin_centres, yaw_of
 
 CANVAS = 8
+PIXEL_CHANNELS = 48  # a 32 x 32 image's 4 x 4 blocks as channels at 8 x 8 (pixel_unshuffle)
 TOWARD_KAPPA = 10.0  # gen_panorama: the yaw kernel's initial concentration (e^-1.8 at 35 degrees, half the view)
 
 
@@ -105,14 +106,14 @@ class DrawLayer(nn.Module):
         h, k, zc = sizes.hidden, sizes.lstm_kernel, sizes.z_channels
         self.gen = nn.Conv2d(h + zc, 4 * h, k, padding=k // 2)           # on [h_g, z]
         self.inf = nn.Conv2d(2 * h, 4 * h, k, padding=k // 2)            # on [h_e, h_g]
-        self.image = nn.Conv2d(48, 4 * h, k, padding=k // 2)             # target image features -> inference
+        self.image = nn.Conv2d(PIXEL_CHANNELS, 4 * h, k, padding=k // 2)             # target image features -> inference
         self.pose = nn.Linear(7, 8 * h)                                  # query pose -> both biases
         self.prior = nn.Conv2d(h, 2 * zc, k, padding=k // 2)
         self.posterior = nn.Conv2d(h, 2 * zc, k, padding=k // 2)
         self.canvas = nn.Conv2d(h, h, 1)
         self.rep = nn.Conv2d(cond_channels, 8 * h, k, padding=k // 2) if cond_channels else None
         # the representation toward the query's yaw (gen_panorama) -> both biases
-        self.toward = nn.Conv2d(cond_channels + 48, 8 * h, 1) if cond_channels and sizes.gen_panorama else None
+        self.toward = nn.Conv2d(cond_channels + PIXEL_CHANNELS, 8 * h, 1) if cond_channels and sizes.gen_panorama else None
         self.match = bool(sizes.gen_match) and value_dim is not None
         if value_dim is not None and self.match:                          # one read per location -> its biases
             self.reader = GenMatchReader(h, key_dim, value_dim, sizes.gen_match)

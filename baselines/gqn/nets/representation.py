@@ -29,7 +29,6 @@ class Representation(nn.Module):
         self.pre = ConvStack(3, first)
         self.post = ConvStack(self.pre.out_channels + 7, second)
         self.channels = self.post.out_channels
-        self.bin_channels = self.channels + 48  # the representation and the image's 4 x 4 blocks at 8 x 8
         self.bins = sizes.gen_panorama
         if self.bins:
             self.register_buffer("centres", bin_centres(self.bins), persistent=False)
@@ -49,6 +48,7 @@ class Representation(nn.Module):
         r = self.per_image(images.flatten(0, 1), poses7.flatten(0, 1)).unflatten(0, (b, k))
         if not self.bins:
             return r.sum(1), None
+        rep = r.sum(1)
         # each image's representation and its pixels at 8 x 8 (4 x 4 blocks as channels, as the inference reads
         # the target): the generator can then copy what was seen toward a yaw without decoding it first
         pix = F.pixel_unshuffle(images.flatten(0, 1), images.shape[-1] // r.shape[-1]).unflatten(0, (b, k))
@@ -59,4 +59,4 @@ class Representation(nn.Module):
             sums = torch.bmm(share, wide(r).flatten(2)).unflatten(2, r.shape[2:])      # (B, Bn, 2w + 48, 8, 8)
         mean = (sums / count.clamp_min(EMPTY)[..., None, None, None]).to(r.dtype)
         log_count = torch.log(count.clamp_min(EMPTY)).masked_fill(count < EMPTY, float("-inf"))
-        return r[:, :, : self.channels].sum(1), (mean, log_count)
+        return rep, (mean, log_count)

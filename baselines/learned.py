@@ -10,7 +10,9 @@ and the benchmark refuses to score them (:attr:`requires_checkpoint`).
 Generative score: the ELBO with every latent at its posterior mean, log N(target | decoder mean, sigma^2) minus
 the KL of the posterior to the prior summed over layers, at the run's final sigma. It is deterministic (a
 sampled ELBO would break the checker's determinism rules) and, like the sampled one, a lower bound on
-log p(target | pose, context) up to the posterior's entropy; docs/models.md says why.
+log p(target | pose, context) up to the posterior's entropy; docs/models.md says why. The plugin returns it
+divided by a temperature: 1 (the paper's likelihood) unless the checkpoint carries one fitted on validation
+scenes (:mod:`baselines.gqn.calibrate`) or the config sets ``temperature``.
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from benchmark.api import DiscriminativeLocalizer, GenerativeLocalizer, LocalizerError
+from benchmark.api import DiscriminativeLocalizer, GenerativeLocalizer, LocalizerError, check_positive
 from benchmark.belief import COMPONENTS, PoseBelief
 from benchmark.episodes import EpisodeBatch
 
@@ -84,6 +86,7 @@ class _Learned:
         self.net.load_state_dict(blob["model"])
         self.sigma = float(blob["config"].get("sigma_end", 0.3))
         self.trained_on = blob["config"]
+        self.extra: dict[str, Any] = blob["extra"]
 
     def _autocast(self) -> Any:
         from .gqn.models import autocast
@@ -101,12 +104,29 @@ class _Learned:
 
 class _Generative(_Learned, GenerativeLocalizer):
     default_config: ClassVar[dict[str, Any]] = {"preset": "small", "precision": "auto", "seed": 0, "rows": 1024,
-                                                "compile": False}
+                                                "compile": False, "temperature": None}
 
     def __init__(self, config: dict[str, Any] | None = None, device: str = "cpu"):
         super().__init__(config, device)
+        t = self.config["temperature"]
+        if t is not None:
+            check_positive(self.config, ("temperature",), self.name)
+        self.temperature: float | dict[str, float] = 1.0 if t is None else float(t)
         self._setup()
         self._compiled: Any = None
+
+    def load_checkpoint(self, path: Path) -> None:
+        """The weights, and unless the config sets ``temperature``, the one the checkpoint carries (a bundle
+        fitted on validation scenes, :mod:`baselines.gqn.calibrate`; 1 otherwise)."""
+        super().load_checkpoint(path)
+        if self.config["temperature"] is None:
+            self.temperature = self.extra.get("temperature", 1.0)
+
+    def _temperature(self, k: int) -> float:
+        from .gqn.calibrate import temperature_at
+
+        t = self.temperature
+        return float(t) if not isinstance(t, dict) else temperature_at(t, k)
 
     def encode(self, batch: EpisodeBatch) -> Any:
         import torch
@@ -125,7 +145,7 @@ class _Generative(_Learned, GenerativeLocalizer):
         v = self._tensor(to_model_vector(np.asarray(poses, dtype=np.float64)))      # (B, M, 7)
         rows = max(1, int(self.config["rows"]))
         if self.config["compile"]:
-            return self._compiled_scores(state, v, rows)
+            return self._compiled_scores(state, v, rows) / self._temperature(batch.k)
         out = np.empty((b, m), dtype=np.float64)
         per = max(1, rows // m)                     # episodes per chunk when one episode's candidates fit
         step = m if per > 1 or m <= rows else rows  # candidates per chunk otherwise
@@ -139,7 +159,7 @@ class _Generative(_Learned, GenerativeLocalizer):
                     q = v[e0:e1, c0:c1].reshape(-1, 7)
                     ll, kl = self.net.elbo_terms(p, q, t, self.sigma, c1 - c0)
                     out[e0:e1, c0:c1] = (ll - kl.sum(1)).double().reshape(e1 - e0, c1 - c0).cpu().numpy()
-        return out
+        return out / self._temperature(batch.k)
 
 
     def _compiled_scores(self, state: Any, v: Any, rows: int) -> np.ndarray:

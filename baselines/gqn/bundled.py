@@ -87,17 +87,36 @@ def _losses(log: Path) -> dict[str, Any]:
     return {"train": train, "train_rows": len(tail), "validation": val, "wall_s": rows[-1].get("wall_s")}
 
 
-def bundle(run: Path, folder: Path | None = None, dataset_command: str | None = None, note: str | None = None) -> Path:
-    """Write ``folder/MODEL-PRESET.pt`` (float16 weights only) and its card from run folder ``run``."""
+def _calibration(path: Path, src: Path, model: str) -> dict[str, Any]:
+    """The fit that ``mcloc-train calibrate`` wrote to ``path``, checked to be of ``src``'s weights."""
+    try:
+        cal = json.loads(Path(path).read_text())
+    except (OSError, ValueError) as e:
+        raise checkpoint.CheckpointError(f"calibration {path} is not readable JSON: {e}") from None
+    if not isinstance(cal, dict) or not isinstance(cal.get("temperature"), dict):
+        raise checkpoint.CheckpointError(f"calibration {path} was not written by mcloc-train calibrate")
+    if cal.get("checkpoint_sha256") != sha256(src) or cal.get("model") != model:
+        raise checkpoint.CheckpointError(f"calibration {path} was fitted on other weights than {src}'s "
+                                         "(its checkpoint_sha256 differs): calibrate this run's last.pt")
+    return cal
+
+
+def bundle(run: Path, folder: Path | None = None, dataset_command: str | None = None, note: str | None = None,
+           calibration: Path | None = None) -> Path:
+    """Write ``folder/MODEL-PRESET.pt`` (float16 weights only) and its card from run folder ``run``; with
+    ``calibration`` (a generative run's ``mcloc-train calibrate`` output), the fitted temperatures too."""
     run, folder = Path(run), folder or WEIGHTS
     src = run / "last.pt"
     blob = checkpoint.load(src)
     cfg = blob["config"]
+    cal = _calibration(calibration, src, cfg["model"]) if calibration is not None else None
     weights = {k: (v.half() if v.is_floating_point() else v) for k, v in blob["model"].items()}
     name = f"{cfg['model']}-{cfg['preset']}"
     out = folder / f"{name}.pt"
-    checkpoint.save(out, weights, cfg, blob["iteration"], extra={"bundled_from_sha256": sha256(src),
-                                                                 "weights_dtype": "float16"})
+    extra: dict[str, Any] = {"bundled_from_sha256": sha256(src), "weights_dtype": "float16"}
+    if cal is not None:
+        extra["temperature"] = cal["temperature"]
+    checkpoint.save(out, weights, cfg, blob["iteration"], extra=extra)
     manifest = Path(cfg["data"]) / "manifest.json"
     scenes = None
     if manifest.is_file():
@@ -110,6 +129,9 @@ def bundle(run: Path, folder: Path | None = None, dataset_command: str | None = 
             "machine": {"platform": platform.platform(), "cpu": cpu_model(), "cores": os.cpu_count(),
                         "device": cfg.get("device"), "threads": cfg.get("threads"), "torch": torch.__version__},
             **_losses(run / "log.jsonl"), "note": note}
+    if cal is not None:
+        card["calibration"] = {**{k: v for k, v in cal.items() if k not in ("per_k", "checkpoint")},
+                               "per_k": {k: {a: v[a] for a in ("at_1", "at_fit")} for k, v in cal["per_k"].items()}}
     with atomic_open(folder / f"{name}.json", "w") as f:
         f.write(json.dumps(card, indent=1, sort_keys=True) + "\n")
     return out

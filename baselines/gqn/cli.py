@@ -154,11 +154,56 @@ def curves_cmd(runs: tuple[Path, ...], out: Path) -> None:
 @click.option("--note", default=None, help="free text for the provenance card")
 @click.option("--out", default=None, type=click.Path(path_type=Path),
               help="folder [default: the package's bundled weights folder]")
-def bundle_cmd(run: Path, dataset_command: str, note: str | None, out: Path | None) -> None:
+@click.option("--calibration", default=None, type=click.Path(path_type=Path, exists=True, dir_okay=False),
+              help="JSON from `mcloc-train calibrate RUN/last.pt`: the bundle carries its temperatures")
+def bundle_cmd(run: Path, dataset_command: str, note: str | None, out: Path | None, calibration: Path | None) -> None:
     """Write RUN's weights (float16, weights only) and a provenance card as a bundled checkpoint."""
     from .bundled import bundle
 
-    _run(bundle, run, out, dataset_command, note)
+    _run(bundle, run, out, dataset_command, note, calibration)
+
+
+@main.command("calibrate")
+@click.argument("checkpoint", type=click.Path(path_type=Path))
+@click.option("--data", default=None, type=click.Path(path_type=Path),
+              help="the dataset the run trained on [default: the one its config names]")
+@click.option("--episodes", default=30, show_default=True, type=click.IntRange(1),
+              help="validation episodes per context size")
+@click.option("--contexts", default="5,10,20", show_default=True, help="context sizes to fit a temperature for")
+@click.option("--precision", default="auto", show_default=True, type=click.Choice(["auto", "bf16", "fp32"]))
+@click.option("--threads", default=0, show_default=True, type=click.IntRange(0), help="PyTorch threads (0: its default)")
+@click.option("--out", required=True, type=click.Path(path_type=Path), help="JSON to write")
+def calibrate_cmd(checkpoint: Path, data: Path | None, episodes: int, contexts: str, precision: str, threads: int,
+                  out: Path) -> None:
+    """Fit a generative CHECKPOINT's likelihood temperature per context size on its run's validation scenes
+    (the coarse search; docs/models.md, section 7); `bundle --calibration OUT` ships it."""
+    import json
+
+    from mcloc.errors import McLocError
+    from mcloc.files import atomic_open, check_output_file
+
+    try:
+        ks = tuple(int(x) for x in contexts.split(","))
+    except ValueError:
+        _fail(f"--contexts must be comma-separated integers, got {contexts!r}")
+    try:
+        check_output_file(out, ".json")
+        if threads:
+            import torch
+
+            torch.set_num_threads(threads)
+        from .calibrate import calibrate
+
+        result = calibrate(checkpoint, data, episodes, ks, precision)
+    except McLocError as e:
+        _fail(str(e))
+    with atomic_open(out, "w") as f:
+        f.write(json.dumps(result, indent=1) + "\n")
+    for k, t in result["temperature"].items():
+        one, at = result["per_k"][k]["at_1"], result["per_k"][k]["at_fit"]
+        click.echo(f"k = {k}: temperature {t:.3g}; xy_logp {one['xy_logp']:.2f} -> {at['xy_logp']:.2f}, "
+                   f"yaw_logp {one['yaw_logp']:.2f} -> {at['yaw_logp']:.2f} ({at['episodes']} episodes)")
+    click.echo(f"wrote {out}")
 
 
 if __name__ == "__main__":

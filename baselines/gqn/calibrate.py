@@ -1,4 +1,4 @@
-"""The likelihood temperature of a generative localizer, fitted on validation scenes (docs/models.md, section 7).
+"""The likelihood temperature of a generative localizer, fitted on validation scenes (docs/models.md, section 3).
 
 A generative plugin's maps are the softmax of its ELBO over the candidates. With sigma = 0.3 over 3072 pixels
 the ELBO separates candidates by tens of nats, so the maps are sharp and, where the model misses, the truth's

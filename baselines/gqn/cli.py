@@ -176,7 +176,7 @@ def bundle_cmd(run: Path, dataset_command: str, note: str | None, out: Path | No
 def calibrate_cmd(checkpoint: Path, data: Path | None, episodes: int, contexts: str, precision: str, threads: int,
                   out: Path) -> None:
     """Fit a generative CHECKPOINT's likelihood temperature per context size on its run's validation scenes
-    (the coarse search; docs/models.md, section 7); `bundle --calibration OUT` ships it."""
+    (the coarse search; docs/models.md, section 3); `bundle --calibration OUT` ships it."""
     import json
 
     from mcloc.errors import McLocError

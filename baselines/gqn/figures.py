@@ -102,7 +102,7 @@ def samples_figure(models: dict[str, Path | None], data: Path, out: Path, scenes
 def attention_maps(name: str, net: Any, batch: Any, target7: torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
     """Attention weights summed over layers: per context pixel (B, k, S, S), the mean weight of the patches
     covering it (so uniform attention gives a uniform map), and per context image (B, k), the total weight of
-    its patches. ``gen_att``: while drawing the target at its true pose from the prior (as at sampling);
+    its patches. A reader with one query per target location (``gen_match``) counts the mean over its queries. ``gen_att``: while drawing the target at its true pose from the prior (as at sampling);
     ``disc_att``: while localizing the target."""
     ci = torch.from_numpy(np.array(batch.context_images))
     cp = torch.from_numpy(batch.context_poses7())
@@ -115,10 +115,11 @@ def attention_maps(name: str, net: Any, batch: Any, target7: torch.Tensor) -> tu
                 net.sample(ci, cp, target7, 1, noise=False)
             else:
                 net(ci, cp, torch.from_numpy(np.array(batch.target_images)))
-        w = torch.stack([x.float().reshape(b, -1) for x in holder.record]).sum(0)   # (B, N)
+        grid = size // STRIDE
+        n = k * grid * grid  # a layer's weights: (B, N), or (B, queries, N) for gen_att's matching reader
+        w = torch.stack([x.float().reshape(b, -1, n).mean(1) for x in holder.record]).sum(0)   # (B, N)
     finally:
         holder.record = None
-    grid = size // STRIDE
     w = w.reshape(b, k, grid, grid).numpy()
     heat = np.zeros((b, k, size + 4, size + 4))
     cover = np.zeros((size + 4, size + 4))

@@ -27,8 +27,8 @@ from walker.shards import sha256
 TRAIN = [sys.executable, "-m", "baselines.gqn.cli"]
 
 
-def _train(data: Path, out: Path, model: str, iterations: int = 6) -> Path:
-    train(TrainConfig(model=model, preset="tiny", data=str(data), out=str(out), iterations=iterations, batch=4,
+def _train(data: Path, out: Path, model: str, iterations: int = 6, preset: str = "tiny") -> Path:
+    train(TrainConfig(model=model, preset=preset, data=str(data), out=str(out), iterations=iterations, batch=4,
                       context=3, val_scenes=1, val_every=3, val_batches=1, checkpoint_every=3, log_every=1,
                       precision="fp32"), progress=False)
     return out
@@ -148,19 +148,20 @@ def test_figure_commands_draw_from_checkpoints(train_data: Path, tmp_path: Path)
     assert r.returncode == 2 and "this figure is drawn for gen, gen_att" in r.stderr
 
 
-@pytest.mark.parametrize("model", ["gen_att", "disc_att"])
-def test_attention_maps_follow_the_context_images(train_data: Path, tmp_path: Path, model: str) -> None:
-    """Permuting the context (image, pose) pairs permutes the per-image attention maps the same way."""
+@pytest.mark.parametrize(("model", "preset"), [("gen_att", "tiny"), ("disc_att", "tiny"), ("gen_att", "tiny_match")])
+def test_attention_maps_follow_the_context_images(train_data: Path, tmp_path: Path, model: str, preset: str) -> None:
+    """Permuting the context (image, pose) pairs permutes the per-image attention maps the same way (also for
+    gen_att's matching reader, which has one query per target location)."""
     from baselines.gqn.figures import _episodes, _model, attention_maps
     from walker.labels import to_model_vector
 
-    run_dir = _train(train_data, tmp_path / model, model, iterations=2)
+    run_dir = _train(train_data, tmp_path / model, model, iterations=2, preset=preset)
     net = _model(model, run_dir / "last.pt")
     batch, poses, _ = _episodes(train_data, 3, 2)
     t7 = torch.from_numpy(to_model_vector(poses[:, -1].astype(np.float32)))
     heat, mass = attention_maps(model, net, batch, t7)
     assert heat.shape == (2, 3, 32, 32) and (heat >= 0).all() and heat.sum() > 0
-    layers = PRESETS["tiny"].layers if model == "gen_att" else PRESETS["tiny"].att_layers
+    layers = PRESETS[preset].layers if model == "gen_att" else PRESETS[preset].att_layers
     np.testing.assert_allclose(mass.sum(1), layers, rtol=1e-5)   # each layer's weights sum to 1 per scene
     perm = [2, 0, 1]
     shuffled = EpisodeBatch.of(batch.context_images[:, perm], batch.context_poses[:, perm], batch.target_images)

@@ -11,7 +11,8 @@ the episodes recorded and adds the rest. ``compare`` replays each mode through t
 (:func:`benchmark.search.search_scores`) with a plugin that looks the recorded scores up, so each mode's
 maps are exactly what it would give on that model, and prints per k: the episodes whose ML x, y cell and
 yaw cell equal the full search's, the mean and largest |difference| in the truth's log-probability, and
-the candidates scored per episode against the full search's.
+the candidates scored per episode against the full search's. ``compare --temperature`` replays the scores
+divided by a likelihood temperature (docs/models.md, section 3), as a plugin with that temperature gives them.
 """
 
 from __future__ import annotations
@@ -114,6 +115,18 @@ class _Lookup(GenerativeLocalizer):
         return self.yaw[[self.yaw_at[round(float(v), 9)] for v in p[:, 3]]][None]
 
 
+def _temperature(arg: str | None, k: int) -> float:
+    """``--temperature``: a number, or the JSON of ``mcloc-train calibrate`` (its fit at ``k``); default 1."""
+    if arg is None:
+        return 1.0
+    try:
+        return float(arg)
+    except ValueError:
+        from baselines.gqn.calibrate import temperature_at
+
+        return temperature_at(json.loads(Path(arg).read_text())["temperature"], k)
+
+
 def compare(a: argparse.Namespace) -> None:
     r = np.load(a.recording)
     n = len(r["keys"])
@@ -121,7 +134,8 @@ def compare(a: argparse.Namespace) -> None:
     batch = EpisodeBatch.of(img, np.zeros((1, 1, 5)), img[:, 0], ["e"])
     rows: dict[str, dict[str, list[float]]] = {}
     for e in range(n):
-        loc = _Lookup(r["xy"][e], r["yaw"][e], r["xs"], r["yaws"])
+        t = _temperature(a.temperature, int(r["k"][e]))
+        loc = _Lookup(r["xy"][e] / t, r["yaw"][e] / t, r["xs"], r["yaws"])
         truth = r["truth"][e][None]
         ti, tj, ty = int(X.index(truth[0, 0])), int(Y.index(truth[0, 1])), int(YAW.index(truth[0, 3]))
         maps = {}
@@ -160,6 +174,9 @@ def main() -> None:
     rec.add_argument("--out", type=Path, required=True)
     cmp = sub.add_parser("compare")
     cmp.add_argument("recording", type=Path)
+    cmp.add_argument("--temperature", default=None,
+                     help="replay the scores divided by this temperature (a number, or a calibrate JSON); record "
+                          "with --config '{\"temperature\": 1.0}' so that the recording holds the raw ELBO")
     a = ap.parse_args()
     record(a) if a.cmd == "record" else compare(a)
 

@@ -5,7 +5,7 @@
 
 For the first ``--episodes`` test scenes per k (the protocol's episodes), the attention summed over layers
 (as Figure 5 draws it: ``gen_att`` while drawing the target at its true pose, ``disc_att`` while localizing
-it) is split per context image. The nearest context image is the one with the smallest pose distance
+it) is split per context image, and so is each layer's. The nearest context image is the one with the smallest pose distance
 sqrt((dxy / 4 blocks)^2 + (dyaw / 35 degrees)^2), 35 degrees being half the camera's field of view. Per k it
 prints and writes: the mean share of the attention on the nearest image, how often the most attended image is
 the nearest one, and chance for both (1/k).
@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from baselines.gqn.figures import _model, attention_maps
+from baselines.gqn.figures import _model, layer_weights
 from benchmark.episodes import POSITION_SCALE, EpisodeSource
 from mcloc.precision import cpu_model
 from walker.labels import to_model_vector
@@ -57,20 +57,25 @@ def main() -> None:
     per_k = {}
     for k in (int(x) for x in a.contexts.split(",")):
         specs = [s for s in src.specs((k,)) if s.k == k][: a.episodes]
-        share, top = [], []
+        share, top, per_layer = [], [], []
         for i in range(0, len(specs), a.batch):
             part = specs[i:i + a.batch]
             batch, poses = src.batch(part), src.poses(part)
             t7 = torch.from_numpy(to_model_vector(poses[:, -1].astype(np.float32)))
-            mass = attention_maps(a.model, net, batch, t7)[1]
-            mass = mass / mass.sum(axis=1, keepdims=True)
+            lw = layer_weights(a.model, net, batch, t7).sum((3, 4)).numpy()   # (L, B, k), each layer sums to 1
+            mass = lw.sum(0) / lw.shape[0]
             near = nearest(poses)
-            share.extend(mass[np.arange(len(part)), near].tolist())
+            rows = np.arange(len(part))
+            share.extend(mass[rows, near].tolist())
+            per_layer.append(lw[:, rows, near])
             top.extend((np.argmax(mass, axis=1) == near).tolist())
+        layers = np.concatenate(per_layer, axis=1).mean(1)
         per_k[str(k)] = {"episodes": len(share), "chance": 1.0 / k, "share_on_nearest": float(np.mean(share)),
-                         "most_attended_is_nearest": float(np.mean(top))}
+                         "most_attended_is_nearest": float(np.mean(top)),
+                         "share_on_nearest_per_layer": [round(float(x), 4) for x in layers]}
         r = per_k[str(k)]
-        print(f"k = {k:2d}: share on the nearest image {r['share_on_nearest']:.3f}, most attended is the nearest "
+        print(f"k = {k:2d}: share on the nearest image {r['share_on_nearest']:.3f} (per layer "
+              f"{' / '.join(f'{x:.2f}' for x in layers)}), most attended is the nearest "
               f"{r['most_attended_is_nearest']:.3f} (chance {1 / k:.3f}, {len(share)} episodes)", flush=True)
     out = {"model": a.model, "checkpoint": str(a.checkpoint) if a.checkpoint else "bundled", "data": str(a.data),
            "fingerprint": src.fingerprint, "distance": {"xy_blocks": XY_SCALE_BLOCKS, "yaw_deg": YAW_SCALE_DEG},

@@ -99,14 +99,15 @@ def samples_figure(models: dict[str, Path | None], data: Path, out: Path, scenes
     return _save(plt, fig, out)
 
 
-def attention_maps(name: str, net: Any, batch: Any, target7: torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
-    """Attention weights summed over layers: per context pixel (B, k, S, S), the mean weight of the patches
-    covering it (so uniform attention gives a uniform map), and per context image (B, k), the total weight of
-    its patches. A reader with one query per target location (``gen_match``) counts the mean over its queries. ``gen_att``: while drawing the target at its true pose from the prior (as at sampling);
-    ``disc_att``: while localizing the target."""
+def layer_weights(name: str, net: Any, batch: Any, target7: torch.Tensor) -> torch.Tensor:
+    """Each attention layer's weights over the context patches, (L, B, k, G, G), each layer summing to 1 per
+    episode. A reader with one query per target location (``gen_match``) counts the mean over its queries.
+    ``gen_att``: while drawing the target at its true pose from the prior (as at sampling); ``disc_att``: while
+    localizing the target."""
     ci = torch.from_numpy(np.array(batch.context_images))
     cp = torch.from_numpy(batch.context_poses7())
     b, k, _, size, _ = ci.shape
+    grid = size // STRIDE
     holder = net.draw if name == "gen_att" else net.loc
     holder.record = []
     try:
@@ -115,12 +116,19 @@ def attention_maps(name: str, net: Any, batch: Any, target7: torch.Tensor) -> tu
                 net.sample(ci, cp, target7, 1, noise=False)
             else:
                 net(ci, cp, torch.from_numpy(np.array(batch.target_images)))
-        grid = size // STRIDE
         n = k * grid * grid  # a layer's weights: (B, N), or (B, queries, N) for gen_att's matching reader
-        w = torch.stack([x.float().reshape(b, -1, n).mean(1) for x in holder.record]).sum(0)   # (B, N)
+        return torch.stack([x.float().reshape(b, -1, n).mean(1) for x in holder.record]).reshape(-1, b, k, grid, grid)
     finally:
         holder.record = None
-    w = w.reshape(b, k, grid, grid).numpy()
+
+
+def attention_maps(name: str, net: Any, batch: Any, target7: torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
+    """Attention weights summed over layers (:func:`layer_weights`): per context pixel (B, k, S, S), the mean
+    weight of the patches covering it (so uniform attention gives a uniform map), and per context image (B, k),
+    the total weight of its patches."""
+    w = layer_weights(name, net, batch, target7).sum(0).numpy()   # (B, k, G, G)
+    b, k, grid, _ = w.shape
+    size = grid * STRIDE
     heat = np.zeros((b, k, size + 4, size + 4))
     cover = np.zeros((size + 4, size + 4))
     for r in range(grid):

@@ -192,7 +192,11 @@ def calibrate_cmd(checkpoint: Path, data: Path | None, episodes: int, contexts: 
             import torch
 
             torch.set_num_threads(threads)
+        from mcloc.memory import keep_freed_memory
+
         from .calibrate import calibrate
+
+        keep_freed_memory()  # the search's large temporaries stay mapped, as in the benchmark's processes
 
         result = calibrate(checkpoint, data, episodes, ks, precision)
     except McLocError as e:

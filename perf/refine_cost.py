@@ -61,7 +61,8 @@ def main() -> None:
                              "candidates_per_episode": st.candidates / len(specs),
                              "of_full": st.candidates / len(specs) / full, "seconds_per_episode": sec})
                 r = rows[-1]
-                print(f"T {t} ({used:.3g}) k = {k:2d} {mode:7s}: {r['candidates_per_episode']:.0f} candidates per "
+                shown = "?" if used is None else f"{used:.3g}"
+                print(f"T {t} ({shown}) k = {k:2d} {mode:7s}: {r['candidates_per_episode']:.0f} candidates per "
                       f"episode ({r['of_full']:.3f} of the full search), {sec:.1f} s", flush=True)
     if a.out:
         a.out.write_text(json.dumps({"rows": rows, "cpu": cpu_model(), "model": a.model,

@@ -11,8 +11,9 @@ blocks (625) and of 10-degree yaw blocks (36), then scores every cell of the ``r
 cells each) and of the 4 best yaw blocks; cells not refined take their block's score. ``mode="refined"`` (the
 default) scores the same block centres, interpolates them linearly to every cell, then scores whole blocks,
 most probable first, in rounds, until the estimated error of each episode's normalizer is at most
-:data:`REFINE_NATS` and the blocks around its most likely cell are scored; each episode's candidates depend on
-its own scores alone. Candidates
+:data:`REFINE_NATS` and the blocks around its most likely cell are scored, and, where the interpolation errors
+seen are large (:data:`REFINE_CELL_NATS`, :data:`REFINE_MEAN_NATS`), every block with real mass; each episode's
+candidates depend on its own scores alone. Candidates
 go to the plugin ``chunk`` per episode at a time. The harness feeds the candidates (:func:`search_scores`)
 in the plugin's thread, built chunk by chunk from the conditioning, and assembles the maps
 (:meth:`SearchScores.belief`) in its worker process.
@@ -228,6 +229,9 @@ REFINE_CELL_NATS = 0.5
 """...and, unless the largest interpolation error seen is at most this, every block whose cells hold on average
 at least :data:`REFINE_SHARE` of the uniform probability is scored, so that no cell with real mass keeps an
 estimate that may be this far off."""
+REFINE_MEAN_NATS = 0.01
+"""...or unless the mean interpolation error seen is at most this: on a surface rough at the block scale every cell
+not scored keeps an error of about that mean, and the truth may lie in any cell with real mass."""
 REFINE_SHARE = 0.1
 REFINE_FIRST = {"xy": 16, "yaw": 4}  # blocks scored in the first round, the most probable first
 REFINE_ROUND = 32  # most blocks refined per episode per later round
@@ -291,8 +295,8 @@ def _picks(est: np.ndarray, refined: np.ndarray, lay: _Layout, err: tuple[float,
     """One episode's blocks to score next (at most :data:`REFINE_ROUND`, or ``first`` in the first round): the
     most probable unrefined blocks, as many as leave the normalizer's estimated error (unscored mass times
     ``expm1`` of the mean interpolation error ``err[0]``) at most :data:`REFINE_NATS`, those holding real mass
-    while the largest error ``err[1]`` exceeds :data:`REFINE_CELL_NATS`, and the unrefined blocks around the
-    most likely cell."""
+    while the largest error ``err[1]`` exceeds :data:`REFINE_CELL_NATS` or the mean exceeds
+    :data:`REFINE_MEAN_NATS`, and the unrefined blocks around the most likely cell."""
     m = est.max()
     mass = np.exp(est - m)[lay.cells].sum(axis=1)
     mass /= mass.sum()
@@ -306,7 +310,7 @@ def _picks(est: np.ndarray, refined: np.ndarray, lay: _Layout, err: tuple[float,
     mean_err, max_err = err
     factor = float(np.expm1(min(mean_err, 30.0)))
     need = int(np.searchsorted(-left * factor, -REFINE_NATS, side="left")) + 1 if mass[order].sum() * factor > REFINE_NATS else 0
-    if max_err > REFINE_CELL_NATS:  # the interpolation is not to be trusted in cells that matter
+    if max_err > REFINE_CELL_NATS or mean_err > REFINE_MEAN_NATS:  # not to be trusted in cells that matter
         need = max(need, int(np.sum(mass[order] >= REFINE_SHARE * lay.cells.shape[1] / lay.block_of.size)))
     return np.array(list(dict.fromkeys([*near, *order[:need].tolist()]))[:REFINE_ROUND], dtype=int)
 

@@ -6,8 +6,9 @@
 
 ``record`` scores, for the first ``--episodes`` test scenes per k, every candidate any mode can ask for:
 the 10,000 x, y and 360 yaw cell centres and the 625 + 36 block centres (with the conditioning of the run),
-once, and saves them after each episode; run again with a larger ``--episodes`` (same ``--out``), it keeps
-the episodes recorded and adds the rest. ``compare`` replays each mode through the harness's own search code
+once (the x, y table's pairs of a cell's x with a block centre's y are never asked for: NaN), and saves
+them after each episode; run again with a larger ``--episodes`` (same ``--out``), it keeps the episodes recorded
+and adds the rest. ``compare`` replays each mode through the harness's own search code
 (:func:`benchmark.search.search_scores`) with a plugin that looks the recorded scores up, so each mode's
 maps are exactly what it would give on that model, and prints per k: the episodes whose ML x, y cell and
 yaw cell equal the full search's, the mean and largest |difference| in the truth's log-probability, and
@@ -47,7 +48,12 @@ def record(a: argparse.Namespace) -> None:
     by_k = [[s for s in src.specs((5, 10, 20), 0, a.episodes) if s.k == k] for k in (5, 10, 20)]
     specs = [s for trio in zip(*by_k, strict=True) for s in trio]  # k interleaved: a partial recording has all
     xs, yaws = _axes()
-    gx, gy = np.meshgrid(xs, xs, indexing="ij")
+    nc = X.n  # the cells' x values come first in xs, then the block centres'
+    cells = [np.meshgrid(np.arange(nc), np.arange(nc), indexing="ij"),
+             np.meshgrid(np.arange(nc, xs.size), np.arange(nc, xs.size), indexing="ij")]
+    ci = np.concatenate([c[0].ravel() for c in cells])  # cell with cell and block with block: never mixed
+    cj = np.concatenate([c[1].ravel() for c in cells])
+    gx, gy = xs[ci], xs[cj]
     out: dict[str, Any] = {"xs": xs, "yaws": yaws, "keys": [], "k": [], "truth": []}
     xy_all: list[np.ndarray] = []
     yaw_all: list[np.ndarray] = []
@@ -66,7 +72,7 @@ def record(a: argparse.Namespace) -> None:
             continue
         batch = src.batch([s])
         truth = src.poses([s])[:, -1]
-        for which, grid in (("xy", (gx.ravel(), gy.ravel())), ("yaw", (yaws,))):
+        for which, grid in (("xy", (gx, gy)), ("yaw", (yaws,))):
             cand = np.repeat(truth[:, None, :], grid[0].size, 1)
             if which == "xy":
                 cand[0, :, 0], cand[0, :, 1] = grid
@@ -76,7 +82,12 @@ def record(a: argparse.Namespace) -> None:
             state = loc.encode(batch)  # type: ignore[attr-defined]
             ll = np.concatenate([loc.log_likelihood(state, batch, cand[:, i:i + 4096])  # type: ignore[attr-defined]
                                  for i in range(0, cand.shape[1], 4096)], axis=1)
-            (xy_all if which == "xy" else yaw_all).append(ll[0])
+            if which == "xy":
+                full = np.full((xs.size, xs.size), np.nan)
+                full[ci, cj] = ll[0]
+                xy_all.append(full.ravel())
+            else:
+                yaw_all.append(ll[0])
         out["keys"].append(s.key())
         out["k"].append(s.k)
         out["truth"].append(truth[0])

@@ -43,8 +43,10 @@ def _batch(n: int) -> tuple[EpisodeBatch, np.ndarray]:
 
 
 # (width, ripple, cost): the last surface is rough enough that scoring only the first round's blocks breaks both
-# bounds (0.109 nats on average, 1.06 at most): the stopping rule is what holds them there
-@pytest.mark.parametrize(("width", "ripple", "cost"), [(0.02, 1.0, 0.15), (0.05, 1.0, 0.15), (0.2, 1.0, 0.25),
+# bounds (0.109 nats on average, 1.06 at most): the stopping rule is what holds them there. The broad peak's
+# interpolation errors (about 0.03 nats in the cells scored first) make the search score every block with real
+# mass (0.39 of the grid)
+@pytest.mark.parametrize(("width", "ripple", "cost"), [(0.02, 1.0, 0.15), (0.05, 1.0, 0.15), (0.2, 1.0, 0.4),
                                                        (0.3, 8.0, 0.35)])
 def test_refined_maps_match_the_full_search_at_a_fraction_of_its_cost(width: float, ripple: float, cost: float) -> None:
     batch, truth = _batch(12)
@@ -63,6 +65,28 @@ def test_refined_maps_match_the_full_search_at_a_fraction_of_its_cost(width: flo
         assert d[f > np.log(1e-3)].max() <= REFINE_CELL_NATS
         assert d[np.arange(len(f)), f.argmax(1)].max() <= 2 * REFINE_NATS  # the most likely cell is scored
     assert refined_stats.candidates < cost * full_stats.candidates  # broad maps need more of the grid scored
+
+
+def test_refined_holds_the_truths_bound_where_a_flat_rough_map_puts_little_mass() -> None:
+    # a model that is nearly flat (2 nats from top to bottom) and rough at the block scale, as a weak learned
+    # model is at k = 5: its truths may lie anywhere, also in the cells it finds least likely. Ordering blocks
+    # by mass and bounding the normalizer alone left those cells 0.10 nats off on average (yaw)
+    class FlatRough(_Bumps):
+        name = "flat_rough"
+
+        def log_likelihood(self, state: Any, batch: EpisodeBatch, poses: np.ndarray) -> np.ndarray:
+            p = state[:, None, :]
+            x, y, yaw = poses[..., 0], poses[..., 1], np.radians(poses[..., 3])
+            d2 = (x - p[..., 0]) ** 2 + (y - p[..., 1]) ** 2
+            return (2 * np.exp(-d2 / (2 * 0.3**2)) + 0.2 * np.sin(37 * x + 5 * p[..., 2]) * np.cos(41 * y)
+                    + np.cos(yaw - np.pi * p[..., 4]) + 0.2 * np.sin(29 * yaw))
+
+    batch, truth = _batch(6)
+    full = grid_search(FlatRough(), batch, truth, mode="full")
+    refined = grid_search(FlatRough(), batch, truth, mode="refined")
+    for f, r in ((full.xy.reshape(6, -1), refined.xy.reshape(6, -1)), (full.yaw, refined.yaw)):
+        least = f <= np.quantile(f, 0.25, axis=1, keepdims=True)  # the quarter of cells the model likes least
+        assert (np.abs(f - r) * least).sum() / least.sum() <= 0.05
 
 
 def test_an_episodes_refined_scores_do_not_depend_on_its_batch() -> None:

@@ -9,11 +9,11 @@ own ``encode`` call, so nothing of one search's conditioning reaches the other.
 ``mode="full"`` scores all 10,000 + 360 candidates. ``mode="coarse"`` scores the centres of 4 x 4-cell
 blocks (625) and of 10-degree yaw blocks (36), then scores every cell of the ``refine`` best x, y blocks (16
 cells each) and of the 4 best yaw blocks; cells not refined take their block's score. ``mode="refined"`` (the
-default) scores the same block centres, interpolates them linearly to every cell, then scores whole blocks,
-most probable first, in rounds, until the estimated error of each episode's normalizer is at most
-:data:`REFINE_NATS` and the blocks around its most likely cell are scored, and, where the interpolation errors
-seen are large (:data:`REFINE_CELL_NATS`, :data:`REFINE_MEAN_NATS`), every block with real mass; each episode's
-candidates depend on its own scores alone. Candidates
+default) scores the same block centres, interpolates them linearly to every cell, then scores whole blocks in
+rounds: first the most probable, a lattice of probes and those around the most likely cell; then the most
+probable until the estimated error of each episode's normalizer is at most :data:`REFINE_NATS`, and every block
+next to a scored one whose interpolation errors are large (:data:`REFINE_CELL_NATS`, :data:`REFINE_MEAN_NATS`),
+so that rough regions are scored to their end; each episode's candidates depend on its own scores alone. Candidates
 go to the plugin ``chunk`` per episode at a time. The harness feeds the candidates (:func:`search_scores`)
 in the plugin's thread, built chunk by chunk from the conditioning, and assembles the maps
 (:meth:`SearchScores.belief`) in its worker process.
@@ -226,14 +226,18 @@ REFINE_NATS = 0.01
 mass of the cells not scored times ``expm1`` of the mean interpolation error seen in the cells scored (once
 the blocks around the most likely cell are scored); docs/benchmark.md gives the measured error."""
 REFINE_CELL_NATS = 0.5
-"""...and, unless the largest interpolation error seen is at most this, every block whose cells hold on average
-at least :data:`REFINE_SHARE` of the uniform probability is scored, so that no cell with real mass keeps an
-estimate that may be this far off."""
+"""...and every block next to a scored block whose largest interpolation error exceeds this, or whose mean exceeds
+:data:`REFINE_FLOOD_NATS`, is scored: where the surface is too rough to interpolate, the search follows the
+roughness until it ends, so that no cell (the truth may lie in any) keeps an estimate that may be this far off;
+while the errors seen average more than :data:`REFINE_MEAN_NATS`, so is every block whose cells hold on average at
+least :data:`REFINE_SHARE` of the uniform probability."""
+REFINE_FLOOD_NATS = 0.025
 REFINE_MEAN_NATS = 0.01
-"""...or unless the mean interpolation error seen is at most this: on a surface rough at the block scale every cell
-not scored keeps an error of about that mean, and the truth may lie in any cell with real mass."""
 REFINE_SHARE = 0.1
 REFINE_FIRST = {"xy": 16, "yaw": 4}  # blocks scored in the first round, the most probable first
+REFINE_PROBE = 5
+"""The first round also scores a lattice of probe blocks, every this many blocks along each axis (25 of the 625
+x, y blocks, 7 of the 36 yaw ones), wherever the mass is: a rough surface far from the mass is found there."""
 REFINE_ROUND = 32  # most blocks refined per episode per later round
 
 
@@ -258,6 +262,7 @@ class _Layout:
     cells: np.ndarray
     block_of: np.ndarray
     nbrs: np.ndarray
+    probes: np.ndarray
     lo: np.ndarray
     hi: np.ndarray
     f: np.ndarray
@@ -267,18 +272,21 @@ class _Layout:
     def of(cls, n: int, block: int, two_d: bool) -> _Layout:
         nb = n // block
         lo, hi, f = _interp_index(n, block, circular=not two_d)
+        line = np.arange(REFINE_PROBE // 2, nb, REFINE_PROBE)  # probe blocks along one axis, centred
         if not two_d:
             b = np.arange(nb)
             cells = np.arange(n).reshape(nb, block)
             nbrs = np.stack([(b - 1) % nb, (b + 1) % nb], 1)
+            probes = line
         else:
             cells = np.arange(n * n).reshape(nb, block, nb, block).transpose(0, 2, 1, 3).reshape(nb * nb, -1)
             bi, bj = np.divmod(np.arange(nb * nb), nb)
             nbrs = np.stack([np.clip(bi + di, 0, nb - 1) * nb + np.clip(bj + dj, 0, nb - 1)
                              for di in (-1, 0, 1) for dj in (-1, 0, 1) if di or dj], 1)
+            probes = (line[:, None] * nb + line[None, :]).ravel()
         block_of = np.empty(cells.size, dtype=int)
         block_of[cells.ravel()] = np.repeat(np.arange(cells.shape[0]), cells.shape[1])
-        return cls(cells, block_of, nbrs, lo, hi, f, two_d)
+        return cls(cells, block_of, nbrs, probes, lo, hi, f, two_d)
 
     def interp(self, coarse: np.ndarray) -> np.ndarray:
         """Element by element (no BLAS), so that an episode's estimate does not depend on its batch."""
@@ -291,43 +299,65 @@ class _Layout:
         return (rows[:, :, lo] * (1 - f) + rows[:, :, hi] * f).reshape(b, -1)
 
 
-def _picks(est: np.ndarray, refined: np.ndarray, lay: _Layout, err: tuple[float, float], first: int) -> np.ndarray:
-    """One episode's blocks to score next (at most :data:`REFINE_ROUND`, or ``first`` in the first round): the
-    most probable unrefined blocks, as many as leave the normalizer's estimated error (unscored mass times
-    ``expm1`` of the mean interpolation error ``err[0]``) at most :data:`REFINE_NATS`, those holding real mass
-    while the largest error ``err[1]`` exceeds :data:`REFINE_CELL_NATS` or the mean exceeds
-    :data:`REFINE_MEAN_NATS`, and the unrefined blocks around the most likely cell."""
-    m = est.max()
-    mass = np.exp(est - m)[lay.cells].sum(axis=1)
-    mass /= mass.sum()
+def _block_mass(est: np.ndarray, lay: _Layout) -> np.ndarray:
+    """Each block's share of one episode's estimated probability mass."""
+    mass = np.exp(est - est.max())[lay.cells].sum(axis=1)
+    return mass / mass.sum()
+
+
+def _real(lay: _Layout) -> float:
+    """A block's share of the mass above which it holds real mass: :data:`REFINE_SHARE` of the uniform share."""
+    return REFINE_SHARE * lay.cells.shape[1] / lay.block_of.size
+
+
+def _rough(mean_err: np.ndarray | float, max_err: np.ndarray | float, mean_nats: float = REFINE_MEAN_NATS
+           ) -> np.ndarray | bool:
+    """Whether interpolation errors like these are too large to leave a cell where the truth may lie unscored."""
+    return (max_err > REFINE_CELL_NATS) | (mean_err > mean_nats)
+
+
+def _picks(est: np.ndarray, refined: np.ndarray, lay: _Layout, err: np.ndarray, first: int) -> np.ndarray:
+    """One episode's blocks to score next (at most :data:`REFINE_ROUND`; in the first round the ``first`` most
+    probable, the probes and the blocks around the most likely cell, all at once): the unrefined blocks around
+    the most likely cell, those next to a scored block whose errors ``err`` (n_blocks, 2: mean and largest
+    |score - interpolation|; NaN where not scored) are :func:`_rough`, the most probable unrefined blocks, as
+    many as leave the normalizer's estimated error (unscored mass times ``expm1`` of the mean error seen) at most
+    :data:`REFINE_NATS`, and, while the errors seen are rough, those holding real mass."""
+    mass = _block_mass(est, lay)
     open_ = np.flatnonzero(~refined)
     peak = lay.block_of[int(np.argmax(est))]
     near = [int(b) for b in (peak, *lay.nbrs[peak]) if not refined[b]]
     order = open_[np.argsort(-mass[open_], kind="stable")]
     if first:
-        return np.array(list(dict.fromkeys([*order[:first].tolist(), *near])), dtype=int)
+        return np.array(list(dict.fromkeys([*order[:first].tolist(), *near, *lay.probes.tolist()])), dtype=int)
+    n_cells = lay.cells.shape[1]
+    scored = refined.sum() * n_cells
+    mean_err = float(np.nansum(err[:, 0]) * n_cells / scored)
+    max_err = float(np.nanmax(err[:, 1]))
+    rough = refined & _rough(np.nan_to_num(err[:, 0]), np.nan_to_num(err[:, 1]), REFINE_FLOOD_NATS)
+    front = np.zeros_like(refined)
+    front[lay.nbrs[rough].ravel()] = True
+    front &= ~refined
+    front_ = [int(b) for b in order if front[b]]  # the most probable first
     left = mass[order].sum() - np.cumsum(mass[order])  # unscored mass after taking the first i + 1
-    mean_err, max_err = err
     factor = float(np.expm1(min(mean_err, 30.0)))
     need = int(np.searchsorted(-left * factor, -REFINE_NATS, side="left")) + 1 if mass[order].sum() * factor > REFINE_NATS else 0
-    if max_err > REFINE_CELL_NATS or mean_err > REFINE_MEAN_NATS:  # not to be trusted in cells that matter
-        need = max(need, int(np.sum(mass[order] >= REFINE_SHARE * lay.cells.shape[1] / lay.block_of.size)))
-    return np.array(list(dict.fromkeys([*near, *order[:need].tolist()]))[:REFINE_ROUND], dtype=int)
+    if _rough(mean_err, max_err):  # not to be trusted in cells that matter
+        need = max(need, int(np.sum(mass[order] >= _real(lay))))
+    return np.array(list(dict.fromkeys([*near, *front_, *order[:need].tolist()]))[:REFINE_ROUND], dtype=int)
 
 
 def _refine(score: Callable[[np.ndarray], np.ndarray], coarse: np.ndarray, lay: _Layout, first: int) -> np.ndarray:
     """Scores (B, cells) of a refined search: ``coarse`` (B, n_blocks) block-centre scores interpolated to every
-    cell, then whole blocks scored (``score(flat cells (B, M)) -> (B, M)``) in rounds, per episode, until its
-    normalizer's estimated error is at most :data:`REFINE_NATS` nats and the blocks around its most likely cell
-    are scored. Each episode's candidates depend on its own scores alone."""
+    cell, then whole blocks scored (``score(flat cells (B, M)) -> (B, M)``) in rounds, per episode, as
+    :func:`_picks` asks, until it asks for none. Each episode's candidates depend on its own scores alone."""
     b = coarse.shape[0]
     est = lay.interp(coarse)
     refined = np.zeros((b, lay.cells.shape[0]), dtype=bool)
-    err_sum, err_n, err_max = np.zeros(b), np.zeros(b), np.zeros(b)  # |score - interpolation| in scored cells
+    err = np.full((b, lay.cells.shape[0], 2), np.nan)  # each scored block's mean and largest |score - interpolation|
     rnd = 0
     while True:
-        picks = [_picks(est[e], refined[e], lay, (err_sum[e] / max(err_n[e], 1), err_max[e]), first if rnd == 0 else 0)
-                 for e in range(b)]
+        picks = [_picks(est[e], refined[e], lay, err[e], first if rnd == 0 else 0) for e in range(b)]
         rnd += 1
         n = max(len(p) for p in picks)
         if n == 0:
@@ -340,9 +370,7 @@ def _refine(score: Callable[[np.ndarray], np.ndarray], coarse: np.ndarray, lay: 
             if len(p):
                 c = flat[e, :len(p) * lay.cells.shape[1]]
                 f = fine[e, :c.size]
-                d = np.abs(f - est[e, c])
-                err_sum[e] += float(d.sum())
-                err_n[e] += d.size
-                err_max[e] = max(err_max[e], float(d.max()))
+                d = np.abs(f - est[e, c]).reshape(len(p), -1)
+                err[e, p, 0], err[e, p, 1] = d.mean(1), d.max(1)
                 est[e, c] = f
                 refined[e, p] = True

@@ -14,11 +14,11 @@ from benchmark.search import REFINE_CELL_NATS, REFINE_NATS, SearchStats, conditi
 
 
 class _Bumps(GenerativeLocalizer):
-    """A peak whose place, width and ripples come from each episode's target image (so each episode has its own
-    map), on a slope: the sort of smooth, many-moded surface a learned model gives."""
+    """A peak over a floor 12 nats below it, whose place, width and ripples come from each episode's target image
+    (so each episode has its own map), on a slope: the sort of smooth, many-moded surface a learned model gives."""
 
     name = "bumps"
-    default_config = {"width": 0.05, "ripple": 1.0}
+    default_config = {"width": 0.05, "ripple": 0.1}
 
     def encode(self, batch: EpisodeBatch) -> Any:
         m = batch.target_images.reshape(batch.size, -1)
@@ -30,8 +30,8 @@ class _Bumps(GenerativeLocalizer):
         yaw = np.radians(poses[..., 3])
         w, r = self.config["width"], self.config["ripple"]
         d2 = (x - p[..., 0]) ** 2 + (y - p[..., 1]) ** 2
-        return (-d2 / (2 * w**2) + r * np.sin(7 * x + 5 * p[..., 2]) * np.cos(6 * y) + 2 * p[..., 3] * x
-                + 20 * np.cos(yaw - np.pi * p[..., 4]) + 3 * np.sin(3 * yaw))
+        return (np.logaddexp(-d2 / (2 * w**2), -12.0) + r * np.sin(7 * x + 5 * p[..., 2]) * np.cos(6 * y)
+                + 2 * p[..., 3] * x + 20 * np.cos(yaw - np.pi * p[..., 4]) + 3 * np.sin(3 * yaw))
 
 
 def _batch(n: int) -> tuple[EpisodeBatch, np.ndarray]:
@@ -42,12 +42,9 @@ def _batch(n: int) -> tuple[EpisodeBatch, np.ndarray]:
     return EpisodeBatch.of(imgs, ctx, imgs[:, 0], [f"k5-s{i}" for i in range(n)]), truth
 
 
-# (width, ripple, cost): the last surface is rough enough that scoring only the first round's blocks breaks both
-# bounds (0.109 nats on average, 1.06 at most): the stopping rule is what holds them there. The broad peak's
-# interpolation errors (about 0.03 nats in the cells scored first) make the search score every block with real
-# mass (0.39 of the grid)
-@pytest.mark.parametrize(("width", "ripple", "cost"), [(0.02, 1.0, 0.15), (0.05, 1.0, 0.15), (0.2, 1.0, 0.4),
-                                                       (0.3, 8.0, 0.35)])
+# (width, ripple, cost): the rippled surface is rough enough (0.25 nats at most in its scored cells) that the search
+# follows its roughness over most of the grid
+@pytest.mark.parametrize(("width", "ripple", "cost"), [(0.02, 0.1, 0.3), (0.05, 0.1, 0.35), (0.05, 1.0, 0.8)])
 def test_refined_maps_match_the_full_search_at_a_fraction_of_its_cost(width: float, ripple: float, cost: float) -> None:
     batch, truth = _batch(12)
     loc = _Bumps(config={"width": width, "ripple": ripple})
@@ -57,14 +54,14 @@ def test_refined_maps_match_the_full_search_at_a_fraction_of_its_cost(width: flo
     f_xy, r_xy = full.xy.reshape(12, -1), refined.xy.reshape(12, -1)
     assert (f_xy.argmax(1) == r_xy.argmax(1)).all()
     assert (full.yaw.argmax(1) == refined.yaw.argmax(1)).all()
-    # the log-probability of a cell, where the truth may lie, is the full search's to within the issue's bounds:
-    # on average over the belief 0.05 nats, and nowhere with real mass beyond REFINE_CELL_NATS
+    # the log-probability of every cell, where the truth may lie whatever the model thinks, is the full
+    # search's to within the issue's bounds: 0.05 nats on average over the cells, REFINE_CELL_NATS at most
     for f, r in ((f_xy, r_xy), (full.yaw, refined.yaw)):
         d = np.abs(f - r)
-        assert (np.exp(f) * d).sum(1).max() <= 0.05
-        assert d[f > np.log(1e-3)].max() <= REFINE_CELL_NATS
+        assert d.mean(1).max() <= 0.05
+        assert d.max() <= REFINE_CELL_NATS
         assert d[np.arange(len(f)), f.argmax(1)].max() <= 2 * REFINE_NATS  # the most likely cell is scored
-    assert refined_stats.candidates < cost * full_stats.candidates  # broad maps need more of the grid scored
+    assert refined_stats.candidates < cost * full_stats.candidates  # rougher maps need more of the grid scored
 
 
 def test_refined_holds_the_truths_bound_where_a_flat_rough_map_puts_little_mass() -> None:

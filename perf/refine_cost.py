@@ -5,9 +5,9 @@
 
 For the first ``--episodes`` test scenes per k, the refined search (``mode="refined"``) of the plugin, once per
 temperature (``fit``: the checkpoint's own), in this process and one thread: the candidates it scores per
-episode against the full search's 10,360 and the coarse search's, and the seconds per episode. A flatter
-map (a higher temperature) leaves more blocks whose cells hold a real share of the mass, and the refined
-search scores every such block (benchmark/search.py, ``REFINE_SHARE``).
+episode against the full search's 10,360 and the coarse search's, and the seconds per episode. The refined
+search scores more where the likelihood is rough at the block scale (benchmark/search.py): a flatter map (a
+higher temperature) has smaller errors but more blocks with a real share of the mass.
 """
 
 from __future__ import annotations

@@ -75,7 +75,7 @@ PRESETS["tiny_match"] = replace(PRESETS["tiny"], width=16, att_match=1, att_mixt
 
 
 # the preset each model's plugin uses by default: the one its bundled checkpoint was trained at
-SHIPPED = {"gen": "small", "gen_att": "small", "disc": "small_match", "disc_att": "small_match"}
+SHIPPED = {"gen": "small", "gen_att": "small_match", "disc": "small_match", "disc_att": "small_match"}
 
 
 def preset(name: str) -> Sizes:

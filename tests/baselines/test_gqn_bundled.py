@@ -190,11 +190,11 @@ def paper_like_split(tmp_path_factory: pytest.TempPathFactory) -> Path:
 # xy_logp (the panorama's kernel maps around the context poses are a prior from the start), the bundled ones
 # 10.5 above it. `disc_att` (small_match), on yaw: initial weights 0.85 nats above uniform's summed yaw_logp,
 # the bundled ones 1.75 above it. `gen`'s initial weights score 6.9 nats below uniform's yaw_logp summed over
-# k = 10, 20, the bundled ones 2.2 above it; `gen_att`'s initial weights 17.0 below uniform's yaw_logp summed
-# over k = 5, 10, 20, the bundled ones 1.05 above it. The generative models ship for their yaw: on x, y they
-# are still worse than uniform (docs/results.md). perf/bundled_margins.py measures these margins.
+# k = 10, 20, the bundled ones 2.2 above it; `gen_att`'s (small_match) initial weights 8.65 below uniform's
+# yaw_logp summed over k = 5, 10, 20, the bundled ones 1.96 above it. On x, y the generative models' xy_mse is
+# still above uniform's (docs/results.md). perf/bundled_margins.py measures these margins.
 BEATS_UNIFORM = {"disc": ("xy_logp", (5, 10, 20), 9.0), "disc_att": ("yaw_logp", (5, 10, 20), 1.3),
-                 "gen": ("yaw_logp", (10, 20), 1.0), "gen_att": ("yaw_logp", (5, 10, 20), 0.5)}
+                 "gen": ("yaw_logp", (10, 20), 1.0), "gen_att": ("yaw_logp", (5, 10, 20), 1.0)}
 
 
 def test_only_models_that_beat_uniform_ship_one_each_at_its_plugins_preset() -> None:

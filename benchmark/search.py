@@ -330,7 +330,9 @@ def _picks(est: np.ndarray, refined: np.ndarray, lay: _Layout, err: np.ndarray, 
     order = open_[np.argsort(-mass[open_], kind="stable")]
     if first:
         return np.array(list(dict.fromkeys([*order[:first].tolist(), *near, *lay.probes.tolist()])), dtype=int)
-    mean_err, max_err = float(np.nanmean(err[:, 0])), float(np.nanmax(err[:, 1]))
+    n_cells = lay.cells.shape[1]
+    mean_err = float(np.nansum(err[:, 0]) * n_cells / (refined.sum() * n_cells))  # blocks with NaN errors count
+    max_err = float(np.nanmax(err[:, 1]))
     rough = refined & _rough(np.nan_to_num(err[:, 0]), np.nan_to_num(err[:, 1]), REFINE_FLOOD_NATS)
     front = np.zeros_like(refined)
     front[lay.nbrs[rough].ravel()] = True
@@ -349,10 +351,11 @@ def _refine(score: Callable[[np.ndarray], np.ndarray], coarse: np.ndarray, lay: 
     :func:`_picks` asks, until it asks for none. Each episode's candidates depend on its own scores alone."""
     b = coarse.shape[0]
     est = lay.interp(coarse)
+    refined = np.zeros((b, lay.cells.shape[0]), dtype=bool)  # not derived from err: a -inf score leaves it NaN
     err = np.full((b, lay.cells.shape[0], 2), np.nan)  # each scored block's mean and largest |score - interpolation|
     rnd = 0
     while True:
-        picks = [_picks(est[e], ~np.isnan(err[e, :, 0]), lay, err[e], first if rnd == 0 else 0) for e in range(b)]
+        picks = [_picks(est[e], refined[e], lay, err[e], first if rnd == 0 else 0) for e in range(b)]
         rnd += 1
         n = max(len(p) for p in picks)
         if n == 0:
@@ -368,3 +371,4 @@ def _refine(score: Callable[[np.ndarray], np.ndarray], coarse: np.ndarray, lay: 
                 d = np.abs(f - est[e, c]).reshape(len(p), -1)
                 err[e, p, 0], err[e, p, 1] = d.mean(1), d.max(1)
                 est[e, c] = f
+                refined[e, p] = True

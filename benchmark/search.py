@@ -9,11 +9,13 @@ own ``encode`` call, so nothing of one search's conditioning reaches the other.
 ``mode="full"`` scores all 10,000 + 360 candidates. ``mode="coarse"`` scores the centres of 4 x 4-cell
 blocks (625) and of 10-degree yaw blocks (36), then scores every cell of the ``refine`` best x, y blocks (16
 cells each) and of the 4 best yaw blocks; cells not refined take their block's score. ``mode="refined"`` (the
-default) scores the same block centres, interpolates them linearly to every cell, then scores whole blocks in
-rounds: first the most probable, a lattice of probes and those around the most likely cell; then the most
-probable until the estimated error of each episode's normalizer is at most :data:`REFINE_NATS`, and every block
-next to a scored one whose interpolation errors are large (:data:`REFINE_CELL_NATS`, :data:`REFINE_MEAN_NATS`),
-so that rough regions are scored to their end; each episode's candidates depend on its own scores alone. Candidates
+default) scores one cell per block (every fourth x, y cell along each axis, every tenth yaw cell), interpolates
+them linearly to every cell, then scores whole blocks in rounds: first the most probable, a lattice of probes
+and those around the most likely cell; where the probes show a surface too rough for that lattice, every second
+cell (:data:`REFINE_HALF`), the interpolation then starting from those; then the most probable blocks until the
+estimated error of each episode's normalizer is at most :data:`REFINE_NATS`, and every block next to a scored
+one whose interpolation errors are large (:data:`REFINE_CELL_NATS`, :data:`REFINE_FLOOD_NATS`), so that rough
+regions are scored to their end; each episode's candidates depend on its own scores alone. Candidates
 go to the plugin ``chunk`` per episode at a time. The harness feeds the candidates (:func:`search_scores`)
 in the plugin's thread, built chunk by chunk from the conditioning, and assembles the maps
 (:meth:`SearchScores.belief`) in its worker process.
@@ -145,14 +147,14 @@ def search_xy(model: GenerativeLocalizer, batch: EpisodeBatch, inp: SearchInput,
         gx, gy = np.meshgrid(X.centres, Y.centres, indexing="ij")
         return _score(model, state, batch, chunk, stats, cond, x=gx.ravel(), y=gy.ravel()), None, None
     b, nb = batch.size, X.n // XY_BLOCK
-    bc = X.lo + (np.arange(nb) + 0.5) * XY_BLOCK * X.width
-    gx, gy = np.meshgrid(bc, bc, indexing="ij")
-    coarse = _score(model, state, batch, chunk, stats, cond, x=gx.ravel(), y=gy.ravel())
     if mode == "refined":
         def cells(flat: np.ndarray) -> np.ndarray:
             i, j = np.divmod(flat, Y.n)
             return _score(model, state, batch, chunk, stats, cond, x=X.centres[i], y=Y.centres[j])
-        return _refine(cells, coarse, _Layout.of(X.n, XY_BLOCK, True), REFINE_FIRST["xy"]), None, None
+        return _refine(cells, _Layout.of(X.n, XY_BLOCK, True), b, REFINE_FIRST["xy"]), None, None
+    bc = X.lo + (np.arange(nb) + 0.5) * XY_BLOCK * X.width
+    gx, gy = np.meshgrid(bc, bc, indexing="ij")
+    coarse = _score(model, state, batch, chunk, stats, cond, x=gx.ravel(), y=gy.ravel())
     best = np.argsort(-coarse, axis=1, kind="stable")[:, :refine]  # (B, refine) block indices
     bi, bj = np.divmod(best, nb)
     da, dc = np.repeat(np.arange(XY_BLOCK), XY_BLOCK), np.tile(np.arange(XY_BLOCK), XY_BLOCK)
@@ -169,13 +171,13 @@ def search_yaw(model: GenerativeLocalizer, batch: EpisodeBatch, inp: SearchInput
     state = _encode(model, batch, stats)
     if mode == "full":
         return _score(model, state, batch, chunk, stats, cond, yaw=YAW.centres), None, None
-    ny = YAW.n // YAW_BLOCK
-    ybc = YAW.lo + (np.arange(ny) + 0.5) * YAW_BLOCK * YAW.width
-    ycoarse = _score(model, state, batch, chunk, stats, cond, yaw=ybc)
     if mode == "refined":
         def cells(flat: np.ndarray) -> np.ndarray:
             return _score(model, state, batch, chunk, stats, cond, yaw=YAW.centres[flat])
-        return _refine(cells, ycoarse, _Layout.of(YAW.n, YAW_BLOCK, False), REFINE_FIRST["yaw"]), None, None
+        return _refine(cells, _Layout.of(YAW.n, YAW_BLOCK, False), batch.size, REFINE_FIRST["yaw"]), None, None
+    ny = YAW.n // YAW_BLOCK
+    ybc = YAW.lo + (np.arange(ny) + 0.5) * YAW_BLOCK * YAW.width
+    ycoarse = _score(model, state, batch, chunk, stats, cond, yaw=ybc)
     ybest = np.argsort(-ycoarse, axis=1, kind="stable")[:, :4]
     yi = (ybest[:, :, None] * YAW_BLOCK + np.arange(YAW_BLOCK)).reshape(batch.size, -1)
     return ycoarse, yi, _score(model, state, batch, chunk, stats, cond, yaw=YAW.centres[yi])
@@ -232,46 +234,78 @@ roughness until it ends, so that no cell (the truth may lie in any) keeps an est
 while the errors seen average more than :data:`REFINE_MEAN_NATS`, so is every block whose cells hold on average at
 least :data:`REFINE_SHARE` of the uniform probability."""
 REFINE_FLOOD_NATS = 0.025
-REFINE_MEAN_NATS = 0.01
+REFINE_MEAN_NATS = 0.02
 REFINE_SHARE = 0.1
 REFINE_FIRST = {"xy": 16, "yaw": 4}  # blocks scored in the first round, the most probable first
 REFINE_PROBE = 5
 """The first round also scores a lattice of probe blocks, every this many blocks along each axis (25 of the 625
 x, y blocks, 7 of the 36 yaw ones), wherever the mass is: a rough surface far from the mass is found there."""
+REFINE_HALF = 0.2
+"""If at least this share of the probe blocks is rough (:func:`_rough` at :data:`REFINE_FLOOD_NATS`), the episode's
+lattice is halved: every second cell along each axis is scored and the interpolation starts from those."""
 REFINE_ROUND = 32  # most blocks refined per episode per later round
 
 
-def _interp_index(n_cells: int, block: int, circular: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """For each cell, the two block centres around it and the weight of the second: linear interpolation of
-    block-centre scores to every cell (clamped at the edges, or wrapping around for a circular grid)."""
-    nb = n_cells // block
-    u = (np.arange(n_cells) + 0.5) / block - 0.5      # each cell's position in block-centre units
+def _interp_index(n_cells: int, stride: int, offset: int, circular: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For each cell, the two lattice points around it (the lattice: cells ``offset + i * stride``) and the weight
+    of the second: linear interpolation from the lattice to every cell (flat beyond the ends, or wrapping around
+    for a circular grid)."""
+    m = n_cells // stride
+    u = (np.arange(n_cells) - offset) / stride
     lo = np.floor(u).astype(int)
     f = u - lo
     if circular:
-        return lo % nb, (lo + 1) % nb, f
-    return np.clip(lo, 0, nb - 1), np.clip(lo + 1, 0, nb - 1), f
+        return lo % m, (lo + 1) % m, f
+    return np.clip(lo, 0, m - 1), np.clip(lo + 1, 0, m - 1), f
+
+
+@dataclass(frozen=True)
+class _Lattice:
+    """Cells scored before any block (``points``, flat) and how the rest are interpolated from them."""
+
+    points: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+    f: np.ndarray
+    line: np.ndarray  # the lattice's cells along one axis
+
+    @classmethod
+    def of(cls, n: int, stride: int, offset: int, two_d: bool) -> _Lattice:
+        lo, hi, f = _interp_index(n, stride, offset, circular=not two_d)
+        line = np.arange(offset, n, stride)
+        points = (line[:, None] * n + line[None, :]).ravel() if two_d else line
+        return cls(points, lo, hi, f, line)
+
+    def interp(self, est: np.ndarray, two_d: bool) -> np.ndarray:
+        """``est`` (B, cells) read at the lattice points, interpolated to every cell; element by element (no
+        BLAS), so that an episode's estimate does not depend on its batch."""
+        lo, hi, f = self.lo, self.hi, self.f
+        if not two_d:
+            c = est[:, self.line]
+            return c[:, lo] * (1 - f) + c[:, hi] * f
+        b, n = est.shape[0], self.f.size
+        c = est.reshape(b, n, n)[:, self.line][:, :, self.line]                   # (B, m, m)
+        rows = c[:, lo, :] * (1 - f)[:, None] + c[:, hi, :] * f[:, None]        # (B, cells, m)
+        return (rows[:, :, lo] * (1 - f) + rows[:, :, hi] * f).reshape(b, -1)
 
 
 @dataclass(frozen=True)
 class _Layout:
     """A grid's blocks: ``cells`` (n_blocks, cells per block) flat cell indices, ``block_of`` (n_cells,) each
     cell's block, ``nbrs`` (n_blocks, 8 or 2) each block's neighbours (edge blocks repeat themselves; yaw
-    wraps), ``interp`` the block-centre scores (B, n_blocks) interpolated to every cell (B, n_cells)."""
+    wraps), ``probes`` the probe blocks; ``lattices``: one cell per block (its cell ``block // 2`` along each
+    axis), then every second cell (a halved lattice)."""
 
     cells: np.ndarray
     block_of: np.ndarray
     nbrs: np.ndarray
     probes: np.ndarray
-    lo: np.ndarray
-    hi: np.ndarray
-    f: np.ndarray
+    lattices: tuple[_Lattice, _Lattice]
     two_d: bool
 
     @classmethod
     def of(cls, n: int, block: int, two_d: bool) -> _Layout:
         nb = n // block
-        lo, hi, f = _interp_index(n, block, circular=not two_d)
         line = np.arange(REFINE_PROBE // 2, nb, REFINE_PROBE)  # probe blocks along one axis, centred
         if not two_d:
             b = np.arange(nb)
@@ -286,17 +320,8 @@ class _Layout:
             probes = (line[:, None] * nb + line[None, :]).ravel()
         block_of = np.empty(cells.size, dtype=int)
         block_of[cells.ravel()] = np.repeat(np.arange(cells.shape[0]), cells.shape[1])
-        return cls(cells, block_of, nbrs, probes, lo, hi, f, two_d)
-
-    def interp(self, coarse: np.ndarray) -> np.ndarray:
-        """Element by element (no BLAS), so that an episode's estimate does not depend on its batch."""
-        lo, hi, f = self.lo, self.hi, self.f
-        if not self.two_d:
-            return coarse[:, lo] * (1 - f) + coarse[:, hi] * f
-        b, nb = coarse.shape[0], int(np.sqrt(coarse.shape[1]))
-        c = coarse.reshape(b, nb, nb)
-        rows = c[:, lo, :] * (1 - f)[:, None] + c[:, hi, :] * f[:, None]        # (B, cells, nb)
-        return (rows[:, :, lo] * (1 - f) + rows[:, :, hi] * f).reshape(b, -1)
+        lattices = (_Lattice.of(n, block, block // 2, two_d), _Lattice.of(n, block // 2, 0, two_d))
+        return cls(cells, block_of, nbrs, probes, lattices, two_d)
 
 
 def _block_mass(est: np.ndarray, lay: _Layout) -> np.ndarray:
@@ -345,30 +370,68 @@ def _picks(est: np.ndarray, refined: np.ndarray, lay: _Layout, err: np.ndarray, 
     return np.array(list(dict.fromkeys([*near, *front_, *order[:need].tolist()]))[:REFINE_ROUND], dtype=int)
 
 
-def _refine(score: Callable[[np.ndarray], np.ndarray], coarse: np.ndarray, lay: _Layout, first: int) -> np.ndarray:
-    """Scores (B, cells) of a refined search: ``coarse`` (B, n_blocks) block-centre scores interpolated to every
-    cell, then whole blocks scored (``score(flat cells (B, M)) -> (B, M)``) in rounds, per episode, as
-    :func:`_picks` asks, until it asks for none. Each episode's candidates depend on its own scores alone."""
-    b = coarse.shape[0]
-    est = lay.interp(coarse)
+def _score_lists(score: Callable[[np.ndarray], np.ndarray], lists: list[np.ndarray]) -> list[np.ndarray]:
+    """Score each episode's flat cells in one call; an episode with fewer repeats its own first (ignored)."""
+    n = max(len(c) for c in lists)
+    flat = np.stack([np.resize(c, n) if len(c) else np.zeros(n, int) for c in lists])
+    fine = score(flat)
+    return [fine[e, :len(c)] for e, c in enumerate(lists)]
+
+
+def _block_errors(true: np.ndarray, est: np.ndarray, lay: _Layout, blocks: np.ndarray) -> np.ndarray:
+    """(len(blocks), 2): the mean and largest |score - estimate| over each block's cells (one episode)."""
+    d = np.abs(true[lay.cells[blocks]] - est[lay.cells[blocks]])
+    return np.stack([d.mean(1), d.max(1)], 1)
+
+
+def _refine(score: Callable[[np.ndarray], np.ndarray], lay: _Layout, b: int, first: int) -> np.ndarray:
+    """Scores (B, cells) of a refined search for ``b`` episodes (``score(flat cells (B, M)) -> (B, M)``): one cell
+    per block scored and interpolated to every cell; a first round of blocks scored cell by cell; where the
+    probes are rough, every second cell scored and the interpolation redone from those (a halved lattice); then
+    whole blocks in rounds, per episode, as :func:`_picks` asks, until it asks for none. Each episode's candidates
+    depend on its own scores alone."""
+    n_cells = lay.block_of.size
+    known = np.zeros((b, n_cells), dtype=bool)
+    true = np.zeros((b, n_cells))
+    coarse = lay.lattices[0]
+    true[:, coarse.points] = score(np.broadcast_to(coarse.points, (b, coarse.points.size)))
+    known[:, coarse.points] = True
+    est = np.where(known, true, coarse.interp(true, lay.two_d))
     refined = np.zeros((b, lay.cells.shape[0]), dtype=bool)  # not derived from err: a -inf score leaves it NaN
-    err = np.full((b, lay.cells.shape[0], 2), np.nan)  # each scored block's mean and largest |score - interpolation|
+    err = np.full((b, lay.cells.shape[0], 2), np.nan)  # each scored block's mean and largest |score - estimate|
     rnd = 0
     while True:
         picks = [_picks(est[e], refined[e], lay, err[e], first if rnd == 0 else 0) for e in range(b)]
-        rnd += 1
-        n = max(len(p) for p in picks)
-        if n == 0:
+        if not any(len(p) for p in picks):
             return est
-        # an episode needing fewer blocks repeats its own first one (its scores are ignored)
-        chosen = np.stack([np.resize(p, n) if len(p) else np.zeros(n, int) for p in picks])
-        flat = lay.cells[chosen].reshape(b, -1)
-        fine = score(flat)
-        for e, p in enumerate(picks):
-            if len(p):
-                c = flat[e, :len(p) * lay.cells.shape[1]]
-                f = fine[e, :c.size]
-                d = np.abs(f - est[e, c]).reshape(len(p), -1)
-                err[e, p, 0], err[e, p, 1] = d.mean(1), d.max(1)
-                est[e, c] = f
-                refined[e, p] = True
+        lists = [lay.cells[p].ravel() for p in picks]
+        lists = [c[~known[e, c]] for e, c in enumerate(lists)]
+        for e, f in enumerate(_score_lists(score, lists)):
+            true[e, lists[e]], known[e, lists[e]] = f, True
+            if len(picks[e]):
+                err[e, picks[e]] = _block_errors(true[e], est[e], lay, picks[e])
+                est[e, lay.cells[picks[e]].ravel()] = true[e, lay.cells[picks[e]].ravel()]
+                refined[e, picks[e]] = True
+        if rnd == 0:
+            _halve(score, lay, true, known, est, refined, err)
+        rnd += 1
+
+
+def _halve(score: Callable[[np.ndarray], np.ndarray], lay: _Layout, true: np.ndarray, known: np.ndarray,
+           est: np.ndarray, refined: np.ndarray, err: np.ndarray) -> None:
+    """After the first round: the episodes whose probe blocks are rough (at least :data:`REFINE_HALF` of them)
+    score the halved lattice; their unscored cells are interpolated from it, and their scored blocks' errors are
+    measured against that interpolation (in place)."""
+    rough = _rough(np.nan_to_num(err[:, lay.probes, 0]), np.nan_to_num(err[:, lay.probes, 1]), REFINE_FLOOD_NATS)
+    eps = np.flatnonzero(rough.mean(1) >= REFINE_HALF)
+    if not eps.size:
+        return
+    half = lay.lattices[1]
+    lists = [half.points[~known[e, half.points]] if e in eps else half.points[:0] for e in range(len(est))]
+    for e, (c, f) in enumerate(zip(lists, _score_lists(score, lists), strict=True)):
+        true[e, c], known[e, c] = f, True
+    fine = half.interp(true[eps], lay.two_d)
+    for i, e in enumerate(eps):
+        est[e] = np.where(known[e], true[e], fine[i])
+        done = np.flatnonzero(refined[e])
+        err[e, done] = _block_errors(true[e], fine[i], lay, done)

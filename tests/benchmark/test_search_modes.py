@@ -86,6 +86,27 @@ def test_refined_holds_the_truths_bound_where_a_flat_rough_map_puts_little_mass(
         assert (np.abs(f - r) * least).sum() / least.sum() <= 0.05
 
 
+def test_refined_follows_a_rough_region_far_from_the_mass() -> None:
+    # a sharp peak, and a patch of large ripples where the model puts almost no mass: the probes find the patch
+    # and the search scores it to its end, so that a truth lying there keeps no interpolation error
+    class RoughPatch(_Bumps):
+        name = "rough_patch"
+
+        def log_likelihood(self, state: Any, batch: EpisodeBatch, poses: np.ndarray) -> np.ndarray:
+            p = state[:, None, :]
+            x, y, yaw = poses[..., 0], poses[..., 1], np.radians(poses[..., 3])
+            peak = np.logaddexp(-((x - p[..., 0]) ** 2 + (y - p[..., 1]) ** 2) / (2 * 0.03**2), -12.0)
+            inside = (x + p[..., 0]) ** 2 + (y + p[..., 1]) ** 2 < 0.4**2  # around the peak's mirror image
+            return (peak + inside * 1.5 * np.sin(37 * x + 5 * p[..., 2]) * np.cos(41 * y)
+                    + 20 * np.cos(yaw - np.pi * p[..., 4]))
+
+    batch, truth = _batch(6)
+    full = grid_search(RoughPatch(), batch, truth, mode="full")
+    refined = grid_search(RoughPatch(), batch, truth, mode="refined")
+    d = np.abs(full.xy - refined.xy).reshape(6, -1)
+    assert d.max() <= REFINE_CELL_NATS and d.mean(1).max() <= 0.05
+
+
 def test_an_episodes_refined_scores_do_not_depend_on_its_batch() -> None:
     # which cells are scored, and every estimate, come from the episode's own scores alone
     batch, truth = _batch(6)

@@ -83,7 +83,8 @@ def main() -> None:
               help="episodes per localizer call [default: 16; 4 for a generative model]")
 @click.option("--search", type=click.Choice(["refined", "full", "coarse"]), default="refined", show_default=True,
               help="grid search for generative models: refined gives the full search's maps within a measured "
-                   "bound at a tenth of its cost (docs/benchmark.md)")
+                   "bound, scoring where the likelihood is too rough to interpolate: a seventh of the full search "
+                   "on a smooth one, most of it on a rough one (docs/benchmark.md)")
 @click.option("--workers", type=int, default=None,
               help="x, y search processes for a generative model, one thread each, beside one yaw search process "
                    "[default: one per core; 1 with --device cuda]")

@@ -2,7 +2,7 @@
 
     .venv/bin/python perf/search_modes.py record --model gen --data data/d6000 --episodes 100 \
         --out perf/results/search_modes/gen.npz
-    .venv/bin/python perf/search_modes.py compare perf/results/search_modes/gen.npz
+    .venv/bin/python perf/search_modes.py compare perf/results/search_modes/gen.npz [more.npz ...]
 
 ``record`` scores, for the first ``--episodes`` test scenes per k, every candidate any mode can ask for:
 the 10,000 x, y and 360 yaw cell centres and the 625 + 36 block centres (with the conditioning of the run),
@@ -45,7 +45,7 @@ def record(a: argparse.Namespace) -> None:
 
     loc = make_localizer(a.model, json.loads(a.config) if a.config else None, "cpu", a.checkpoint)
     src = EpisodeSource(a.data)
-    by_k = [[s for s in src.specs((5, 10, 20), 0, a.episodes) if s.k == k] for k in (5, 10, 20)]
+    by_k = [[s for s in src.specs((5, 10, 20), 0, a.episodes) if s.k == k][a.skip:] for k in (5, 10, 20)]
     specs = [s for trio in zip(*by_k, strict=True) for s in trio]  # k interleaved: a partial recording has all
     xs, yaws = _axes()
     nc = X.n  # the cells' x values come first in xs, then the block centres'
@@ -138,8 +138,26 @@ def _temperature(arg: str | None, k: int) -> float:
         return temperature_at(json.loads(Path(arg).read_text())["temperature"], k)
 
 
+def _load(paths: list[Path]) -> dict[str, Any]:
+    """Several recordings of one model and dataset as one (an episode recorded twice is kept once)."""
+    rs = [np.load(p) for p in dict.fromkeys(p.resolve() for p in paths)]
+    if len({(str(r["model"]), str(r["data"])) for r in rs}) > 1:
+        raise SystemExit("the recordings are of different models or datasets")
+    seen: set[str] = set()
+    out: dict[str, Any] = {k: [] for k in ("xy", "yaw", "keys", "k", "truth")}
+    for r in rs:
+        for e, key in enumerate(r["keys"]):
+            if str(key) not in seen:
+                seen.add(str(key))
+                for k in out:
+                    out[k].append(r[k][e])
+    out.update(model=rs[0]["model"], data=rs[0]["data"], xs=rs[0]["xs"], yaws=rs[0]["yaws"],
+               seconds=sum(float(r["seconds"]) for r in rs))
+    return out
+
+
 def compare(a: argparse.Namespace) -> None:
-    r = np.load(a.recording)
+    r = _load(a.recording)
     n = len(r["keys"])
     img = np.zeros((1, 1, 3, 2, 2), np.float32)
     batch = EpisodeBatch.of(img, np.zeros((1, 1, 5)), img[:, 0], ["e"])
@@ -180,11 +198,12 @@ def main() -> None:
     rec.add_argument("--model", required=True)
     rec.add_argument("--data", type=Path, required=True)
     rec.add_argument("--episodes", type=int, default=100)
+    rec.add_argument("--skip", type=int, default=0, help="leave out the first N of them per k (recorded elsewhere)")
     rec.add_argument("--config", default=None)
     rec.add_argument("--checkpoint", default=None)
     rec.add_argument("--out", type=Path, required=True)
     cmp = sub.add_parser("compare")
-    cmp.add_argument("recording", type=Path)
+    cmp.add_argument("recording", type=Path, nargs="+", help="recordings of one model, their episodes together")
     cmp.add_argument("--temperature", default=None,
                      help="replay the scores divided by this temperature (a number, or a calibrate JSON); record "
                           "with --config '{\"temperature\": 1.0}' so that the recording holds the raw ELBO")

@@ -80,7 +80,7 @@ def main() -> None:
 @click.option("--config", "config", default=None, help="JSON object (or @file.json) merged over the model's defaults")
 @click.option("--out", type=click.Path(path_type=Path), default=Path("results"), show_default=True)
 @click.option("--batch-size", type=int, default=None,
-              help="episodes per localizer call [default: 16; 4 for a generative model]")
+              help="episodes per localizer call [default: 16; for a generative model 1 on the CPU, 4 on a GPU]")
 @click.option("--search", type=click.Choice(["refined", "full", "coarse"]), default="refined", show_default=True,
               help="grid search for generative models: refined gives the full search's maps within a measured "
                    "bound, scoring where the likelihood is too rough to interpolate: a seventh of the full search "

@@ -160,7 +160,7 @@ def run(model: str, data: Path | str = "data", out: Path | str = "results", cont
         scheduler: str | None = None, threads_per_worker: int = 1) -> Path:
     """Benchmark ``model`` on ``data``'s test split; returns the path of ``results.json``. ``call_timeout``:
     seconds one batch's plugin output may take, past which the run stops with the plugin's error (resumable).
-    ``batch_size``: episodes per plugin call (None: 16, or 4 for a generative model, whose batches are slow).
+    ``batch_size``: episodes per plugin call (None: :func:`default_batch`).
     ``workers``: a generative model's x, y search processes (None: one per core, or 1 on a GPU); with
     ``backend="dask"``, the LocalCluster's worker processes when no ``scheduler`` address is given.
     ``threads_per_worker``: BLAS/OpenMP threads of each local search process (1: ``perf/search_procs.py``
@@ -180,7 +180,7 @@ def run(model: str, data: Path | str = "data", out: Path | str = "results", cont
     run_dir = Path(out) / loc.name
     make_folder(run_dir, BenchError)
     if batch_size is None:
-        batch_size = GENERATIVE_BATCH if loc.kind == "generative" else DISCRIMINATIVE_BATCH
+        batch_size = default_batch(loc.kind, device)
     with folder_lock(run_dir, "mcloc-bench run"):
         # nothing of the episodes is a local of this frame, which stays on the stack beside the plugin; nor the
         # plugin, which _run_locked releases where other processes do the scoring
@@ -193,7 +193,17 @@ def run(model: str, data: Path | str = "data", out: Path | str = "results", cont
 
 
 DISCRIMINATIVE_BATCH = 16
-GENERATIVE_BATCH = 4  # a generative batch takes its searches' time: small batches keep the progress bar moving
+GENERATIVE_BATCH_GPU = 4
+
+
+def default_batch(kind: str, device: str) -> int:
+    """Episodes per plugin call: 16 for a discriminative model; for a generative one, 1 on the CPU, because the
+    refined search asks each episode for its own candidates and a call holds, per episode, as many as the
+    batch's most demanding episode asks for (the others are padded, and the padding costs what a candidate
+    does; docs/benchmark.md); on a GPU, :data:`GENERATIVE_BATCH_GPU` (larger calls; not measured there)."""
+    if kind != "generative":
+        return DISCRIMINATIVE_BATCH
+    return GENERATIVE_BATCH_GPU if device.startswith("cuda") else 1
 
 
 def default_workers(device: str) -> int:

@@ -107,23 +107,27 @@ def _save(a: argparse.Namespace, out: dict[str, Any], xy_all: list[np.ndarray], 
 
 
 class _Lookup(GenerativeLocalizer):
-    """Scores from the recording (one episode per batch)."""
+    """Scores from the recording: row e of a batch from episode e's tables (``xy``, ``yaw``: lists)."""
 
     name = "lookup"
 
-    def __init__(self, xy: np.ndarray, yaw: np.ndarray, xs: np.ndarray, yaws: np.ndarray):
+    def __init__(self, xy: list[np.ndarray], yaw: list[np.ndarray], truth: np.ndarray, xs: np.ndarray,
+                 yaws: np.ndarray):
         super().__init__()
-        self.xy, self.yaw = xy, yaw
+        self.xy, self.yaw, self.truth = xy, yaw, truth
         self.x_at = {round(float(v), 9): i for i, v in enumerate(xs)}
         self.yaw_at = {round(float(v), 9): i for i, v in enumerate(yaws)}
 
     def log_likelihood(self, state: Any, batch: EpisodeBatch, poses: np.ndarray) -> np.ndarray:
-        p = poses[0]
-        if np.unique(p[:, 0]).size > 1:  # x varies: the x, y search (the yaw search's x is the truth's)
-            i = [self.x_at[round(float(v), 9)] for v in p[:, 0]]
-            j = [self.x_at[round(float(v), 9)] for v in p[:, 1]]
-            return self.xy[i, j][None]
-        return self.yaw[[self.yaw_at[round(float(v), 9)] for v in p[:, 3]]][None]
+        out = np.empty(poses.shape[:2])
+        for e, p in enumerate(poses):
+            if (p[:, :2] == self.truth[e, :2]).all():  # the yaw search (its x, y are the truth's; never a cell's)
+                out[e] = self.yaw[e][[self.yaw_at[round(float(v), 9)] for v in p[:, 3]]]
+            else:
+                i = [self.x_at[round(float(v), 9)] for v in p[:, 0]]
+                j = [self.x_at[round(float(v), 9)] for v in p[:, 1]]
+                out[e] = self.xy[e][i, j]
+        return out
 
 
 def _temperature(arg: str | None, k: int) -> float:
@@ -159,29 +163,34 @@ def _load(paths: list[Path]) -> dict[str, Any]:
 def compare(a: argparse.Namespace) -> None:
     r = _load(a.recording)
     n = len(r["keys"])
-    img = np.zeros((1, 1, 3, 2, 2), np.float32)
-    batch = EpisodeBatch.of(img, np.zeros((1, 1, 5)), img[:, 0], ["e"])
     rows: dict[str, dict[str, list[float]]] = {}
-    for e in range(n):
-        t = _temperature(a.temperature, int(r["k"][e]))
-        loc = _Lookup(r["xy"][e] / t, r["yaw"][e] / t, r["xs"], r["yaws"])
-        truth = r["truth"][e][None]
-        ti, tj, ty = int(X.index(truth[0, 0])), int(Y.index(truth[0, 1])), int(YAW.index(truth[0, 3]))
+    ks = np.array(r["k"])
+    groups = [g[i:i + a.batch] for k in (5, 10, 20) for g in [np.flatnonzero(ks == k)] for i in range(0, g.size, a.batch)]
+    for g in groups:
+        k = int(ks[g[0]])
+        t = _temperature(a.temperature, k)
+        truth = np.array([r["truth"][e] for e in g])
+        loc = _Lookup([r["xy"][e] / t for e in g], [r["yaw"][e] / t for e in g], truth, r["xs"], r["yaws"])
+        img = np.zeros((len(g), 1, 3, 2, 2), np.float32)
+        batch = EpisodeBatch.of(img, np.zeros((len(g), 1, 5)), img[:, 0], [f"e{e}" for e in g])
         maps = {}
         for mode in ("full", "refined", "coarse"):
             st = SearchStats()
             b = search_scores(loc, batch, conditioning_of(truth), mode, stats=st).belief()
             maps[mode] = (b, st.candidates)
         f = maps["full"][0]
-        for mode in ("refined", "coarse"):
-            b, cand = maps[mode]
-            row = rows.setdefault(f"{mode} k={int(r['k'][e])}", {"xy": [], "yaw": [], "dxy": [], "dyaw": [], "c": []})
-            row["xy"].append(float(b.xy[0].argmax() == f.xy[0].argmax()))
-            row["yaw"].append(float(b.yaw[0].argmax() == f.yaw[0].argmax()))
-            row["dxy"].append(abs(float(b.xy[0, ti, tj] - f.xy[0, ti, tj])))
-            row["dyaw"].append(abs(float(b.yaw[0, ty] - f.yaw[0, ty])))
-            row["c"].append(cand / maps["full"][1])
-    print(f"{r['model']} on {r['data']}: {n} episodes, recorded in {float(r['seconds']):.0f} s")
+        for i in range(len(g)):
+            ti, tj, ty = int(X.index(truth[i, 0])), int(Y.index(truth[i, 1])), int(YAW.index(truth[i, 3]))
+            for mode in ("refined", "coarse"):
+                b, cand = maps[mode]
+                row = rows.setdefault(f"{mode} k={k}", {"xy": [], "yaw": [], "dxy": [], "dyaw": [], "c": []})
+                row["xy"].append(float(b.xy[i].argmax() == f.xy[i].argmax()))
+                row["yaw"].append(float(b.yaw[i].argmax() == f.yaw[i].argmax()))
+                row["dxy"].append(abs(float(b.xy[i, ti, tj] - f.xy[i, ti, tj])))
+                row["dyaw"].append(abs(float(b.yaw[i, ty] - f.yaw[i, ty])))
+                row["c"].append(cand / maps["full"][1])  # the batch's: its padding counts
+    print(f"{r['model']} on {r['data']}: {n} episodes, recorded in {float(r['seconds']):.0f} s"
+          + (f"; replayed {a.batch} episodes per batch" if a.batch > 1 else ""))
     print("| mode, k | episodes | same x, y cell | same yaw cell | truth xy logp diff mean / max "
           "| truth yaw logp diff mean / max | candidates / full |")
     print("|---|---|---|---|---|---|---|")
@@ -204,6 +213,7 @@ def main() -> None:
     rec.add_argument("--out", type=Path, required=True)
     cmp = sub.add_parser("compare")
     cmp.add_argument("recording", type=Path, nargs="+", help="recordings of one model, their episodes together")
+    cmp.add_argument("--batch", type=int, default=1, help="episodes per search call (of one k, in recorded order)")
     cmp.add_argument("--temperature", default=None,
                      help="replay the scores divided by this temperature (a number, or a calibrate JSON); record "
                           "with --config '{\"temperature\": 1.0}' so that the recording holds the raw ELBO")

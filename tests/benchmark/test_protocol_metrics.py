@@ -112,6 +112,20 @@ def test_generative_grid_search_finds_the_truth_full_and_coarse(bench_data: Path
         assert res["timing"]["candidates"] == per_ep * len(res["episodes"])
 
 
+def test_a_refined_run_scores_only_what_each_episode_asks_for(bench_data: Path, tmp_path: Path) -> None:
+    # each episode's refined search asks for its own candidates; a run on the CPU must not pad one episode's
+    # calls to another's (the padding costs a plugin what real candidates do)
+    from benchmark.search import SearchStats, conditioning_of, search_scores
+    from tests.benchmark.plugins_for_tests import OracleGenerative
+
+    cfg = {"data": str(bench_data)}
+    res = json.loads(run(f"{PLUGINS}:OracleGenerative", bench_data, out=tmp_path, config=cfg, figures=0).read_text())
+    src, loc, alone = EpisodeSource(bench_data), OracleGenerative(config=cfg), SearchStats()
+    for s in src.specs():
+        search_scores(loc, src.batch([s]), conditioning_of(src.poses([s])[:, -1]), "refined", stats=alone)
+    assert res["header"]["search"] == "refined" and res["timing"]["candidates"] == alone.candidates
+
+
 def test_block_sums_are_the_box_average() -> None:
     import torch
     import torch.nn.functional as F

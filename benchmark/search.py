@@ -268,19 +268,20 @@ class _Lattice:
     hi: np.ndarray
     f: np.ndarray
     line: np.ndarray  # the lattice's cells along one axis
+    two_d: bool
 
     @classmethod
     def of(cls, n: int, stride: int, offset: int, two_d: bool) -> _Lattice:
         lo, hi, f = _interp_index(n, stride, offset, circular=not two_d)
         line = np.arange(offset, n, stride)
         points = (line[:, None] * n + line[None, :]).ravel() if two_d else line
-        return cls(points, lo, hi, f, line)
+        return cls(points, lo, hi, f, line, two_d)
 
-    def interp(self, est: np.ndarray, two_d: bool) -> np.ndarray:
+    def interp(self, est: np.ndarray) -> np.ndarray:
         """``est`` (B, cells) read at the lattice points, interpolated to every cell; element by element (no
         BLAS), so that an episode's estimate does not depend on its batch."""
         lo, hi, f = self.lo, self.hi, self.f
-        if not two_d:
+        if not self.two_d:
             c = est[:, self.line]
             return c[:, lo] * (1 - f) + c[:, hi] * f
         b, n = est.shape[0], self.f.size
@@ -341,6 +342,13 @@ def _rough(mean_err: np.ndarray | float, max_err: np.ndarray | float, mean_nats:
     return (max_err > REFINE_CELL_NATS) | (mean_err > mean_nats)
 
 
+def _rough_blocks(err: np.ndarray) -> np.ndarray:
+    """Which blocks' errors ``err`` (..., 2: mean and largest; NaN where not scored) are :func:`_rough` at
+    :data:`REFINE_FLOOD_NATS`: those whose neighbours the search scores, and whose share among the probes halves
+    the lattice."""
+    return _rough(np.nan_to_num(err[..., 0]), np.nan_to_num(err[..., 1]), REFINE_FLOOD_NATS)
+
+
 def _picks(est: np.ndarray, refined: np.ndarray, lay: _Layout, err: np.ndarray, first: int) -> np.ndarray:
     """One episode's blocks to score next (at most :data:`REFINE_ROUND`; in the first round the ``first`` most
     probable, the probes and the blocks around the most likely cell, all at once): the unrefined blocks around
@@ -358,7 +366,7 @@ def _picks(est: np.ndarray, refined: np.ndarray, lay: _Layout, err: np.ndarray, 
     n_cells = lay.cells.shape[1]
     mean_err = float(np.nansum(err[:, 0]) * n_cells / (refined.sum() * n_cells))  # blocks with NaN errors count
     max_err = float(np.nanmax(err[:, 1]))
-    rough = refined & _rough(np.nan_to_num(err[:, 0]), np.nan_to_num(err[:, 1]), REFINE_FLOOD_NATS)
+    rough = refined & _rough_blocks(err)
     front = np.zeros_like(refined)
     front[lay.nbrs[rough].ravel()] = True
     front_ = order[front[order]].tolist()  # unrefined neighbours of rough blocks, the most probable first
@@ -396,7 +404,7 @@ def _refine(score: Callable[[np.ndarray], np.ndarray], lay: _Layout, b: int, fir
     coarse = lay.lattices[0]
     true[:, coarse.points] = score(np.broadcast_to(coarse.points, (b, coarse.points.size)))
     known[:, coarse.points] = True
-    est = np.where(known, true, coarse.interp(true, lay.two_d))
+    est = np.where(known, true, coarse.interp(true))  # a scored cell's estimate is its score, always
     refined = np.zeros((b, lay.cells.shape[0]), dtype=bool)  # not derived from err: a -inf score leaves it NaN
     err = np.full((b, lay.cells.shape[0], 2), np.nan)  # each scored block's mean and largest |score - estimate|
     rnd = 0
@@ -410,7 +418,7 @@ def _refine(score: Callable[[np.ndarray], np.ndarray], lay: _Layout, b: int, fir
             true[e, lists[e]], known[e, lists[e]] = f, True
             if len(picks[e]):
                 err[e, picks[e]] = _block_errors(true[e], est[e], lay, picks[e])
-                est[e, lay.cells[picks[e]].ravel()] = true[e, lay.cells[picks[e]].ravel()]
+                est[e, lists[e]] = f
                 refined[e, picks[e]] = True
         if rnd == 0:
             _halve(score, lay, true, known, est, refined, err)
@@ -422,15 +430,15 @@ def _halve(score: Callable[[np.ndarray], np.ndarray], lay: _Layout, true: np.nda
     """After the first round: the episodes whose probe blocks are rough (at least :data:`REFINE_HALF` of them)
     score the halved lattice; their unscored cells are interpolated from it, and their scored blocks' errors are
     measured against that interpolation (in place)."""
-    rough = _rough(np.nan_to_num(err[:, lay.probes, 0]), np.nan_to_num(err[:, lay.probes, 1]), REFINE_FLOOD_NATS)
-    eps = np.flatnonzero(rough.mean(1) >= REFINE_HALF)
-    if not eps.size:
+    halve = _rough_blocks(err[:, lay.probes]).mean(1) >= REFINE_HALF
+    if not halve.any():
         return
+    eps = np.flatnonzero(halve)
     half = lay.lattices[1]
-    lists = [half.points[~known[e, half.points]] if e in eps else half.points[:0] for e in range(len(est))]
+    lists = [half.points[~known[e, half.points]] if halve[e] else half.points[:0] for e in range(len(est))]
     for e, (c, f) in enumerate(zip(lists, _score_lists(score, lists), strict=True)):
         true[e, c], known[e, c] = f, True
-    fine = half.interp(true[eps], lay.two_d)
+    fine = half.interp(true[eps])
     for i, e in enumerate(eps):
         est[e] = np.where(known[e], true[e], fine[i])
         done = np.flatnonzero(refined[e])

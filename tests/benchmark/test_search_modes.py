@@ -25,9 +25,10 @@ class _Bumps(GenerativeLocalizer):
         return np.stack([np.random.default_rng(int(v * 1e6)).uniform(-0.8, 0.8, 6) for v in m.mean(1)])
 
     def log_likelihood(self, state: Any, batch: EpisodeBatch, poses: np.ndarray) -> np.ndarray:
-        p = state[:, None, :]
-        x, y = poses[..., 0], poses[..., 1]
-        yaw = np.radians(poses[..., 3])
+        return self.surface(state[:, None, :], poses[..., 0], poses[..., 1], np.radians(poses[..., 3]))
+
+    def surface(self, p: np.ndarray, x: np.ndarray, y: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+        """The log-likelihood at candidates x, y, yaw (radians) of episodes with parameters p (B, 1, 6)."""
         w, r = self.config["width"], self.config["ripple"]
         d2 = (x - p[..., 0]) ** 2 + (y - p[..., 1]) ** 2
         return (np.logaddexp(-d2 / (2 * w**2), -12.0) + r * np.sin(7 * x + 5 * p[..., 2]) * np.cos(6 * y)
@@ -71,9 +72,7 @@ def test_refined_holds_the_truths_bound_where_a_flat_rough_map_puts_little_mass(
     class FlatRough(_Bumps):
         name = "flat_rough"
 
-        def log_likelihood(self, state: Any, batch: EpisodeBatch, poses: np.ndarray) -> np.ndarray:
-            p = state[:, None, :]
-            x, y, yaw = poses[..., 0], poses[..., 1], np.radians(poses[..., 3])
+        def surface(self, p: np.ndarray, x: np.ndarray, y: np.ndarray, yaw: np.ndarray) -> np.ndarray:
             d2 = (x - p[..., 0]) ** 2 + (y - p[..., 1]) ** 2
             return (2 * np.exp(-d2 / (2 * 0.3**2)) + 0.2 * np.sin(37 * x + 5 * p[..., 2]) * np.cos(41 * y)
                     + np.cos(yaw - np.pi * p[..., 4]) + 0.2 * np.sin(29 * yaw))
@@ -92,9 +91,7 @@ def test_refined_follows_a_rough_region_far_from_the_mass() -> None:
     class RoughPatch(_Bumps):
         name = "rough_patch"
 
-        def log_likelihood(self, state: Any, batch: EpisodeBatch, poses: np.ndarray) -> np.ndarray:
-            p = state[:, None, :]
-            x, y, yaw = poses[..., 0], poses[..., 1], np.radians(poses[..., 3])
+        def surface(self, p: np.ndarray, x: np.ndarray, y: np.ndarray, yaw: np.ndarray) -> np.ndarray:
             peak = np.logaddexp(-((x - p[..., 0]) ** 2 + (y - p[..., 1]) ** 2) / (2 * 0.03**2), -12.0)
             inside = (x + p[..., 0]) ** 2 + (y + p[..., 1]) ** 2 < 0.4**2  # around the peak's mirror image
             return (peak + inside * 1.5 * np.sin(37 * x + 5 * p[..., 2]) * np.cos(41 * y)

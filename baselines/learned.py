@@ -28,6 +28,23 @@ from benchmark.episodes import EpisodeBatch
 
 from .gqn.presets import SHIPPED
 
+# Candidates per forward pass (the generative plugins' ``rows`` config), chosen per machine unless set.
+# fp32 on a CPU: 128 (perf/gqn_rows.py, AMD EPYC, one thread: 1.38-1.55x the candidates/s of 1024 for the
+# bundled gen and gen_att, the same scores bit for bit; 64-256 within 10% of it). The bf16 paths (AMX, CUDA)
+# keep 1024, where docs/models.md's speeds were measured.
+ROWS_FP32_CPU = 128
+ROWS_BF16 = 1024
+
+
+def resolve_rows(rows: object, precision: str, device: str, owner: str) -> int:
+    """None or ``auto`` (the default) -> :data:`ROWS_BF16` for bf16 or a CUDA device, else
+    :data:`ROWS_FP32_CPU`; an int >= 1 as given. Raises LocalizerError for anything else."""
+    if rows is None or rows == "auto":
+        return ROWS_BF16 if precision == "bf16" or device.split(":")[0] == "cuda" else ROWS_FP32_CPU
+    if isinstance(rows, bool) or not isinstance(rows, int) or rows < 1:
+        raise LocalizerError(f"{owner}: config key 'rows' must be 'auto' or an integer >= 1, got {rows!r}")
+    return rows
+
 
 class _Learned:
     """What the four adapters share: the network, its preset, weights, device and precision."""
@@ -103,7 +120,7 @@ class _Learned:
 
 
 class _Generative(_Learned, GenerativeLocalizer):
-    default_config: ClassVar[dict[str, Any]] = {"preset": "small", "precision": "auto", "seed": 0, "rows": 1024,
+    default_config: ClassVar[dict[str, Any]] = {"preset": "small", "precision": "auto", "seed": 0, "rows": None,
                                                 "compile": False, "temperature": None}
 
     def __init__(self, config: dict[str, Any] | None = None, device: str = "cpu"):
@@ -113,6 +130,8 @@ class _Generative(_Learned, GenerativeLocalizer):
             check_positive(self.config, ("temperature",), self.name)
         self.temperature: float | dict[str, float] = 1.0 if t is None else float(t)
         self._setup()
+        # the run records the number chosen, as it records the precision
+        self.config["rows"] = resolve_rows(self.config["rows"], self.config["precision"], self.device, self.name)
         self._compiled: Any = None
 
     def load_checkpoint(self, path: Path) -> None:
@@ -143,7 +162,7 @@ class _Generative(_Learned, GenerativeLocalizer):
 
         b, m = poses.shape[:2]
         v = self._tensor(to_model_vector(np.asarray(poses, dtype=np.float64)))      # (B, M, 7)
-        rows = max(1, int(self.config["rows"]))
+        rows = self.config["rows"]
         if self.config["compile"]:
             return self._compiled_scores(state, v, rows) / self._temperature(batch.k)
         out = np.empty((b, m), dtype=np.float64)

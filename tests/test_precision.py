@@ -69,3 +69,36 @@ def test_the_matching_recipes_run_in_bf16_as_in_fp32(model: str) -> None:
     else:
         for loc in (lo, hi):
             loc.localize(batch).validate(2, atol=1e-5)
+
+
+@pytest.mark.parametrize("flags,device,want", [({"avx2"}, "cpu", 128), ({"amx_bf16"}, "cpu", 1024),
+                                               ({"avx2"}, "cuda", 1024)])
+def test_the_generative_chunk_follows_the_machine(flags: set, device: str, want: int,
+                                                   monkeypatch: pytest.MonkeyPatch) -> None:
+    """By default ``rows`` is 128 candidates per pass for fp32 on a CPU (1.4-1.55x faster there than 1024,
+    perf/gqn_rows.py) and 1024 on the bf16 paths; the run records the number; a chunk never changes a score."""
+    from baselines.learned import Gen, resolve_rows
+    from benchmark.api import LocalizerError
+    from benchmark.checker import ATOL, RTOL, synthetic_batch
+
+    monkeypatch.setattr(precision, "cpu_flags", lambda: frozenset(flags))
+    assert resolve_rows("auto", precision.resolve("auto", device), device, "gen") == want
+    assert resolve_rows(7, "fp32", device, "gen") == 7
+    for bad in (0, -3, 2.5, True, "many"):
+        with pytest.raises(LocalizerError, match="'rows' must be 'auto' or an integer >= 1"):
+            resolve_rows(bad, "fp32", device, "gen")
+    if device == "cpu":
+        auto = Gen(config={"preset": "tiny"})
+        assert auto.config["rows"] == want
+        with pytest.raises(LocalizerError, match="'rows'"):
+            Gen(config={"preset": "tiny", "rows": 0})
+    fixed = Gen(config={"preset": "tiny", "precision": "fp32", "rows": 5})
+    assert fixed.config["rows"] == 5
+    auto = Gen(config={"preset": "tiny", "precision": "fp32"})
+    batch, _ = synthetic_batch(2, 3)
+    rng = np.random.default_rng(0)
+    poses = np.stack([rng.uniform(-1, 1, (2, 300)), rng.uniform(-1, 1, (2, 300)), np.zeros((2, 300)),
+                      rng.uniform(-180, 180, (2, 300)), np.zeros((2, 300))], -1)
+    a = auto.log_likelihood(auto.encode(batch), batch, poses)
+    b = fixed.log_likelihood(fixed.encode(batch), batch, poses)
+    assert np.allclose(a, b, rtol=RTOL, atol=ATOL)  # the checker's chunking rule: fp32 rounding of ~600-nat sums

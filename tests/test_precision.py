@@ -76,10 +76,9 @@ def test_the_matching_recipes_run_in_bf16_as_in_fp32(model: str) -> None:
 def test_the_generative_chunk_follows_the_machine(flags: set, device: str, want: int,
                                                    monkeypatch: pytest.MonkeyPatch) -> None:
     """By default ``rows`` is 128 candidates per pass for fp32 on a CPU (1.4-1.55x faster there than 1024,
-    perf/gqn_rows.py) and 1024 on the bf16 paths; the run records the number; a chunk never changes a score."""
+    perf/gqn_rows.py) and 1024 on the bf16 paths; the run records the number; a bad one is refused."""
     from baselines.learned import Gen, resolve_rows
     from benchmark.api import LocalizerError
-    from benchmark.checker import ATOL, RTOL, synthetic_batch
 
     monkeypatch.setattr(precision, "cpu_flags", lambda: frozenset(flags))
     assert resolve_rows("auto", precision.resolve("auto", device), device, "gen") == want
@@ -88,17 +87,24 @@ def test_the_generative_chunk_follows_the_machine(flags: set, device: str, want:
         with pytest.raises(LocalizerError, match="'rows' must be 'auto' or an integer >= 1"):
             resolve_rows(bad, "fp32", device, "gen")
     if device == "cpu":
-        auto = Gen(config={"preset": "tiny"})
-        assert auto.config["rows"] == want
+        assert Gen(config={"preset": "tiny"}).config["rows"] == want
+        assert Gen(config={"preset": "tiny", "rows": 5}).config["rows"] == 5
         with pytest.raises(LocalizerError, match="'rows'"):
             Gen(config={"preset": "tiny", "rows": 0})
-    fixed = Gen(config={"preset": "tiny", "precision": "fp32", "rows": 5})
-    assert fixed.config["rows"] == 5
+
+
+def test_the_generative_chunk_never_changes_a_score() -> None:
+    """The default chunk and one of 5 candidates give the same scores, within the checker's chunking rule (fp32
+    rounding of ~600-nat sums)."""
+    from baselines.learned import Gen
+    from benchmark.checker import ATOL, RTOL, synthetic_batch
+
     auto = Gen(config={"preset": "tiny", "precision": "fp32"})
+    fixed = Gen(config={"preset": "tiny", "precision": "fp32", "rows": 5})
     batch, _ = synthetic_batch(2, 3)
     rng = np.random.default_rng(0)
     poses = np.stack([rng.uniform(-1, 1, (2, 300)), rng.uniform(-1, 1, (2, 300)), np.zeros((2, 300)),
                       rng.uniform(-180, 180, (2, 300)), np.zeros((2, 300))], -1)
     a = auto.log_likelihood(auto.encode(batch), batch, poses)
     b = fixed.log_likelihood(fixed.encode(batch), batch, poses)
-    assert np.allclose(a, b, rtol=RTOL, atol=ATOL)  # the checker's chunking rule: fp32 rounding of ~600-nat sums
+    assert np.allclose(a, b, rtol=RTOL, atol=ATOL)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import inspect
 import math
+import os
 import platform
 import time
 from collections.abc import Callable
@@ -20,6 +21,7 @@ from typing import Any
 from mcloc.devices import check_device
 from mcloc.errors import McLocError
 from mcloc.files import folder_lock, make_folder, not_a_file
+from mcloc.precision import cpu_model
 from walker.shards import sha256
 
 from .api import Localizer, LocalizerError
@@ -302,7 +304,7 @@ def _finish(job: Job, per_context: dict[str, Any], figure_maps: dict[str, Any], 
     parallel = plugin_timing.get("processes", 1) > 1  # the plugin's seconds are summed over its processes
     timing = {"total_s": total, "model_s": model_s, "harness_s": None if parallel else total - model_s,
               "episodes_scored_now": todo, "model_s_per_episode": model_s / max(todo, 1),
-              "plugin_processes": plugin_timing.get("processes", 1)}
+              "plugin_processes": plugin_timing.get("processes", 1), "cpu": cpu_model(), "cores": os.cpu_count()}
     if job.generative:
         timing["candidates"] = plugin_timing["candidates"]
         timing["candidates_per_s"] = (plugin_timing["candidates"] / plugin_timing["search_s"]

@@ -15,15 +15,20 @@ CHOICES = ("auto", "bf16", "fp32", "fp64")
 NATIVE_BF16_FLAGS = ("amx_bf16", "avx512_bf16")
 
 
+CPUINFO = Path("/proc/cpuinfo")
+
+
 def _cpuinfo(key: str) -> str | None:
-    """The value of the first ``key`` line of /proc/cpuinfo (None where it or the file is absent)."""
+    """The value of the first ``key`` line of /proc/cpuinfo, the key matched whole ("model" is not "model
+    name"); None where it or the file is absent."""
     try:
-        text = Path("/proc/cpuinfo").read_text()
+        text = CPUINFO.read_text()
     except OSError:
         return None
     for line in text.splitlines():
-        if line.startswith(key):
-            return line.partition(":")[2].strip()
+        name, sep, value = line.partition(":")
+        if sep and name.strip() == key:
+            return value.strip()
     return None
 
 
@@ -34,10 +39,17 @@ def cpu_flags() -> frozenset[str]:
 
 
 def cpu_model() -> str:
-    """The CPU's model name, which every speed figure names (the platform's processor or machine elsewhere)."""
+    """The CPU every speed figure names: its model name with its family and model numbers, since Linux names
+    CPUs of several generations alike ("AMD EPYC" for a first-generation EPYC, family 23 model 1, and for later
+    ones, which compute the same work at different speeds); the platform's processor or machine where there is
+    no /proc/cpuinfo."""
     import platform
 
-    return _cpuinfo("model name") or platform.processor() or platform.machine()
+    name = _cpuinfo("model name")
+    if not name:
+        return platform.processor() or platform.machine()
+    family, model = _cpuinfo("cpu family"), _cpuinfo("model")
+    return f"{name} (family {family}, model {model})" if family and model else name
 
 
 def native_bf16(device: str = "cpu") -> bool:

@@ -25,6 +25,23 @@ def test_this_machines_flags_are_read() -> None:
     assert precision.resolve("auto") == ("bf16" if precision.native_bf16() else "fp32")
 
 
+def test_the_cpu_named_beside_figures_tells_generations_apart(tmp_path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Two EPYCs Linux calls "AMD EPYC" alike are told apart by family and model, read from whole keys ("model"
+    is not "model name", whichever comes first); without /proc/cpuinfo, the platform's name."""
+    info = tmp_path / "cpuinfo"
+    monkeypatch.setattr(precision, "CPUINFO", info)
+    info.write_text("processor\t: 0\nvendor_id\t: AuthenticAMD\nmodel name\t: AMD EPYC\ncpu family\t: 23\n"
+                    "model\t\t: 1\nflags\t\t: fpu avx2 fma\n\nprocessor\t: 1\nmodel name\t: AMD EPYC\n")
+    assert precision.cpu_model() == "AMD EPYC (family 23, model 1)"
+    info.write_text(info.read_text().replace("model\t\t: 1", "model\t\t: 49"))
+    assert precision.cpu_model() == "AMD EPYC (family 23, model 49)"
+    info.write_text("model name\t: Some CPU\n")
+    assert precision.cpu_model() == "Some CPU"
+    info.unlink()
+    import platform
+    assert precision.cpu_model() == (platform.processor() or platform.machine())
+
+
 @pytest.mark.parametrize("flags,want", [({"avx2"}, "fp32"), ({"amx_bf16"}, "bf16")])
 def test_the_plugin_records_what_auto_chose_and_both_paths_agree(flags: set, want: str,
                                                                   monkeypatch: pytest.MonkeyPatch) -> None:

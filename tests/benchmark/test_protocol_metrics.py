@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -12,6 +13,7 @@ from benchmark.belief import BeliefError, PoseBelief
 from benchmark.episodes import EpisodeSource, episode_specs
 from benchmark.grids import PITCH, YAW, X, Y, wrap_degrees
 from benchmark.harness import run
+from mcloc.precision import cpu_model
 
 HERE = Path(__file__).parent
 PLUGINS = HERE / "plugins_for_tests.py"
@@ -110,6 +112,8 @@ def test_generative_grid_search_finds_the_truth_full_and_coarse(bench_data: Path
             assert "z_mae_blocks" not in agg and "pitch_mae_deg" not in agg  # absent, not scored
         per_ep = 10000 + 360 if mode == "full" else 625 + 16 * 16 + 36 + 40
         assert res["timing"]["candidates"] == per_ep * len(res["episodes"])
+        # its times name the machine they were measured on
+        assert res["timing"]["cpu"] == cpu_model() and res["timing"]["cores"] == os.cpu_count()
 
 
 def test_a_refined_run_scores_only_what_each_episode_asks_for(bench_data: Path, tmp_path: Path) -> None:

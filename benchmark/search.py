@@ -6,19 +6,20 @@ prior over the grid, are normalized into log-probability maps. z and pitch are n
 Each search gets only its own conditioning (the truth with the searched components left out, NaN) and its
 own ``encode`` call, so nothing of one search's conditioning reaches the other.
 
-``mode="full"`` scores all 10,000 + 360 candidates. ``mode="coarse"`` scores the centres of 4 x 4-cell
-blocks (625) and of 10-degree yaw blocks (36), then scores every cell of the ``refine`` best x, y blocks (16
-cells each) and of the 4 best yaw blocks; cells not refined take their block's score. ``mode="refined"`` (the
-default) scores one cell per block (every fourth x, y cell along each axis, every tenth yaw cell), interpolates
-them linearly to every cell, then scores whole blocks in rounds: first the most probable, a lattice of probes
-and those around the most likely cell; where the probes show a surface too rough for that lattice, every second
-cell (:data:`REFINE_HALF`), the interpolation then starting from those; then the most probable blocks until the
-estimated error of each episode's normalizer is at most :data:`REFINE_NATS`, and every block next to a scored
-one whose interpolation errors are large (:data:`REFINE_CELL_NATS`, :data:`REFINE_FLOOD_NATS`), so that rough
-regions are scored to their end; each episode's candidates depend on its own scores alone. Candidates
-go to the plugin ``chunk`` per episode at a time. The harness feeds the candidates (:func:`search_scores`)
-in the plugin's thread, built chunk by chunk from the conditioning, and assembles the maps
-(:meth:`SearchScores.belief`) in its worker process.
+``mode="full"`` scores all 10,000 + 360 candidates. ``mode="coarse"`` scores the centres of 4 x 4-cell blocks (625)
+and of 10-degree yaw blocks (36), then scores every cell of the ``refine`` best x, y blocks (16 cells each) and of
+the 4 best yaw blocks; cells not refined take their block's score. ``mode="refined"`` (the default) scores one cell
+per block (every fourth x, y cell along each axis, every tenth yaw cell), interpolates them linearly to every cell
+(extrapolating linearly at the x, y grid's edges), then scores whole blocks in rounds: first the most probable, a
+lattice of probes and those around the most likely cell; where the probes show a surface too rough for that
+lattice, every second cell (:data:`REFINE_HALF`), the interpolation then starting from those; then the most
+probable blocks until the estimated error of each episode's normalizer is at most :data:`REFINE_NATS`, and every
+block next to a scored one whose interpolation errors are large (:data:`REFINE_CELL_NATS`,
+:data:`REFINE_FLOOD_NATS`), so that rough regions are scored to their end, and every block bordering cells the
+plugin rules out (-inf); each episode's candidates depend on its own scores alone. Candidates go to the plugin
+``chunk`` per episode at a time. The harness feeds the candidates (:func:`search_scores`) in the plugin's thread,
+built chunk by chunk from the conditioning, and assembles the maps (:meth:`SearchScores.belief`) in its worker
+process.
 """
 
 from __future__ import annotations
@@ -233,7 +234,7 @@ REFINE_CELL_NATS = 0.5
 roughness until it ends, so that no cell (the truth may lie in any) keeps an estimate that may be this far off;
 while the errors seen average more than :data:`REFINE_MEAN_NATS`, so is every block whose cells hold on average at
 least :data:`REFINE_SHARE` of the uniform probability."""
-REFINE_FLOOD_NATS = 0.025
+REFINE_FLOOD_NATS = 0.075
 REFINE_MEAN_NATS = 0.02
 REFINE_SHARE = 0.1
 REFINE_FIRST = {"xy": 16, "yaw": 4}  # blocks scored in the first round, the most probable first
@@ -241,22 +242,41 @@ REFINE_PROBE = 5
 """The first round also scores a lattice of probe blocks, every this many blocks along each axis (25 of the 625
 x, y blocks, 7 of the 36 yaw ones), wherever the mass is: a rough surface far from the mass is found there."""
 REFINE_HALF = 0.2
-"""If at least this share of the probe blocks is rough (:func:`_rough` at :data:`REFINE_FLOOD_NATS`), the episode's
+"""If at least this share of the probe blocks is rough (:func:`_rough` at :data:`REFINE_HALF_NATS`), the episode's
 lattice is halved: every second cell along each axis is scored and the interpolation starts from those."""
+REFINE_HALF_NATS = 0.025
+"""A probe block's mean interpolation error above which it counts as rough for :data:`REFINE_HALF`: stricter than
+:data:`REFINE_FLOOD_NATS`: a halved lattice costs a quarter of the cells once, and interpolates a rough surface
+well enough that fewer blocks are flooded after it (docs/benchmark.md)."""
 REFINE_ROUND = 32  # most blocks refined per episode per later round
 
 
 def _interp_index(n_cells: int, stride: int, offset: int, circular: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """For each cell, the two lattice points around it (the lattice: cells ``offset + i * stride``) and the weight
-    of the second: linear interpolation from the lattice to every cell (flat beyond the ends, or wrapping around
-    for a circular grid)."""
+    """For each cell, two lattice points (the lattice: cells ``offset + i * stride``) and the weight of the second:
+    linear interpolation from the lattice to every cell, wrapping around for a circular grid; beyond the ends of
+    a grid that is not, linear extrapolation from the last two points (the weight outside [0, 1]), which keeps
+    a slope there: held flat, a broad peak's flank left the edge cells up to 0.8 nats off."""
     m = n_cells // stride
     u = (np.arange(n_cells) - offset) / stride
-    lo = np.floor(u).astype(int)
-    f = u - lo
     if circular:
-        return lo % m, (lo + 1) % m, f
-    return np.clip(lo, 0, m - 1), np.clip(lo + 1, 0, m - 1), f
+        lo = np.floor(u).astype(int)
+        return lo % m, (lo + 1) % m, u - lo
+    lo = np.clip(np.floor(u).astype(int), 0, m - 2)
+    return lo, lo + 1, u - lo
+
+
+def _lerp(a: np.ndarray, b: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """``a (1 - f) + b f`` (``f`` outside [0, 1] extrapolates). Where a point is -inf (a pose the plugin rules
+    out), the estimate is the other point's alone, or -inf if both are: never NaN (0 * -inf) or +inf (-inf
+    weighted negatively), and an unscored cell is not ruled out for its neighbour's sake."""
+    with np.errstate(invalid="ignore"):
+        out = a * (1 - f) + b * f
+    bad = ~np.isfinite(out)
+    if bad.any():
+        fa, fb = np.isfinite(a), np.isfinite(b)
+        other = np.where(fa & ~fb, a, np.where(fb & ~fa, b, np.where(f < 0.5, a, b)))
+        out = np.where(bad, other, out)
+    return out
 
 
 @dataclass(frozen=True)
@@ -283,11 +303,11 @@ class _Lattice:
         lo, hi, f = self.lo, self.hi, self.f
         if not self.two_d:
             c = est[:, self.line]
-            return c[:, lo] * (1 - f) + c[:, hi] * f
+            return _lerp(c[:, lo], c[:, hi], f)
         b, n = est.shape[0], self.f.size
         c = est.reshape(b, n, n)[:, self.line][:, :, self.line]                   # (B, m, m)
-        rows = c[:, lo, :] * (1 - f)[:, None] + c[:, hi, :] * f[:, None]        # (B, cells, m)
-        return (rows[:, :, lo] * (1 - f) + rows[:, :, hi] * f).reshape(b, -1)
+        rows = _lerp(c[:, lo, :], c[:, hi, :], f[:, None])                        # (B, cells, m)
+        return _lerp(rows[:, :, lo], rows[:, :, hi], f).reshape(b, -1)
 
 
 @dataclass(frozen=True)
@@ -342,11 +362,22 @@ def _rough(mean_err: np.ndarray | float, max_err: np.ndarray | float, mean_nats:
     return (max_err > REFINE_CELL_NATS) | (mean_err > mean_nats)
 
 
-def _rough_blocks(err: np.ndarray) -> np.ndarray:
+def _rough_blocks(err: np.ndarray, mean_nats: float = REFINE_FLOOD_NATS) -> np.ndarray:
     """Which blocks' errors ``err`` (..., 2: mean and largest; NaN where not scored) are :func:`_rough` at
-    :data:`REFINE_FLOOD_NATS`: those whose neighbours the search scores, and whose share among the probes halves
-    the lattice."""
-    return _rough(np.nan_to_num(err[..., 0]), np.nan_to_num(err[..., 1]), REFINE_FLOOD_NATS)
+    ``mean_nats``: at :data:`REFINE_FLOOD_NATS`, those whose neighbours the search scores; at
+    :data:`REFINE_HALF_NATS`, the probes whose share halves the lattice."""
+    return _rough(np.nan_to_num(err[..., 0]), np.nan_to_num(err[..., 1]), mean_nats)
+
+
+def _wall_blocks(est: np.ndarray, lay: _Layout) -> np.ndarray:
+    """Which blocks border a ruled-out region (a -inf estimate beside a finite one, in the block or a neighbour):
+    the interpolation there leans on one side alone (:func:`_lerp`), so they are scored."""
+    c = est[lay.cells]
+    neg = np.isneginf(c).any(1)
+    if not neg.any():
+        return neg
+    fin = np.isfinite(c).any(1)
+    return (neg & fin) | (neg & fin[lay.nbrs].any(1)) | (fin & neg[lay.nbrs].any(1))
 
 
 def _picks(est: np.ndarray, refined: np.ndarray, lay: _Layout, err: np.ndarray, first: int) -> np.ndarray:
@@ -361,8 +392,9 @@ def _picks(est: np.ndarray, refined: np.ndarray, lay: _Layout, err: np.ndarray, 
     peak = lay.block_of[int(np.argmax(est))]
     near = [int(b) for b in (peak, *lay.nbrs[peak]) if not refined[b]]
     order = open_[np.argsort(-mass[open_], kind="stable")]
+    wall = order[_wall_blocks(est, lay)[order]].tolist()
     if first:
-        return np.array(list(dict.fromkeys([*order[:first].tolist(), *near, *lay.probes.tolist()])), dtype=int)
+        return np.array(list(dict.fromkeys([*order[:first].tolist(), *near, *lay.probes.tolist(), *wall])), dtype=int)
     n_cells = lay.cells.shape[1]
     mean_err = float(np.nansum(err[:, 0]) * n_cells / (refined.sum() * n_cells))  # blocks with NaN errors count
     max_err = float(np.nanmax(err[:, 1]))
@@ -375,7 +407,7 @@ def _picks(est: np.ndarray, refined: np.ndarray, lay: _Layout, err: np.ndarray, 
     need = int(np.searchsorted(-left * factor, -REFINE_NATS, side="left")) + 1 if mass[order].sum() * factor > REFINE_NATS else 0
     if _rough(mean_err, max_err):  # not to be trusted in cells that matter
         need = max(need, int(np.sum(mass[order] >= _real(lay))))
-    return np.array(list(dict.fromkeys([*near, *front_, *order[:need].tolist()]))[:REFINE_ROUND], dtype=int)
+    return np.array(list(dict.fromkeys([*near, *wall, *front_, *order[:need].tolist()]))[:REFINE_ROUND], dtype=int)
 
 
 def _score_lists(score: Callable[[np.ndarray], np.ndarray], lists: list[np.ndarray]) -> list[np.ndarray]:
@@ -388,7 +420,9 @@ def _score_lists(score: Callable[[np.ndarray], np.ndarray], lists: list[np.ndarr
 
 def _block_errors(true: np.ndarray, est: np.ndarray, lay: _Layout, blocks: np.ndarray) -> np.ndarray:
     """(len(blocks), 2): the mean and largest |score - estimate| over each block's cells (one episode)."""
-    d = np.abs(true[lay.cells[blocks]] - est[lay.cells[blocks]])
+    t, e = true[lay.cells[blocks]], est[lay.cells[blocks]]
+    with np.errstate(invalid="ignore"):
+        d = np.where(np.isneginf(t), 0.0, np.abs(t - e))  # a ruled-out cell holds no truth: its error is none
     return np.stack([d.mean(1), d.max(1)], 1)
 
 
@@ -430,7 +464,7 @@ def _halve(score: Callable[[np.ndarray], np.ndarray], lay: _Layout, true: np.nda
     """After the first round: the episodes whose probe blocks are rough (at least :data:`REFINE_HALF` of them)
     score the halved lattice; their unscored cells are interpolated from it, and their scored blocks' errors are
     measured against that interpolation (in place)."""
-    halve = _rough_blocks(err[:, lay.probes]).mean(1) >= REFINE_HALF
+    halve = _rough_blocks(err[:, lay.probes], REFINE_HALF_NATS).mean(1) >= REFINE_HALF
     if not halve.any():
         return
     eps = np.flatnonzero(halve)

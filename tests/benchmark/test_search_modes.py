@@ -10,7 +10,16 @@ import pytest
 from benchmark.api import GenerativeLocalizer
 from benchmark.episodes import EpisodeBatch
 from benchmark.grids import YAW, X, Y
-from benchmark.search import REFINE_CELL_NATS, REFINE_NATS, SearchStats, conditioning_of, grid_search, search_scores
+from benchmark.search import (
+    REFINE_CELL_NATS,
+    REFINE_NATS,
+    XY_BLOCK,
+    YAW_BLOCK,
+    SearchStats,
+    conditioning_of,
+    grid_search,
+    search_scores,
+)
 
 
 class _Bumps(GenerativeLocalizer):
@@ -45,7 +54,10 @@ def _batch(n: int) -> tuple[EpisodeBatch, np.ndarray]:
 
 # (width, ripple, cost): the rippled surface is rough enough (0.25 nats at most in its scored cells) that the search
 # follows its roughness over most of the grid
-@pytest.mark.parametrize(("width", "ripple", "cost"), [(0.02, 0.1, 0.3), (0.05, 0.1, 0.35), (0.05, 1.0, 0.8)])
+# a broad peak (0.3) puts a steep flank of its log-likelihood at the grid's edges, where a lattice held flat left
+# edge cells up to 0.83 nats off; extrapolated linearly, 0.14
+@pytest.mark.parametrize(("width", "ripple", "cost"), [(0.02, 0.1, 0.3), (0.05, 0.1, 0.35), (0.05, 1.0, 0.8),
+                                                      (0.3, 0.5, 0.4)])
 def test_refined_maps_match_the_full_search_at_a_fraction_of_its_cost(width: float, ripple: float, cost: float) -> None:
     batch, truth = _batch(12)
     loc = _Bumps(config={"width": width, "ripple": ripple})
@@ -102,6 +114,60 @@ def test_refined_follows_a_rough_region_far_from_the_mass() -> None:
     refined = grid_search(RoughPatch(), batch, truth, mode="refined")
     d = np.abs(full.xy - refined.xy).reshape(6, -1)
     assert d.max() <= REFINE_CELL_NATS and d.mean(1).max() <= 0.05
+
+
+def test_refined_keeps_impossible_cells_impossible_and_the_rest_within_the_bound() -> None:
+    # a plugin may give -inf (a pose it rules out): here the last x cells and the first y cells, a disc, and a
+    # yaw sector (none holding a truth, so that no search is ruled out whole). Interpolating or extrapolating
+    # next to such a cell must not make it NaN or +inf (the check would blame the plugin), nor rule out a cell
+    # the full search does not
+    class Walled(_Bumps):
+        name = "walled"
+
+        def surface(self, p: np.ndarray, x: np.ndarray, y: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+            out = super().surface(p, x, y, yaw)
+            wall = ((x > 0.95) | (y < -0.97) | ((x - 0.1) ** 2 + (y - 0.5) ** 2 < 0.2**2)
+                    | (np.cos(yaw - np.radians(17)) > np.cos(np.radians(25))))
+            return np.where(wall, -np.inf, out)
+
+    batch, truth = _batch(6)
+    loc = Walled(config={"width": 0.2, "ripple": 0.1})
+    raw = {m: search_scores(loc, batch, conditioning_of(truth), m) for m in ("full", "refined")}
+    for which, n, block in (("xy", X.n, XY_BLOCK), ("yaw", YAW.n, YAW_BLOCK)):
+        f, r = getattr(raw["full"], which), getattr(raw["refined"], which)
+        blocks = (f.reshape(6, n // block, block, -1, block if which == "xy" else 1) if which == "xy"
+                  else f.reshape(6, n // block, block, 1, 1)).transpose(0, 1, 3, 2, 4)
+        border = np.isneginf(blocks).any((3, 4)) & np.isfinite(blocks).any((3, 4))   # (6, blocks, blocks)
+        assert border.any((1, 2)).all()                                                # walls in every episode
+        cells = np.broadcast_to(border[:, :, :, None, None], blocks.shape).transpose(0, 1, 3, 2, 4).reshape(6, -1)
+        assert np.array_equal(r[cells], f[cells])  # next to a wall the search scores, never interpolates
+    full, refined = raw["full"].belief(), raw["refined"].belief()
+    for f, r in ((full.xy.reshape(6, -1), refined.xy.reshape(6, -1)), (full.yaw, refined.yaw)):
+        assert not np.isnan(r).any() and (r < np.inf).all()
+        assert not (np.isneginf(r) & np.isfinite(f)).any()  # no cell ruled out that the full search keeps
+        assert (f.argmax(1) == r.argmax(1)).all()
+        ok = np.isfinite(f)
+        err = np.abs(np.where(ok, f, 0) - np.where(ok, r, 0))   # where the full search rules out, both do
+        assert err.max() <= REFINE_CELL_NATS
+        assert (err.sum(1) / ok.sum(1)).max() <= 0.05
+
+
+def test_the_lattice_estimate_is_never_nan_or_inf_beside_a_ruled_out_point() -> None:
+    # interpolation weights of 0 and extrapolation weights below 0 meet -inf scores: 0 * -inf is NaN, -inf * -0.5
+    # is +inf; the estimate leans on the possible point instead, and is -inf only between two ruled-out points
+    from benchmark.search import _Layout
+
+    for n, block, two_d in ((X.n, XY_BLOCK, True), (YAW.n, YAW_BLOCK, False)):
+        for lat in _Layout.of(n, block, two_d).lattices:
+            scores = np.zeros((1, lat.f.size ** 2 if two_d else lat.f.size))
+            line = scores.reshape(lat.f.size, -1) if two_d else scores
+            line[..., lat.line[::3]] = -np.inf  # every third lattice column (and its ends' neighbours) ruled out
+            line[..., lat.line[-1]] = line[..., lat.line[0]] = -np.inf
+            est = lat.interp(scores)
+            assert not np.isnan(est).any() and not np.isposinf(est).any()
+            ruled = np.isneginf(est.reshape(lat.f.size, -1) if two_d else est)
+            between = np.isneginf(line[..., lat.line][..., lat.lo]) & np.isneginf(line[..., lat.line][..., lat.hi])
+            assert np.array_equal(ruled.any(0) if two_d else ruled[0], between[0] if two_d else between[0])
 
 
 def test_an_episodes_refined_scores_do_not_depend_on_its_batch() -> None:

@@ -271,12 +271,8 @@ def _lerp(a: np.ndarray, b: np.ndarray, f: np.ndarray) -> np.ndarray:
     weighted negatively), and an unscored cell is not ruled out for its neighbour's sake."""
     with np.errstate(invalid="ignore"):
         out = a * (1 - f) + b * f
-    bad = ~np.isfinite(out)
-    if bad.any():
-        fa, fb = np.isfinite(a), np.isfinite(b)
-        other = np.where(fa & ~fb, a, np.where(fb & ~fa, b, np.where(f < 0.5, a, b)))
-        out = np.where(bad, other, out)
-    return out
+    bad = ~np.isfinite(out)  # a point is -inf: the other one's value (-inf too if both are)
+    return np.where(bad, np.where(np.isfinite(a), a, b), out) if bad.any() else out
 
 
 @dataclass(frozen=True)

@@ -16,6 +16,7 @@ from benchmark.search import (
     XY_BLOCK,
     YAW_BLOCK,
     SearchStats,
+    _Layout,
     conditioning_of,
     grid_search,
     search_scores,
@@ -155,8 +156,6 @@ def test_refined_keeps_impossible_cells_impossible_and_the_rest_within_the_bound
 def test_the_lattice_estimate_is_never_nan_or_inf_beside_a_ruled_out_point() -> None:
     # interpolation weights of 0 and extrapolation weights below 0 meet -inf scores: 0 * -inf is NaN, -inf * -0.5
     # is +inf; the estimate leans on the possible point instead, and is -inf only between two ruled-out points
-    from benchmark.search import _Layout
-
     for n, block, two_d in ((X.n, XY_BLOCK, True), (YAW.n, YAW_BLOCK, False)):
         for lat in _Layout.of(n, block, two_d).lattices:
             scores = np.zeros((1, lat.f.size ** 2 if two_d else lat.f.size))
@@ -167,7 +166,7 @@ def test_the_lattice_estimate_is_never_nan_or_inf_beside_a_ruled_out_point() -> 
             assert not np.isnan(est).any() and not np.isposinf(est).any()
             ruled = np.isneginf(est.reshape(lat.f.size, -1) if two_d else est)
             between = np.isneginf(line[..., lat.line][..., lat.lo]) & np.isneginf(line[..., lat.line][..., lat.hi])
-            assert np.array_equal(ruled.any(0) if two_d else ruled[0], between[0] if two_d else between[0])
+            assert np.array_equal(ruled.any(0) if two_d else ruled[0], between[0])
 
 
 def test_an_episodes_refined_scores_do_not_depend_on_its_batch() -> None:

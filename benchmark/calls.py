@@ -29,6 +29,31 @@ def _span(keys: tuple[str, ...]) -> str:
     return keys[0] if len(keys) == 1 else f"{keys[0]}..{keys[-1]}"
 
 
+CTRL_C = threading.Event()  # set by :func:`ctrl_c_noted`'s handler: a KeyboardInterrupt that was the user's
+
+
+@contextlib.contextmanager
+def ctrl_c_noted() -> Iterator[None]:
+    """While inside: Ctrl-C (SIGINT) still raises KeyboardInterrupt, and also sets :data:`CTRL_C`, so that a plugin
+    call it lands in is not blamed on the plugin. Only in the main thread, and only over Python's own handler."""
+    if threading.current_thread() is not threading.main_thread() or \
+            signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
+        yield
+        return
+
+    def noted(signum: int, frame: Any) -> None:
+        CTRL_C.set()
+        raise KeyboardInterrupt
+
+    CTRL_C.clear()
+    signal.signal(signal.SIGINT, noted)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        CTRL_C.clear()
+
+
 class CallTimeout(BaseException):
     """Raised in the plugin's thread when a call outlives ``--call-timeout`` (a BaseException, so that a
     plugin's ``except Exception`` does not swallow it)."""
@@ -122,9 +147,10 @@ class Caller:
                                  f"episodes {_span(batch.keys)}; the episodes scored before are kept: rerun the same "
                                  "command to resume (with a longer --call-timeout)") from None
         except (SystemExit, KeyboardInterrupt) as e:
+            if isinstance(e, KeyboardInterrupt) and CTRL_C.is_set():
+                raise  # the user's Ctrl-C: the run stops, resumably (harness.Interrupted)
             raise LocalizerError(f"plugin {name!r} raised {type(e).__name__}({e}) on episodes {_span(batch.keys)}: a "
-                                 "plugin must not exit or interrupt the run (if you pressed Ctrl-C, rerun the same "
-                                 "command to resume)") from None
+                                 "plugin must not exit or interrupt the run; the episodes scored before are kept") from None
         except Exception as e:
             culprit = self._find_failing(batch, subset, retry)
             raise LocalizerError(f"plugin {name!r} {_what(e)} (episode {culprit})") from e

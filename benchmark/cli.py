@@ -117,6 +117,10 @@ def run_cmd(model: str, data: Path, contexts: str, episodes: int | None, device:
     except McLocError as e:
         progress.close()
         _fail(str(e))
+    except KeyboardInterrupt as e:  # harness.Interrupted: says where the scored episodes are
+        progress.close()
+        click.echo(f"mcloc-bench: {e or 'interrupted: rerun the same command to resume'}", err=True)
+        sys.exit(130)
     progress.close()
     click.echo((path.parent / "table.md").read_text())
     click.echo(f"results: {path}")

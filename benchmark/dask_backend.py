@@ -14,9 +14,11 @@ is counted twice; an interrupted run resumes from its partial log like a local o
 
 from __future__ import annotations
 
+import contextlib
+import signal
 import threading
 import uuid
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -79,8 +81,9 @@ def connect(scheduler: str | None, workers: int | None) -> Any:
     from .harness import BenchError, default_workers
 
     if scheduler is None:
-        cluster = LocalCluster(n_workers=workers or default_workers("cpu"), threads_per_worker=1, processes=True,
-                               dashboard_address=None)
+        with _sigint_ignored():  # inherited by the worker processes: a Ctrl-C is this process's to handle
+            cluster = LocalCluster(n_workers=workers or default_workers("cpu"), threads_per_worker=1,
+                                   processes=True, dashboard_address=None)
         client = Client(cluster)
         client._mcloc_cluster = cluster  # closed with the client (see close)
         return client
@@ -88,6 +91,21 @@ def connect(scheduler: str | None, workers: int | None) -> Any:
         return Client(scheduler, timeout=SCHEDULER_TIMEOUT_S)
     except (OSError, TimeoutError) as e:
         raise BenchError(f"--scheduler {scheduler}: cannot reach the Dask scheduler ({e})") from None
+
+
+@contextlib.contextmanager
+def _sigint_ignored() -> Iterator[None]:
+    """SIGINT ignored while inside (main thread only). A process started meanwhile keeps it ignored through
+    exec, and its Python then installs no KeyboardInterrupt: Ctrl-C, which reaches the whole process group,
+    stops the run here (which closes the cluster) instead of printing a traceback from every worker."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
 
 
 def close(client: Any) -> None:

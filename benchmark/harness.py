@@ -25,7 +25,7 @@ from mcloc.precision import cpu_model
 from walker.shards import sha256
 
 from .api import Localizer, LocalizerError
-from .calls import Caller
+from .calls import Caller, ctrl_c_noted
 from .episodes import DEFAULT_CONTEXTS, DEFAULT_IMAGE_SIZE, DEFAULT_SEED, PROTOCOL, EpisodeSource, EpisodeSpec
 from .hosts import PluginSpec
 from .pipeline import HostPlan, Job, batch_plan, execute
@@ -36,6 +36,15 @@ from .search import DEFAULT_MODE, MODES
 
 class BenchError(McLocError):
     """Bad arguments or an output folder holding another run (the CLI exits with code 2)."""
+
+
+class Interrupted(KeyboardInterrupt):
+    """A run stopped by Ctrl-C (SIGINT): what was scored is in ``partial``, and the same call resumes it."""
+
+    def __init__(self, partial: Path):
+        super().__init__(f"interrupted: the episodes scored so far are kept in {partial}; rerun the same command "
+                         "to resume")
+        self.partial = partial
 
 
 def _versions() -> dict[str, str]:
@@ -188,10 +197,15 @@ def run(model: str, data: Path | str = "data", out: Path | str = "results", cont
         # plugin, which _run_locked releases where other processes do the scoring
         box = [loc]
         del loc
-        return _run_locked(model, box, run_dir, _Args(data, tuple(contexts), episodes, seed, image_size, use_cache,
-                                                      figures, batch_size, search, chunk, call_timeout, workers,
-                                                      backend, scheduler, threads_per_worker),
-                           progress, t_start)
+        try:
+            with ctrl_c_noted():
+                return _run_locked(model, box, run_dir, _Args(data, tuple(contexts), episodes, seed, image_size,
+                                                              use_cache, figures, batch_size, search, chunk,
+                                                              call_timeout, workers, backend, scheduler,
+                                                              threads_per_worker),
+                                   progress, t_start)
+        except KeyboardInterrupt:
+            raise Interrupted(run_dir / "partial.jsonl") from None
 
 
 DISCRIMINATIVE_BATCH = 16

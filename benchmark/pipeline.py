@@ -352,8 +352,14 @@ def _worker_main(handoff: list[Any]) -> None:
     conn, job, batches, outputs, theirs = handoff
     handoff.clear()
     if theirs is not None:
+        import signal
+
         theirs.close()  # the forked copy of the plugin side's end: so that its death reads as EOF here
         one_blas_thread()
+        # Ctrl-C reaches the whole process group: the plugin's side handles it and sends Stop, and this
+        # process then scores and logs every output it was given before it ends (a KeyboardInterrupt here
+        # would drop them)
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         path = _Worker(conn, job, batches, outputs).serve()
         conn.send(m.Done(path))

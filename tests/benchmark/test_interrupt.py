@@ -1,0 +1,99 @@
+"""Ctrl-C on ``mcloc-bench run``, as a terminal sends it (SIGINT to the whole process group): the run stops at
+once with exit code 130 and a line saying where the scored episodes are, leaves no process behind, keeps every
+episode it scored, and the same command resumes it to the results of a run never interrupted."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from benchmark.harness import run
+
+HERE = Path(__file__).parent
+PLUGINS = HERE / "plugins_for_tests.py"
+BENCH = [sys.executable, "-m", "benchmark.cli"]
+
+
+def _sigint_default() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_DFL)  # a shell's background job would inherit SIGINT ignored
+
+
+def _lines(path: Path) -> list[str]:
+    return path.read_text().splitlines() if path.exists() else []
+
+
+def _running_in_group(pgid: int, within_s: float) -> list[str]:
+    """The processes of group ``pgid`` still running (not zombies) once ``within_s`` seconds have passed or
+    none is left. A Dask worker's hosts end on their own when the pipe to it closes, after their current call."""
+    deadline = time.time() + within_s
+    while True:
+        left = []
+        for stat in Path("/proc").glob("[0-9]*/stat"):
+            try:
+                fields = stat.read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue  # ended meanwhile
+            if int(fields[2]) == pgid and fields[0] != "Z":
+                left.append(stat.parent.name)
+        if not left or time.time() > deadline:
+            return left
+        time.sleep(0.05)
+
+
+def _ctrl_c_after_first_episode(args: list[str], partial: Path) -> tuple[int, str, float]:
+    proc = subprocess.Popen(args, start_new_session=True, preexec_fn=_sigint_default, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while time.time() < deadline and len(_lines(partial)) < 2 and proc.poll() is None:
+        time.sleep(0.02)
+    assert proc.poll() is None and len(_lines(partial)) >= 2, "the run never scored a first episode"
+    os.killpg(proc.pid, signal.SIGINT)
+    t = time.time()
+    _, err = proc.communicate(timeout=60)
+    stopped_in = time.time() - t
+    assert _running_in_group(proc.pid, within_s=10) == [], "a plugin host or worker was left running"
+    return proc.returncode, err, stopped_in
+
+
+@pytest.mark.parametrize("backend", ["local", "dask"])
+def test_ctrl_c_stops_a_generative_run_which_resumes_to_the_same_results(bench_data: Path, tmp_path: Path,
+                                                                          backend: str) -> None:
+    """With ``--backend dask`` the LocalCluster's worker processes get the SIGINT too: no traceback of theirs."""
+    cfg = {"delay": 0.15}  # each search call sleeps: the run is mid-way when the first episode is logged
+    args = [*BENCH, "run", "--model", f"{PLUGINS}:SlowGenerative", "--data", str(bench_data), "--out",
+            str(tmp_path / "cut"), "--figures", "0", "--config", json.dumps(cfg), "--workers", "1",
+            "--contexts", "5,10", "--backend", backend]
+    partial = tmp_path / "cut" / "slow_generative" / "partial.jsonl"
+    code, err, stopped_in = _ctrl_c_after_first_episode(args, partial)
+    assert code == 130, err
+    assert f"interrupted: the episodes scored so far are kept in {partial}" in err and "Traceback" not in err, err
+    assert stopped_in < 10  # not the rest of the run (4 episodes, several 0.15 s calls each)
+    kept = _lines(partial)
+    assert len(kept) >= 2 and not (partial.parent / "results.json").exists()
+    r = subprocess.run(args, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    resumed = json.loads((partial.parent / "results.json").read_text())
+    straight = json.loads(run(f"{PLUGINS}:SlowGenerative", bench_data, out=tmp_path / "straight", figures=0,
+                              config=cfg, workers=1, contexts=(5, 10)).read_text())
+    assert resumed["episodes"] == straight["episodes"] and resumed["per_context"] == straight["per_context"]
+    by_key = {e["key"]: e for e in resumed["episodes"]}
+    assert all(by_key[r["key"]] == r for r in map(json.loads, kept[1:]))  # kept as scored
+
+
+def test_ctrl_c_inside_a_plugin_call_is_the_users_stop_not_the_plugins_failure(bench_data: Path,
+                                                                                tmp_path: Path) -> None:
+    """The plugin runs in the calling process: the interrupt lands in its call (a 60 s sleep on scene 1)."""
+    args = [*BENCH, "run", "--model", f"{PLUGINS}:Sleeps", "--data", str(bench_data), "--out", str(tmp_path),
+            "--figures", "0", "--batch-size", "1", "--config", json.dumps({"scene": 1, "seconds": 60.0})]
+    partial = tmp_path / "sleeps" / "partial.jsonl"
+    code, err, stopped_in = _ctrl_c_after_first_episode(args, partial)
+    assert code == 130 and "interrupted: the episodes scored so far are kept" in err, err
+    assert "raised KeyboardInterrupt" not in err and stopped_in < 10, err
+    assert len(_lines(partial)) >= 2

@@ -128,6 +128,11 @@ def main(ctx: click.Context, scenes: int | None, out: Path, preset_name: str, se
     except McLocError as e:
         progress.close()
         _fail(str(e))
+    except KeyboardInterrupt:
+        progress.close()
+        click.echo(f"mcloc-gen: interrupted: the scenes finished so far are kept in {out / '.work'}; rerun the same "
+                   "command to resume", err=True)
+        sys.exit(130)
     progress.close()
     click.echo(summary.text())
 

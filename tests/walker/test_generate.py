@@ -112,6 +112,26 @@ def test_resumes_after_sigkill_with_nothing_lost_or_duplicated(tiny_dataset: Pat
     assert r.returncode == 0 and "nothing to do" in r.stdout
 
 
+def test_ctrl_c_stops_with_130_and_the_same_command_resumes(tiny_dataset: Path, tmp_path: Path) -> None:
+    """A terminal's Ctrl-C (SIGINT to the process group, the workers included)."""
+    out = tmp_path / "cut"
+    args = [*CLI, *TINY_ARGS, "--workers", "2", "--config", str(_tiny_json(tmp_path)), "--out", str(out)]
+    proc = subprocess.Popen(args, start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    scenes, deadline = out / ".work" / "scenes", time.time() + 120
+    while time.time() < deadline and not (scenes.exists() and any(scenes.glob("*.npz"))) and proc.poll() is None:
+        time.sleep(0.02)
+    assert proc.poll() is None, "finished before the first scene was saved"
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert f"interrupted: the scenes finished so far are kept in {out / '.work'}" in err and "Traceback" not in err
+    assert not (out / "manifest.json").exists()
+    r = subprocess.run(args, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert _files(out) == _files(tiny_dataset)
+
+
 def _pickle_payload(cmd: str) -> bytes:
     import pickle
 

@@ -62,13 +62,22 @@ def _ctrl_c_after_first_episode(args: list[str], partial: Path) -> tuple[int, st
     return proc.returncode, err, stopped_in
 
 
+CFG = {"delay": 0.15}  # each search call sleeps: the run is mid-way when the first episode is logged
+
+
+@pytest.fixture(scope="module")
+def straight(bench_data: Path, tmp_path_factory: pytest.TempPathFactory) -> dict:
+    """The results of the same run, never interrupted."""
+    return json.loads(run(f"{PLUGINS}:SlowGenerative", bench_data, out=tmp_path_factory.mktemp("straight"),
+                          figures=0, config=CFG, workers=1, contexts=(5, 10)).read_text())
+
+
 @pytest.mark.parametrize("backend", ["local", "dask"])
 def test_ctrl_c_stops_a_generative_run_which_resumes_to_the_same_results(bench_data: Path, tmp_path: Path,
-                                                                          backend: str) -> None:
+                                                                          straight: dict, backend: str) -> None:
     """With ``--backend dask`` the LocalCluster's worker processes get the SIGINT too: no traceback of theirs."""
-    cfg = {"delay": 0.15}  # each search call sleeps: the run is mid-way when the first episode is logged
     args = [*BENCH, "run", "--model", f"{PLUGINS}:SlowGenerative", "--data", str(bench_data), "--out",
-            str(tmp_path / "cut"), "--figures", "0", "--config", json.dumps(cfg), "--workers", "1",
+            str(tmp_path / "cut"), "--figures", "0", "--config", json.dumps(CFG), "--workers", "1",
             "--contexts", "5,10", "--backend", backend]
     partial = tmp_path / "cut" / "slow_generative" / "partial.jsonl"
     code, err, stopped_in = _ctrl_c_after_first_episode(args, partial)
@@ -80,8 +89,6 @@ def test_ctrl_c_stops_a_generative_run_which_resumes_to_the_same_results(bench_d
     r = subprocess.run(args, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     resumed = json.loads((partial.parent / "results.json").read_text())
-    straight = json.loads(run(f"{PLUGINS}:SlowGenerative", bench_data, out=tmp_path / "straight", figures=0,
-                              config=cfg, workers=1, contexts=(5, 10)).read_text())
     assert resumed["episodes"] == straight["episodes"] and resumed["per_context"] == straight["per_context"]
     by_key = {e["key"]: e for e in resumed["episodes"]}
     assert all(by_key[r["key"]] == r for r in map(json.loads, kept[1:]))  # kept as scored

@@ -23,6 +23,7 @@ from collections import deque
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
+from fractions import Fraction
 from pathlib import Path
 from queue import Empty, Queue
 from typing import Any
@@ -48,12 +49,17 @@ SLACK_BYTES = 1 << 16  # room for what a plugin adds to its output beyond the ma
 
 
 def batch_plan(specs: list[EpisodeSpec], batch_size: int) -> list[list[EpisodeSpec]]:
-    """The episodes in batches of up to ``batch_size``, each of one context size, in protocol order."""
-    parts: list[list[EpisodeSpec]] = []
+    """The episodes in batches of up to ``batch_size``, each of one context size in protocol order, the context
+    sizes' batches interleaved in proportion: the i-th of a context size's n batches goes at (i + 1/2) / n of
+    the run (ties in the order of ``specs``' context sizes). A larger k costs more per episode, so in k order the
+    progress bar's rate, and its ETA, would be the first k's for a third of the run; interleaved, they are the
+    whole run's from its first batches, and a run stopped part-way has scored the first scenes of every k."""
+    per_k: list[list[list[EpisodeSpec]]] = []
     for k in dict.fromkeys(s.k for s in specs):
         ks = [s for s in specs if s.k == k]
-        parts += [ks[i:i + batch_size] for i in range(0, len(ks), batch_size)]
-    return parts
+        per_k.append([ks[i:i + batch_size] for i in range(0, len(ks), batch_size)])
+    slots = sorted((Fraction(2 * i + 1, 2 * len(parts)), j, i) for j, parts in enumerate(per_k) for i in range(len(parts)))
+    return [per_k[j][i] for _, j, i in slots]
 
 
 @dataclass

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from typing import Any
 
+SMOOTHING = 0.05  # tqdm's rate: an exponential average over the updates, close to the mean over the run
+
 
 class LazyBar:
     """Call with (done, total); the bar is created on the first call, so a run with nothing to do prints
@@ -19,7 +21,7 @@ class LazyBar:
         if self.bar is None:
             from tqdm import tqdm
 
-            self.bar = tqdm(total=total, initial=done, unit=self.unit, dynamic_ncols=True, smoothing=0.05)
+            self.bar = tqdm(total=total, initial=done, unit=self.unit, dynamic_ncols=True, smoothing=SMOOTHING)
         self.bar.update(done - self.bar.n)
 
     def close(self) -> None:

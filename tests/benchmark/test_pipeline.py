@@ -13,8 +13,9 @@ import pytest
 
 from benchmark.api import DiscriminativeLocalizer, LocalizerError
 from benchmark.belief import PoseBelief
-from benchmark.episodes import EpisodeBatch
+from benchmark.episodes import EpisodeBatch, EpisodeSpec
 from benchmark.harness import run
+from benchmark.pipeline import batch_plan
 
 
 class _Watcher(DiscriminativeLocalizer):
@@ -104,3 +105,21 @@ def test_the_worker_keeps_blas_to_one_thread_and_the_plugin_keeps_its_own(bench_
     assert q.get(timeout=30) == 1
     p.join()
     assert _blas_threads() == before
+
+
+@pytest.mark.parametrize("counts,batch", [((1000, 1000, 1000), 1), ((3, 40, 17), 1), ((37, 5, 100), 16)])
+def test_the_batch_plan_spreads_every_context_size_over_the_run(counts: tuple[int, ...], batch: int) -> None:
+    """So that the progress bar's rate is the whole run's from the start, and a stopped run has the first scenes
+    of every k: after any number m of the N batches, each k has had within 2 of its share m * n_k / N (the
+    interleaving puts a k's i-th batch at (i + 1/2) / n_k: at most 1/2 + 3/2 * n_k / N off with 3 sizes)."""
+    specs = [EpisodeSpec(k, s, (0,), 1) for k, n in zip((5, 10, 20), counts, strict=True) for s in range(n)]
+    plan = batch_plan(specs, batch)
+    for k in (5, 10, 20):  # each k's batches hold its episodes once each, in order, one k per batch
+        assert [s for p in plan if p[0].k == k for s in p] == [s for s in specs if s.k == k]
+    assert all(len({s.k for s in p}) == 1 and len(p) <= batch for p in plan)
+    n = {k: sum(p[0].k == k for p in plan) for k in (5, 10, 20)}
+    seen = dict.fromkeys(n, 0)
+    for m, p in enumerate(plan, 1):
+        seen[p[0].k] += 1
+        assert all(abs(seen[k] - m * n[k] / len(plan)) < 2 for k in n), (m, seen)
+    assert batch_plan(specs, batch) == plan  # a pure function of the episodes

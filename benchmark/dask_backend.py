@@ -3,8 +3,8 @@
 Each task is one batch's work of one kind: the x, y search, the yaw search (generative) or ``localize``
 (discriminative). On its worker, a task loads its batch from the dataset (the same path on every machine, as
 for ``mcloc-gen``), masks the truth down to its search's conditioning and hands both to that worker's plugin
-host of its kind (:mod:`benchmark.hosts`: one process per kind and worker, which loads the plugin once and
-never sees the truth). The calling process validates and scores every output against the truth, logs it
+host of its kind (:mod:`benchmark.hosts`: one process per kind, worker and run, which loads the plugin once
+and never sees the truth; closed on every worker when the run ends). The calling process validates and scores every output against the truth, logs it
 to ``partial.jsonl`` and writes the results, exactly as a local run does: the batch plan, the hosts' one
 thread each and the scoring are the same, so results.json is the same but for its timing.
 
@@ -32,6 +32,7 @@ SCHEDULER_TIMEOUT_S = 10
 _lock = threading.Lock()
 _hosts: dict[tuple[Any, ...], tuple[Host, threading.Lock]] = {}
 _sources: dict[tuple[Any, ...], Any] = {}
+_ended: set[str] = set()  # the runs whose hosts this worker has closed
 
 
 def _source(root: str, image_size: int, use_cache: bool, fingerprint: str) -> Any:
@@ -51,9 +52,11 @@ def _source(root: str, image_size: int, use_cache: bool, fingerprint: str) -> An
     return src
 
 
-def _host(spec: PluginSpec, role: Role) -> tuple[Host, threading.Lock]:
-    key = (spec.model, repr(sorted(spec.config.items())), spec.device, spec.checkpoint, role)
+def _host(spec: PluginSpec, role: Role, run_id: str) -> tuple[Host, threading.Lock]:
+    key = (spec.model, repr(sorted(spec.config.items())), spec.device, spec.checkpoint, role, run_id)
     with _lock:
+        if run_id in _ended:
+            raise LocalizerError(f"run {run_id} has ended: its hosts are closed")
         got = _hosts.get(key)
         if got is None or got[0].proc.poll() is not None:
             host = Host(spec, role)
@@ -62,15 +65,30 @@ def _host(spec: PluginSpec, role: Role) -> tuple[Host, threading.Lock]:
     return got
 
 
-def batch_task(spec: PluginSpec, role: Role, data: tuple[str, int, bool, str], part: list[Any], n: int) -> Result:
-    """One batch's work of ``role.work`` on this worker (runs in the Dask worker)."""
+def batch_task(spec: PluginSpec, role: Role, data: tuple[str, int, bool, str], part: list[Any], n: int,
+               run_id: str) -> Result:
+    """One batch's work of ``role.work`` on this worker (runs in the Dask worker), in the host of its kind that
+    this worker keeps for the run ``run_id``."""
     src = _source(*data)
     batch = src.batch(part)
     inp = None if role.work == "localize" else SearchInput(masked(src.poses(part)[:, -1], role.work))
-    host, lock = _host(spec, role)
+    host, lock = _host(spec, role, run_id)
     with lock:
         host.submit(n, batch, inp)
         return host.recv()
+
+
+def release_hosts(run_id: str) -> int:
+    """Close this worker's hosts of the run ``run_id`` (run on every worker as the run ends, however it ends, so
+    that no plugin stays loaded, on a GPU or in memory, on a cluster shared with other work); how many."""
+    from .hosts import close_hosts
+
+    with _lock:
+        _ended.add(run_id)  # a task of the run that starts later gets no new host
+        keys = [k for k in _hosts if k[-1] == run_id]
+        mine = [_hosts.pop(k)[0] for k in keys]
+    close_hosts(mine, grace_s=1.0)
+    return len(mine)
 
 
 def connect(scheduler: str | None, workers: int | None) -> Any:
@@ -134,6 +152,7 @@ def execute_dask(job: Job, spec: PluginSpec, search: str, chunk: int | None, cal
     timing: dict[str, Any] = {"model_s": 0.0, "candidates": 0, "search_s": 0.0,
                               "processes": n_workers * len(works)}  # plugin hosts, one per worker and kind
     futures = as_completed()
+    pending: set[Any] = set()
     n_next, error = 0, None
     run_id = uuid.uuid4().hex
     try:
@@ -145,8 +164,10 @@ def execute_dask(job: Job, spec: PluginSpec, search: str, chunk: int | None, cal
             part = job.parts[n_next]
             got[n_next] = {}
             for w in works:
-                futures.add(client.submit(batch_task, spec, roles[w], data, part, n_next, pure=False,
-                                          key=f"mcloc-{w}-{n_next}-{run_id}"))
+                f = client.submit(batch_task, spec, roles[w], data, part, n_next, run_id, pure=False,
+                                  key=f"mcloc-{w}-{n_next}-{run_id}")
+                pending.add(f)
+                futures.add(f)
             n_next += 1
 
         while n_next < min(n_parts, limit):
@@ -157,6 +178,7 @@ def execute_dask(job: Job, spec: PluginSpec, search: str, chunk: int | None, cal
             except Exception as e:  # noqa: BLE001 - e.g. KilledWorker: the task's workers kept dying
                 raise LocalizerError(f"a Dask task of the run failed: {type(e).__name__}: {e}; the episodes scored "
                                      "before are kept: rerun the same command to resume") from None
+            pending.discard(fut)
             fut.release()
             for k in ("model_s", "candidates", "search_s"):
                 timing[k] += getattr(r, k)
@@ -180,4 +202,10 @@ def execute_dask(job: Job, spec: PluginSpec, search: str, chunk: int | None, cal
         per_context = scorer.per_context()
     finally:
         scorer.close()
+        try:
+            if pending:
+                client.cancel(list(pending))  # what is still queued or running (the run failed or was interrupted)
+            client.run(release_hosts, run_id)
+        except Exception:  # noqa: BLE001 - a cluster gone: its workers, and their hosts, went with it
+            pass
     return job.finish(job, per_context, scorer.figure_maps, timing)

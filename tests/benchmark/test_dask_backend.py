@@ -34,12 +34,27 @@ def _same(a: Path, b: Path) -> None:
     assert ra == rb
 
 
+def _hosts_running() -> int:
+    """On a worker: its plugin hosts still running."""
+    from benchmark import dask_backend
+
+    return sum(h.proc.poll() is None for h, _ in dask_backend._hosts.values())
+
+
+def _hosts_left(cluster: Any) -> list[int]:
+    from distributed import Client
+
+    with Client(cluster.scheduler_address) as c:
+        return sorted(c.run(_hosts_running).values())
+
+
 @pytest.mark.parametrize("model", ["context_prior", "nearest_view"])
 def test_a_dask_run_gives_the_local_runs_results(bench_data: Path, tmp_path: Path, cluster: Any, model: str) -> None:
     local = run(model, bench_data, out=tmp_path / "local", figures=1)
     dask = run(model, bench_data, out=tmp_path / "dask", figures=1, backend="dask", scheduler=cluster.scheduler_address)
     _same(local, dask)
     assert (dask.parent / "figures").is_dir() and (dask.parent / "table.md").is_file()
+    assert _hosts_left(cluster) == [0, 0]  # no worker keeps the plugin loaded (memory, a GPU) after the run
 
 
 def test_a_worker_killed_mid_run_loses_nothing_and_counts_nothing_twice(bench_data: Path, tmp_path: Path,
@@ -71,9 +86,10 @@ def test_an_interrupted_dask_run_resumes(bench_data: Path, tmp_path: Path, clust
     with pytest.raises(LocalizerError, match="interrupted on purpose"):
         run(f"{PLUGINS}:SlowGenerative", bench_data, out=tmp_path / "dask", backend="dask",
             scheduler=cluster.scheduler_address, **kw)
+    assert _hosts_left(cluster) == [0, 0]  # a failed run closes its hosts too
     partial = tmp_path / "dask" / "slow_generative" / "partial.jsonl"
     kept = partial.read_text().count('"key"')
-    assert kept >= 2  # the k = 5 episodes were scored and kept
+    assert kept >= 2  # the batches in flight beside the failing k = 10 one were scored and kept
     marker.unlink()
     dask = run(f"{PLUGINS}:SlowGenerative", bench_data, out=tmp_path / "dask", backend="dask",
                scheduler=cluster.scheduler_address, **kw)

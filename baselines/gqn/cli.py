@@ -69,8 +69,11 @@ def main(ctx: click.Context, resume: bool, no_progress: bool, compile_: bool, **
         rec = train(cfg, resume=resume, progress=not no_progress)
     except McLocError as e:
         _fail(str(e))
-    except KeyboardInterrupt:
-        click.echo(f"interrupted; continue with the same command and --resume (from {out / 'last.pt'})", err=True)
+    except KeyboardInterrupt as e:
+        at = getattr(e, "iteration", None)
+        saved = f" (checkpoint written at iteration {at})" if at is not None else ""
+        click.echo(f"mcloc-train: interrupted{saved}; continue with the same command and --resume (from "
+                   f"{out / 'last.pt'})", err=True)
         sys.exit(130)
     summary = ", ".join(f"{k} {v:.4g}" for k, v in rec.items() if k in ("loss", "val_loss"))
     click.echo(f"done: {out / 'last.pt'} at iteration {rec.get('iteration', cfg.iterations)}" +

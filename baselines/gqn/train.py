@@ -10,10 +10,14 @@ processes with the same global batch compute the same update, and a resumed run 
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
+import signal
+import threading
 import time
+from collections.abc import Iterator
 from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
@@ -219,6 +223,38 @@ def validation(net: Any, cfg: TrainConfig, data: TrainData, sigma: float) -> dic
     return {f"val_{k}": v for k, v in acc.items()}
 
 
+class Interrupted(KeyboardInterrupt):
+    """Training stopped by Ctrl-C; ``iteration``: that of the checkpoint it wrote (None: none was written, the
+    run resumes from the last one)."""
+
+    def __init__(self, iteration: int | None):
+        super().__init__(f"interrupted at iteration {iteration}" if iteration is not None else "interrupted")
+        self.iteration = iteration
+
+
+@contextlib.contextmanager
+def _ctrl_c_between_steps(enabled: bool) -> Iterator[list[bool]]:
+    """While inside, a first Ctrl-C (SIGINT) only sets the flag it yields, so the step in progress finishes and the
+    loop writes a checkpoint at it before it stops; a second one interrupts at once. Only where ``enabled`` (one
+    process: under DDP the processes would stop at different steps), in the main thread, over Python's own
+    handler."""
+    flag = [False]
+    if not enabled or threading.current_thread() is not threading.main_thread() or \
+            signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
+        yield flag
+        return
+
+    def note(signum: int, frame: Any) -> None:
+        flag[0] = True
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+
+    signal.signal(signal.SIGINT, note)
+    try:
+        yield flag
+    finally:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
 def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict[str, Any]:
     """Train to ``cfg.iterations``; returns the last logged record. Writes ``OUT/last.pt`` and ``OUT/log.jsonl``.
     One run per ``OUT`` at a time: the main process holds ``OUT/.lock``."""
@@ -263,44 +299,48 @@ def _train(cfg: TrainConfig, resume: bool, progress: bool) -> dict[str, Any]:
         rec: dict[str, Any] = {}
         log = open(log_path, "a") if ddp.main else None  # noqa: SIM115 - closed in finally
         t_start = time.perf_counter() - wall_before
-        try:
-            for it in range(start, cfg.iterations):
-                t0 = time.perf_counter()
-                k = context_at(it, cfg)
-                b = data.batch(cfg.seed, it, cfg.batch, k).slice(lo, hi).to(cfg.device, dtype_of(cfg))
-                noise: list[torch.Tensor] | bool = False
-                if cfg.model in GENERATIVE:
-                    noise = [n[lo:hi] for n in _noise(cfg, net, it, cfg.batch)]
-                t_data = time.perf_counter() - t0
-                sigma = sigma_at(it, cfg)
-                step = compiled if compiled is not None and it >= cfg.anneal_iterations else model
-                with _autocast(cfg):
-                    loss, stats = losses(step, cfg.model, b, sigma, noise)
-                opt.zero_grad(set_to_none=True)
-                loss.backward()
-                opt.step()
-                dt = time.perf_counter() - t0
-                done = it + 1
-                if done % cfg.log_every == 0 or done == cfg.iterations or done % cfg.val_every == 0:
-                    stats["grad_norm"] = grad_norm(net)    # after DDP's all-reduce: the global batch's gradient
-                    stats = ddp.mean(stats)  # every process takes this branch at the same iterations
-                    rec = {"iteration": done, **stats, "sigma": sigma, "lr": opt.param_groups[0]["lr"], "k": k,
-                           "compiled": step is compiled,
-                           "iter_s": dt, "data_s": t_data, "wall_s": time.perf_counter() - t_start}
-                    if done % cfg.val_every == 0 or done == cfg.iterations:
-                        rec.update(validation(net, cfg, data, sigma))
-                    if log is not None:
-                        log.write(json.dumps(rec) + "\n")
-                        log.flush()
-                    bar.set_postfix(loss=f"{stats['loss']:.4g}", k=k)
-                bar.update(1)
-                if ddp.main and (done % cfg.checkpoint_every == 0 or done == cfg.iterations):
-                    checkpoint.save(out / LAST, net.state_dict(), conf, done, opt.state_dict(),
-                                    extra={"wall_s": time.perf_counter() - t_start})
-        finally:
-            bar.close()
-            if log is not None:
-                log.close()
+        with _ctrl_c_between_steps(ddp.world == 1) as stop:
+            try:
+                for it in range(start, cfg.iterations):
+                    t0 = time.perf_counter()
+                    k = context_at(it, cfg)
+                    b = data.batch(cfg.seed, it, cfg.batch, k).slice(lo, hi).to(cfg.device, dtype_of(cfg))
+                    noise: list[torch.Tensor] | bool = False
+                    if cfg.model in GENERATIVE:
+                        noise = [n[lo:hi] for n in _noise(cfg, net, it, cfg.batch)]
+                    t_data = time.perf_counter() - t0
+                    sigma = sigma_at(it, cfg)
+                    step = compiled if compiled is not None and it >= cfg.anneal_iterations else model
+                    with _autocast(cfg):
+                        loss, stats = losses(step, cfg.model, b, sigma, noise)
+                    opt.zero_grad(set_to_none=True)
+                    loss.backward()
+                    opt.step()
+                    dt = time.perf_counter() - t0
+                    done = it + 1
+                    if done % cfg.log_every == 0 or done == cfg.iterations or done % cfg.val_every == 0:
+                        stats["grad_norm"] = grad_norm(net)    # after DDP's all-reduce: the global batch's gradient
+                        stats = ddp.mean(stats)  # every process takes this branch at the same iterations
+                        rec = {"iteration": done, **stats, "sigma": sigma, "lr": opt.param_groups[0]["lr"], "k": k,
+                               "compiled": step is compiled,
+                               "iter_s": dt, "data_s": t_data, "wall_s": time.perf_counter() - t_start}
+                        if done % cfg.val_every == 0 or done == cfg.iterations:
+                            rec.update(validation(net, cfg, data, sigma))
+                        if log is not None:
+                            log.write(json.dumps(rec) + "\n")
+                            log.flush()
+                        bar.set_postfix(loss=f"{stats['loss']:.4g}", k=k)
+                    bar.update(1)
+                    saved = done % cfg.checkpoint_every == 0 or done == cfg.iterations
+                    if ddp.main and (saved or stop[0]):
+                        checkpoint.save(out / LAST, net.state_dict(), conf, done, opt.state_dict(),
+                                        extra={"wall_s": time.perf_counter() - t_start})
+                    if stop[0] and done < cfg.iterations:
+                        raise Interrupted(done)
+            finally:
+                bar.close()
+                if log is not None:
+                    log.close()
         return rec
     finally:
         ddp.close()

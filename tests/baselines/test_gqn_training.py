@@ -195,6 +195,35 @@ def test_resume_after_sigkill_is_bit_exact(train_data: Path, tmp_path: Path) -> 
     assert not list(run.glob("*.tmp"))
 
 
+@pytest.mark.slow
+def test_ctrl_c_checkpoints_the_step_it_stops_at_and_the_resume_is_bit_exact(train_data: Path, tmp_path: Path) -> None:
+    """A terminal's Ctrl-C (SIGINT to the process group): the step in progress finishes, a checkpoint is written
+    at it (none would be before iteration 1000 otherwise) and the run exits with 130; --resume then ends on the
+    weights of a run never interrupted."""
+    args = ["--model", "disc", "--preset", "tiny", "--data", str(train_data), "--batch", "4", "--context", "3",
+            "--val-scenes", "1", "--val-every", "1000", "--checkpoint-every", "1000", "--log-every", "5",
+            "--precision", "fp32", "--no-progress", "--threads", "1", "--iterations", "400"]
+    ref = tmp_path / "ref"
+    subprocess.run([*TRAIN, *args, "--out", str(ref)], check=True, capture_output=True)
+    run = tmp_path / "run"
+    p = subprocess.Popen([*TRAIN, *args, "--out", str(run)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                         text=True, start_new_session=True,
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    log, deadline = run / "log.jsonl", time.time() + 120
+    while time.time() < deadline and not (log.exists() and log.read_text().count("\n") >= 2):
+        time.sleep(0.02)
+    os.killpg(p.pid, signal.SIGINT)
+    _, err = p.communicate(timeout=60)
+    stopped_at = checkpoint.load(run / "last.pt")["iteration"]
+    assert p.returncode == 130 and f"checkpoint written at iteration {stopped_at}" in err, err
+    assert 10 <= stopped_at < 400, "the run finished before the interrupt; the test needs a longer run"
+    assert json.loads(log.read_text().splitlines()[-1])["iteration"] <= stopped_at
+    r = subprocess.run([*TRAIN, *args, "--out", str(run), "--resume"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    a, b = _weights(ref / "last.pt"), _weights(run / "last.pt")
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
 def _cli(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run([*TRAIN, *args], capture_output=True, text=True)
 

@@ -4,9 +4,10 @@ Each task is one batch's work of one kind: the x, y search, the yaw search (gene
 (discriminative). On its worker, a task loads its batch from the dataset (the same path on every machine, as
 for ``mcloc-gen``), masks the truth down to its search's conditioning and hands both to that worker's plugin
 host of its kind (:mod:`benchmark.hosts`: one process per kind, worker and run, which loads the plugin once
-and never sees the truth; closed on every worker when the run ends). The calling process validates and scores every output against the truth, logs it
-to ``partial.jsonl`` and writes the results, exactly as a local run does: the batch plan, the hosts' one
-thread each and the scoring are the same, so results.json is the same but for its timing.
+and never sees the truth; closed on every worker when the run ends). The calling process validates and
+scores every output against the truth, logs it to ``partial.jsonl`` and writes the results, exactly as a local
+run does: the batch plan, the hosts' one thread each and the scoring are the same, so results.json is the
+same but for its timing.
 
 A task whose worker dies is rerun elsewhere by the scheduler; outputs are scored once, by batch, so nothing
 is counted twice; an interrupted run resumes from its partial log like a local one.
@@ -56,7 +57,7 @@ def _host(spec: PluginSpec, role: Role, run_id: str) -> tuple[Host, threading.Lo
     key = (spec.model, repr(sorted(spec.config.items())), spec.device, spec.checkpoint, role, run_id)
     with _lock:
         if run_id in _ended:
-            raise LocalizerError(f"run {run_id} has ended: its hosts are closed")
+            raise LocalizerError("the run has ended")  # batch_task answers for it
         got = _hosts.get(key)
         if got is None or got[0].proc.poll() is not None:
             host = Host(spec, role)
@@ -69,25 +70,39 @@ def batch_task(spec: PluginSpec, role: Role, data: tuple[str, int, bool, str], p
                run_id: str) -> Result:
     """One batch's work of ``role.work`` on this worker (runs in the Dask worker), in the host of its kind that
     this worker keeps for the run ``run_id``."""
+    if run_id in _ended:
+        return _ended_result(n, role)
     src = _source(*data)
     batch = src.batch(part)
     inp = None if role.work == "localize" else SearchInput(masked(src.poses(part)[:, -1], role.work))
-    host, lock = _host(spec, role, run_id)
-    with lock:
-        host.submit(n, batch, inp)
-        return host.recv()
+    try:
+        host, lock = _host(spec, role, run_id)
+        with lock:
+            host.submit(n, batch, inp)
+            return host.recv()
+    except LocalizerError:
+        if run_id in _ended:  # the run ended meanwhile and killed the host: nobody waits for this answer
+            return _ended_result(n, role)
+        raise
+
+
+def _ended_result(n: int, role: Role) -> Result:
+    """A task of a run that has ended: an answer no one reads, rather than an error the worker would log."""
+    return Result(n, role.work, error=LocalizerError("the run has ended"))
 
 
 def release_hosts(run_id: str) -> int:
     """Close this worker's hosts of the run ``run_id`` (run on every worker as the run ends, however it ends, so
     that no plugin stays loaded, on a GPU or in memory, on a cluster shared with other work); how many."""
-    from .hosts import close_hosts
-
     with _lock:
         _ended.add(run_id)  # a task of the run that starts later gets no new host
         keys = [k for k in _hosts if k[-1] == run_id]
         mine = [_hosts.pop(k)[0] for k in keys]
-    close_hosts(mine, grace_s=1.0)
+    for h in mine:
+        # killed, not asked to stop: a host still busy with a cancelled task would finish it first, and its
+        # pipes are that task's to close (batch_task sees the run ended)
+        h.proc.kill()
+        h.proc.wait()
     return len(mine)
 
 

@@ -12,6 +12,8 @@ import time
 from collections.abc import Iterator
 from typing import Any
 
+from mcloc.signals import sigint_handled
+
 from .api import DEFAULT_MAX_CANDIDATES, GenerativeLocalizer, Localizer, LocalizerError
 from .belief import BeliefError, PoseBelief
 from .episodes import EpisodeBatch
@@ -36,21 +38,15 @@ CTRL_C = threading.Event()  # set by :func:`ctrl_c_noted`'s handler: a KeyboardI
 def ctrl_c_noted() -> Iterator[None]:
     """While inside: Ctrl-C (SIGINT) still raises KeyboardInterrupt, and also sets :data:`CTRL_C`, so that a plugin
     call it lands in is not blamed on the plugin. Only in the main thread, and only over Python's own handler."""
-    if threading.current_thread() is not threading.main_thread() or \
-            signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
-        yield
-        return
-
     def noted(signum: int, frame: Any) -> None:
         CTRL_C.set()
         raise KeyboardInterrupt
 
     CTRL_C.clear()
-    signal.signal(signal.SIGINT, noted)
     try:
-        yield
+        with sigint_handled(noted, only_over_default=True):
+            yield
     finally:
-        signal.signal(signal.SIGINT, signal.default_int_handler)
         CTRL_C.clear()
 
 

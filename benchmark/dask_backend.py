@@ -15,13 +15,14 @@ is counted twice; an interrupted run resumes from its partial log like a local o
 
 from __future__ import annotations
 
-import contextlib
 import signal
 import threading
 import uuid
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
+
+from mcloc.signals import sigint_handled
 
 from .api import LocalizerError
 from .hosts import Host, PluginSpec, Result, Role, search_scores_of
@@ -114,7 +115,10 @@ def connect(scheduler: str | None, workers: int | None) -> Any:
     from .harness import BenchError, default_workers
 
     if scheduler is None:
-        with _sigint_ignored():  # inherited by the worker processes: a Ctrl-C is this process's to handle
+        # SIGINT ignored is inherited through exec, and the workers' Python then installs no KeyboardInterrupt:
+        # Ctrl-C, which reaches the whole process group, stops the run here (which closes the cluster) instead
+        # of printing a traceback from every worker
+        with sigint_handled(signal.SIG_IGN):
             cluster = LocalCluster(n_workers=workers or default_workers("cpu"), threads_per_worker=1,
                                    processes=True, dashboard_address=None)
         client = Client(cluster)
@@ -124,21 +128,6 @@ def connect(scheduler: str | None, workers: int | None) -> Any:
         return Client(scheduler, timeout=SCHEDULER_TIMEOUT_S)
     except (OSError, TimeoutError) as e:
         raise BenchError(f"--scheduler {scheduler}: cannot reach the Dask scheduler ({e})") from None
-
-
-@contextlib.contextmanager
-def _sigint_ignored() -> Iterator[None]:
-    """SIGINT ignored while inside (main thread only). A process started meanwhile keeps it ignored through
-    exec, and its Python then installs no KeyboardInterrupt: Ctrl-C, which reaches the whole process group,
-    stops the run here (which closes the cluster) instead of printing a traceback from every worker."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, old)
 
 
 def close(client: Any) -> None:

@@ -61,8 +61,8 @@ def finish_times(plan: list[list[EpisodeSpec]], costs: dict[int, list[int]], hos
     return done
 
 
-def bar_estimates(plan: list[list[EpisodeSpec]], ends: list[float], at: list[float]) -> tuple[float, list[float | None]]:
-    """The true total, and the finish time (elapsed + ETA) the bar shows at each time in ``at``."""
+def bar_estimates(plan: list[list[EpisodeSpec]], ends: list[float], at: list[float]) -> list[float | None]:
+    """The finish time (elapsed + ETA) the bar shows at each time in ``at``."""
     clock = [0.0]
     bar = tqdm(total=sum(len(p) for p in plan), unit="episode", smoothing=SMOOTHING, file=io.StringIO(), mininterval=0,
                miniters=1)
@@ -78,7 +78,7 @@ def bar_estimates(plan: list[list[EpisodeSpec]], ends: list[float], at: list[flo
         clock[0] = t
         bar.update(len(part))
     bar.close()
-    return max(ends), shown
+    return shown
 
 
 def main() -> None:
@@ -107,7 +107,7 @@ def main() -> None:
         ends = finish_times(plan, costs, a.hosts, a.rate)
         total = max(ends)
         at = [60.0 * m for m in minutes] + [total * f for f in (0.25, 0.5, 0.75)]
-        total, shown = bar_estimates(plan, ends, at)
+        shown = bar_estimates(plan, ends, at)
         ratios = [None if v is None else v / total for v in shown]
         res["plans"][name] = {"total_s": total, "at_s": at, "shown_finish_s": shown, "shown_over_true": ratios}
         cells = [("-" if r is None else f"{r:.2f}") for r in ratios]

@@ -4,6 +4,7 @@ frame cache kept in a temporary folder, and :func:`tiny_dataset_at` for the pack
 from __future__ import annotations
 
 import os
+import signal
 from pathlib import Path
 
 import pytest
@@ -37,3 +38,9 @@ def tiny_dataset_at(tmp_path_factory: pytest.TempPathFactory, name: str, **over:
     out = tmp_path_factory.mktemp(name) / "data"
     generate(tiny_config(**over), out, workers=1)
     return out
+
+
+def sigint_at_default() -> None:
+    """A ``preexec_fn`` for a CLI the tests interrupt with a real SIGINT: a job started in the background by a
+    shell inherits SIGINT ignored, and Python then never raises KeyboardInterrupt."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)

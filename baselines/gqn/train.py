@@ -15,7 +15,6 @@ import json
 import math
 import os
 import signal
-import threading
 import time
 from collections.abc import Iterator
 from dataclasses import asdict, replace
@@ -27,6 +26,7 @@ import torch
 
 from benchmark.belief import COMPONENTS
 from mcloc.files import folder_lock, make_folder, write_text_atomic
+from mcloc.signals import sigint_handled
 
 from . import checkpoint
 from .config import TrainConfig, TrainError
@@ -239,20 +239,13 @@ def _ctrl_c_between_steps(enabled: bool) -> Iterator[list[bool]]:
     process: under DDP the processes would stop at different steps), in the main thread, over Python's own
     handler."""
     flag = [False]
-    if not enabled or threading.current_thread() is not threading.main_thread() or \
-            signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
-        yield flag
-        return
 
     def note(signum: int, frame: Any) -> None:
         flag[0] = True
         signal.signal(signal.SIGINT, signal.default_int_handler)
 
-    signal.signal(signal.SIGINT, note)
-    try:
+    with sigint_handled(note, only_over_default=True) if enabled else contextlib.nullcontext():
         yield flag
-    finally:
-        signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict[str, Any]:
@@ -331,8 +324,8 @@ def _train(cfg: TrainConfig, resume: bool, progress: bool) -> dict[str, Any]:
                             log.flush()
                         bar.set_postfix(loss=f"{stats['loss']:.4g}", k=k)
                     bar.update(1)
-                    saved = done % cfg.checkpoint_every == 0 or done == cfg.iterations
-                    if ddp.main and (saved or stop[0]):
+                    due = done % cfg.checkpoint_every == 0 or done == cfg.iterations
+                    if ddp.main and (due or stop[0]):
                         checkpoint.save(out / LAST, net.state_dict(), conf, done, opt.state_dict(),
                                         extra={"wall_s": time.perf_counter() - t_start})
                     if stop[0] and done < cfg.iterations:

@@ -24,6 +24,7 @@ from baselines.gqn.train import TrainConfig, losses, train
 from benchmark.belief import PoseBelief
 from benchmark.episodes import POSITION_SCALE
 from benchmark.metrics import score_batch
+from tests.conftest import sigint_at_default
 from walker.labels import EPISODE_POSITION_SCALE, episode_frame, to_model_vector
 from walker.torch_data import ContextTargetDataset
 
@@ -208,7 +209,7 @@ def test_ctrl_c_checkpoints_the_step_it_stops_at_and_the_resume_is_bit_exact(tra
     run = tmp_path / "run"
     p = subprocess.Popen([*TRAIN, *args, "--out", str(run)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                          text=True, start_new_session=True,
-                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+                         preexec_fn=sigint_at_default)
     log, deadline = run / "log.jsonl", time.time() + 120
     while time.time() < deadline and not (log.exists() and log.read_text().count("\n") >= 2):
         time.sleep(0.02)

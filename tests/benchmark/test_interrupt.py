@@ -15,14 +15,11 @@ from pathlib import Path
 import pytest
 
 from benchmark.harness import run
+from tests.conftest import sigint_at_default
 
 HERE = Path(__file__).parent
 PLUGINS = HERE / "plugins_for_tests.py"
 BENCH = [sys.executable, "-m", "benchmark.cli"]
-
-
-def _sigint_default() -> None:
-    signal.signal(signal.SIGINT, signal.SIG_DFL)  # a shell's background job would inherit SIGINT ignored
 
 
 def _lines(path: Path) -> list[str]:
@@ -31,7 +28,7 @@ def _lines(path: Path) -> list[str]:
 
 def _running_in_group(pgid: int, within_s: float) -> list[str]:
     """The processes of group ``pgid`` still running (not zombies) once ``within_s`` seconds have passed or
-    none is left. A Dask worker's hosts end on their own when the pipe to it closes, after their current call."""
+    none is left (a LocalCluster's workers take a moment to end after the run closes it)."""
     deadline = time.time() + within_s
     while True:
         left = []
@@ -48,7 +45,7 @@ def _running_in_group(pgid: int, within_s: float) -> list[str]:
 
 
 def _ctrl_c_after_first_episode(args: list[str], partial: Path) -> tuple[int, str, float]:
-    proc = subprocess.Popen(args, start_new_session=True, preexec_fn=_sigint_default, stdout=subprocess.PIPE,
+    proc = subprocess.Popen(args, start_new_session=True, preexec_fn=sigint_at_default, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 120
     while time.time() < deadline and len(_lines(partial)) < 2 and proc.poll() is None:

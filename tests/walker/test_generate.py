@@ -15,6 +15,7 @@ import h5py
 import numpy as np
 import pytest
 
+from tests.conftest import sigint_at_default
 from walker.generate import generate
 from walker.labels import normalize
 from walker.reader import WalkDataset
@@ -117,7 +118,7 @@ def test_ctrl_c_stops_with_130_and_the_same_command_resumes(tiny_dataset: Path, 
     out = tmp_path / "cut"
     args = [*CLI, *TINY_ARGS, "--workers", "2", "--config", str(_tiny_json(tmp_path)), "--out", str(out)]
     proc = subprocess.Popen(args, start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+                            preexec_fn=sigint_at_default)
     scenes, deadline = out / ".work" / "scenes", time.time() + 120
     while time.time() < deadline and not (scenes.exists() and any(scenes.glob("*.npz"))) and proc.poll() is None:
         time.sleep(0.02)

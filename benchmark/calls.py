@@ -12,7 +12,7 @@ import time
 from collections.abc import Iterator
 from typing import Any
 
-from mcloc.signals import sigint_handled
+from mcloc.signals import stops_handled
 
 from .api import DEFAULT_MAX_CANDIDATES, GenerativeLocalizer, Localizer, LocalizerError
 from .belief import BeliefError, PoseBelief
@@ -31,23 +31,24 @@ def _span(keys: tuple[str, ...]) -> str:
     return keys[0] if len(keys) == 1 else f"{keys[0]}..{keys[-1]}"
 
 
-CTRL_C = threading.Event()  # set by :func:`ctrl_c_noted`'s handler: a KeyboardInterrupt that was the user's
+USER_STOP = threading.Event()  # set by :func:`stop_noted`'s handler: a KeyboardInterrupt that was the user's
 
 
 @contextlib.contextmanager
-def ctrl_c_noted() -> Iterator[None]:
-    """While inside: Ctrl-C (SIGINT) still raises KeyboardInterrupt, and also sets :data:`CTRL_C`, so that a plugin
-    call it lands in is not blamed on the plugin. Only in the main thread, and only over Python's own handler."""
+def stop_noted() -> Iterator[None]:
+    """While inside: Ctrl-C (SIGINT) and SIGTERM raise KeyboardInterrupt and set :data:`USER_STOP`, so that a
+    plugin call the stop lands in is not blamed on the plugin. Only in the main thread, and each signal only over
+    its default handler."""
     def noted(signum: int, frame: Any) -> None:
-        CTRL_C.set()
+        USER_STOP.set()
         raise KeyboardInterrupt
 
-    CTRL_C.clear()
+    USER_STOP.clear()
     try:
-        with sigint_handled(noted, only_over_default=True):
+        with stops_handled(noted, only_over_default=True):
             yield
     finally:
-        CTRL_C.clear()
+        USER_STOP.clear()
 
 
 class CallTimeout(BaseException):
@@ -143,8 +144,8 @@ class Caller:
                                  f"episodes {_span(batch.keys)}; the episodes scored before are kept: rerun the same "
                                  "command to resume (with a longer --call-timeout)") from None
         except (SystemExit, KeyboardInterrupt) as e:
-            if isinstance(e, KeyboardInterrupt) and CTRL_C.is_set():
-                raise  # the user's Ctrl-C: the run stops, resumably (harness.Interrupted)
+            if isinstance(e, KeyboardInterrupt) and USER_STOP.is_set():
+                raise  # the user's Ctrl-C or SIGTERM: the run stops, resumably (harness.Interrupted)
             raise LocalizerError(f"plugin {name!r} raised {type(e).__name__}({e}) on episodes {_span(batch.keys)}: a "
                                  "plugin must not exit or interrupt the run; the episodes scored before are kept") from None
         except Exception as e:

@@ -24,6 +24,7 @@ import click
 
 from mcloc.errors import McLocError
 from mcloc.progress import LazyBar
+from mcloc.signals import stop_words
 
 
 def _fail(msg: str) -> None:
@@ -119,8 +120,9 @@ def run_cmd(model: str, data: Path, contexts: str, episodes: int | None, device:
         _fail(str(e))
     except KeyboardInterrupt as e:  # harness.Interrupted: says where the scored episodes are
         progress.close()
-        click.echo(f"mcloc-bench: {e or 'interrupted: rerun the same command to resume'}", err=True)
-        sys.exit(130)
+        word, code = stop_words()
+        click.echo(f"mcloc-bench: {e or word + ': rerun the same command to resume'}", err=True)
+        sys.exit(code)
     progress.close()
     click.echo((path.parent / "table.md").read_text())
     click.echo(f"results: {path}")

@@ -22,7 +22,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from mcloc.signals import sigint_handled
+from mcloc.signals import stops_handled
 
 from .api import LocalizerError
 from .hosts import Host, PluginSpec, Result, Role, search_scores_of
@@ -118,7 +118,7 @@ def connect(scheduler: str | None, workers: int | None) -> Any:
         # SIGINT ignored is inherited through exec, and the workers' Python then installs no KeyboardInterrupt:
         # Ctrl-C, which reaches the whole process group, stops the run here (which closes the cluster) instead
         # of printing a traceback from every worker
-        with sigint_handled(signal.SIG_IGN):
+        with stops_handled(signal.SIG_IGN, signals=(signal.SIGINT,)):  # SIGTERM keeps its meaning for Dask
             cluster = LocalCluster(n_workers=workers or default_workers("cpu"), threads_per_worker=1,
                                    processes=True, dashboard_address=None)
         client = Client(cluster)

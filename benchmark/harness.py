@@ -22,10 +22,11 @@ from mcloc.devices import check_device
 from mcloc.errors import McLocError
 from mcloc.files import folder_lock, make_folder, not_a_file
 from mcloc.precision import cpu_model
+from mcloc.signals import stop_words
 from walker.shards import sha256
 
 from .api import Localizer, LocalizerError
-from .calls import Caller, ctrl_c_noted
+from .calls import Caller, stop_noted
 from .episodes import DEFAULT_CONTEXTS, DEFAULT_IMAGE_SIZE, DEFAULT_SEED, PROTOCOL, EpisodeSource, EpisodeSpec
 from .hosts import PluginSpec
 from .pipeline import HostPlan, Job, batch_plan, execute
@@ -39,11 +40,13 @@ class BenchError(McLocError):
 
 
 class Interrupted(KeyboardInterrupt):
-    """A run stopped by Ctrl-C (SIGINT): what was scored is in ``partial``, and the same call resumes it."""
+    """A run stopped by Ctrl-C (SIGINT) or SIGTERM: what was scored is in ``partial``, and the same call resumes
+    it; ``exit_code``: 128 + the signal's number, for a CLI."""
 
     def __init__(self, partial: Path):
-        super().__init__(f"interrupted: the episodes scored so far are kept in {partial}; rerun the same command "
-                         "to resume")
+        word, self.exit_code = stop_words()
+        super().__init__(f"{word}: the episodes scored so far are kept in {partial}; rerun the same command to "
+                         "resume")
         self.partial = partial
 
 
@@ -198,7 +201,7 @@ def run(model: str, data: Path | str = "data", out: Path | str = "results", cont
         box = [loc]
         del loc
         try:
-            with ctrl_c_noted():
+            with stop_noted():
                 return _run_locked(model, box, run_dir, _Args(data, tuple(contexts), episodes, seed, image_size,
                                                               use_cache, figures, batch_size, search, chunk,
                                                               call_timeout, workers, backend, scheduler,

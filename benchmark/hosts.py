@@ -246,11 +246,11 @@ def _picklable(e: BaseException) -> BaseException:
 
 
 def main(argv: list[str]) -> None:
-    import signal
+    from mcloc.signals import ignore_stops
 
-    # Ctrl-C reaches the whole process group: the run's own process handles it (keeping what was scored) and
-    # then stops the hosts, so a host does not die mid-call with a traceback of its own
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # a stop sent to the whole process group (Ctrl-C, Slurm's SIGTERM): the run's own process handles it (keeping
+    # what was scored) and then stops the hosts, so a host does not die mid-call with a traceback of its own
+    ignore_stops()
     rx = Connection(int(argv[0]), writable=False)
     tx = Connection(int(argv[1]), readable=False)
     try:

@@ -218,8 +218,8 @@ def execute(caller: Caller | HostPlan, job: Job, progress: Callable[[int, int], 
         if pool is not None:
             pool.close()
         worker.join(timeout=60)
-        if worker.is_alive() and hasattr(worker, "terminate"):
-            worker.terminate()
+        if worker.is_alive() and hasattr(worker, "kill"):
+            worker.kill()  # not terminate(): the worker ignores SIGTERM (above)
         here.close()
 
 
@@ -358,14 +358,14 @@ def _worker_main(handoff: list[Any]) -> None:
     conn, job, batches, outputs, theirs = handoff
     handoff.clear()
     if theirs is not None:
-        import signal
+        from mcloc.signals import ignore_stops
 
         theirs.close()  # the forked copy of the plugin side's end: so that its death reads as EOF here
         one_blas_thread()
-        # Ctrl-C reaches the whole process group: the plugin's side handles it and sends Stop, and this
-        # process then scores and logs every output it was given before it ends (a KeyboardInterrupt here
-        # would drop them)
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        # a stop sent to the whole process group (Ctrl-C, Slurm's SIGTERM): the plugin's side handles it and
+        # sends Stop, and this process then scores and logs every output it was given before it ends (a
+        # KeyboardInterrupt here would drop them)
+        ignore_stops()
     try:
         path = _Worker(conn, job, batches, outputs).serve()
         conn.send(m.Done(path))

@@ -22,6 +22,7 @@ import click
 
 from mcloc.errors import McLocError
 from mcloc.progress import LazyBar
+from mcloc.signals import raise_stop, stop_words, stops_handled
 from worldgen.config import ConfigError
 
 from .config import GenConfig
@@ -124,15 +125,17 @@ def main(ctx: click.Context, scenes: int | None, out: Path, preset_name: str, se
     progress = LazyBar("frame", quiet)
 
     try:
-        summary = generate(cfg, out, workers=workers, backend=backend, scheduler=scheduler, progress=progress)
+        with stops_handled(raise_stop, only_over_default=True):  # SIGTERM too, as Ctrl-C
+            summary = generate(cfg, out, workers=workers, backend=backend, scheduler=scheduler, progress=progress)
     except McLocError as e:
         progress.close()
         _fail(str(e))
     except KeyboardInterrupt:
         progress.close()
-        click.echo(f"mcloc-gen: interrupted: the scenes finished so far are kept in {out / '.work'}; rerun the same "
+        word, code = stop_words()
+        click.echo(f"mcloc-gen: {word}: the scenes finished so far are kept in {out / '.work'}; rerun the same "
                    "command to resume", err=True)
-        sys.exit(130)
+        sys.exit(code)
     progress.close()
     click.echo(summary.text())
 

@@ -9,6 +9,8 @@ from typing import Any
 
 import click
 
+from mcloc.signals import stop_words
+
 from .config import CHOICES, TrainConfig
 from .presets import MODELS
 
@@ -72,9 +74,10 @@ def main(ctx: click.Context, resume: bool, no_progress: bool, compile_: bool, **
     except KeyboardInterrupt as e:
         at = getattr(e, "iteration", None)
         saved = f" (checkpoint written at iteration {at})" if at is not None else ""
-        click.echo(f"mcloc-train: interrupted{saved}; continue with the same command and --resume (from "
+        word, code = stop_words()
+        click.echo(f"mcloc-train: {word}{saved}; continue with the same command and --resume (from "
                    f"{out / 'last.pt'})", err=True)
-        sys.exit(130)
+        sys.exit(code)
     summary = ", ".join(f"{k} {v:.4g}" for k, v in rec.items() if k in ("loss", "val_loss"))
     click.echo(f"done: {out / 'last.pt'} at iteration {rec.get('iteration', cfg.iterations)}" +
                (f" ({summary})" if summary else ""))

@@ -14,7 +14,6 @@ import contextlib
 import json
 import math
 import os
-import signal
 import time
 from collections.abc import Iterator
 from dataclasses import asdict, replace
@@ -26,7 +25,7 @@ import torch
 
 from benchmark.belief import COMPONENTS
 from mcloc.files import folder_lock, make_folder, write_text_atomic
-from mcloc.signals import sigint_handled
+from mcloc.signals import stops_handled
 
 from . import checkpoint
 from .config import TrainConfig, TrainError
@@ -224,8 +223,8 @@ def validation(net: Any, cfg: TrainConfig, data: TrainData, sigma: float) -> dic
 
 
 class Interrupted(KeyboardInterrupt):
-    """Training stopped by Ctrl-C; ``iteration``: that of the checkpoint it wrote (None: none was written, the
-    run resumes from the last one)."""
+    """Training stopped by Ctrl-C or SIGTERM; ``iteration``: that of the checkpoint it wrote (None: none was
+    written, the run resumes from the last one)."""
 
     def __init__(self, iteration: int | None):
         super().__init__(f"interrupted at iteration {iteration}" if iteration is not None else "interrupted")
@@ -233,18 +232,19 @@ class Interrupted(KeyboardInterrupt):
 
 
 @contextlib.contextmanager
-def _ctrl_c_between_steps(enabled: bool) -> Iterator[list[bool]]:
-    """While inside, a first Ctrl-C (SIGINT) only sets the flag it yields, so the step in progress finishes and the
-    loop writes a checkpoint at it before it stops; a second one interrupts at once. Only where ``enabled`` (one
-    process: under DDP the processes would stop at different steps), in the main thread, over Python's own
-    handler."""
+def _stop_between_steps(enabled: bool) -> Iterator[list[bool]]:
+    """While inside, a first Ctrl-C (SIGINT) or SIGTERM only sets the flag it yields, so the step in progress
+    finishes and the loop writes a checkpoint at it before it stops; a second one interrupts at once. Only where
+    ``enabled`` (one process: under DDP the processes would stop at different steps), in the main thread, each
+    signal over its default handler."""
     flag = [False]
 
     def note(signum: int, frame: Any) -> None:
+        if flag[0]:
+            raise KeyboardInterrupt
         flag[0] = True
-        signal.signal(signal.SIGINT, signal.default_int_handler)
 
-    with sigint_handled(note, only_over_default=True) if enabled else contextlib.nullcontext():
+    with stops_handled(note, only_over_default=True) if enabled else contextlib.nullcontext():
         yield flag
 
 
@@ -292,7 +292,7 @@ def _train(cfg: TrainConfig, resume: bool, progress: bool) -> dict[str, Any]:
         rec: dict[str, Any] = {}
         log = open(log_path, "a") if ddp.main else None  # noqa: SIM115 - closed in finally
         t_start = time.perf_counter() - wall_before
-        with _ctrl_c_between_steps(ddp.world == 1) as stop:
+        with _stop_between_steps(ddp.world == 1) as stop:
             try:
                 for it in range(start, cfg.iterations):
                     t0 = time.perf_counter()

@@ -196,16 +196,27 @@ def test_resume_after_sigkill_is_bit_exact(train_data: Path, tmp_path: Path) -> 
     assert not list(run.glob("*.tmp"))
 
 
-@pytest.mark.slow
-def test_ctrl_c_checkpoints_the_step_it_stops_at_and_the_resume_is_bit_exact(train_data: Path, tmp_path: Path) -> None:
-    """A terminal's Ctrl-C (SIGINT to the process group): the step in progress finishes, a checkpoint is written
-    at it (none would be before iteration 1000 otherwise) and the run exits with 130; --resume then ends on the
-    weights of a run never interrupted."""
-    args = ["--model", "disc", "--preset", "tiny", "--data", str(train_data), "--batch", "4", "--context", "3",
+def _stop_args(train_data: Path) -> list[str]:
+    return ["--model", "disc", "--preset", "tiny", "--data", str(train_data), "--batch", "4", "--context", "3",
             "--val-scenes", "1", "--val-every", "1000", "--checkpoint-every", "1000", "--log-every", "5",
             "--precision", "fp32", "--no-progress", "--threads", "1", "--iterations", "400"]
-    ref = tmp_path / "ref"
-    subprocess.run([*TRAIN, *args, "--out", str(ref)], check=True, capture_output=True)
+
+
+@pytest.fixture(scope="module")
+def never_stopped(train_data: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    ref = tmp_path_factory.mktemp("never_stopped")
+    subprocess.run([*TRAIN, *_stop_args(train_data), "--out", str(ref)], check=True, capture_output=True)
+    return ref
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])
+def test_a_stop_checkpoints_the_step_it_stops_at_and_the_resume_is_bit_exact(train_data: Path, tmp_path: Path,
+                                                                             never_stopped: Path, sig: int) -> None:
+    """A terminal's Ctrl-C, or Slurm's SIGTERM at its time limit (either to the process group): the step in
+    progress finishes, a checkpoint is written at it (none would be before iteration 1000 otherwise) and the run
+    exits with 128 + the signal; --resume then ends on the weights of a run never interrupted."""
+    args, ref = _stop_args(train_data), never_stopped
     run = tmp_path / "run"
     p = subprocess.Popen([*TRAIN, *args, "--out", str(run)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                          text=True, start_new_session=True,
@@ -213,10 +224,10 @@ def test_ctrl_c_checkpoints_the_step_it_stops_at_and_the_resume_is_bit_exact(tra
     log, deadline = run / "log.jsonl", time.time() + 120
     while time.time() < deadline and not (log.exists() and log.read_text().count("\n") >= 2):
         time.sleep(0.02)
-    os.killpg(p.pid, signal.SIGINT)
+    os.killpg(p.pid, sig)
     _, err = p.communicate(timeout=60)
     stopped_at = checkpoint.load(run / "last.pt")["iteration"]
-    assert p.returncode == 130 and f"checkpoint written at iteration {stopped_at}" in err, err
+    assert p.returncode == 128 + sig and f"checkpoint written at iteration {stopped_at}" in err, err
     assert 10 <= stopped_at < 400, "the run finished before the interrupt; the test needs a longer run"
     assert json.loads(log.read_text().splitlines()[-1])["iteration"] <= stopped_at
     r = subprocess.run([*TRAIN, *args, "--out", str(run), "--resume"], capture_output=True, text=True)

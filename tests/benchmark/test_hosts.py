@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import os
+import signal
 from pathlib import Path
 
 import numpy as np
@@ -43,6 +45,28 @@ def test_results_do_not_depend_on_the_number_of_search_processes(bench_data: Pat
     for k in ("created", "timing"):
         a.pop(k), b.pop(k)
     assert a == b
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])
+def test_a_host_outlives_a_stop_sent_to_the_whole_process_group(bench_data: Path, sig: int) -> None:
+    """Ctrl-C, and Slurm's SIGTERM, reach every process of the run: a host keeps serving, for the run's own
+    process to stop it once it has taken back what the host holds (a host that died with its task would lose
+    its answer)."""
+    from benchmark.episodes import EpisodeSource
+    from benchmark.hosts import Host, PluginSpec, Role, close_hosts
+
+    src = EpisodeSource(bench_data)
+    batch = src.batch(src.specs((5,))[:2])
+    host = Host(PluginSpec("context_prior", {}, "cpu", None), Role("localize", "coarse"))
+    try:
+        host.ready()
+        os.kill(host.proc.pid, sig)
+        host.submit(0, batch)
+        res = host.recv()
+        assert res.error is None and res.n == 0 and host.proc.poll() is None
+    finally:
+        close_hosts([host])
+    assert host.proc.returncode == 0  # it ended when asked, not by the signal
 
 
 def test_a_search_process_that_dies_is_an_error_naming_it(bench_data: Path, tmp_path: Path) -> None:

@@ -1,6 +1,8 @@
-"""Ctrl-C on ``mcloc-bench run``, as a terminal sends it (SIGINT to the whole process group): the run stops at
-once with exit code 130 and a line saying where the scored episodes are, leaves no process behind, keeps every
-episode it scored, and the same command resumes it to the results of a run never interrupted."""
+"""The user's stop on ``mcloc-bench run``: Ctrl-C as a terminal sends it (SIGINT to the whole process group),
+SIGTERM as Slurm sends it (to every process of the job) and as ``kill`` does (to the run's process alone, here
+a job a shell put in the background, with SIGINT ignored). The run stops at once with exit code 128 + the
+signal's number and a line saying where the scored episodes are, leaves no process behind, keeps every episode
+it scored, and the same command resumes it to the results of a run never interrupted."""
 
 from __future__ import annotations
 
@@ -44,14 +46,29 @@ def _running_in_group(pgid: int, within_s: float) -> list[str]:
         time.sleep(0.05)
 
 
-def _ctrl_c_after_first_episode(args: list[str], partial: Path) -> tuple[int, str, float]:
-    proc = subprocess.Popen(args, start_new_session=True, preexec_fn=sigint_at_default, stdout=subprocess.PIPE,
+def _sigint_ignored() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+# (signal, sent to the whole process group, how the run was started)
+STOPS = {"ctrl-c": (signal.SIGINT, True, sigint_at_default),
+         "slurm": (signal.SIGTERM, True, sigint_at_default),
+         "kill": (signal.SIGTERM, False, _sigint_ignored)}
+WORDS = {signal.SIGINT: "interrupted", signal.SIGTERM: "stopped by SIGTERM"}
+
+
+def _stop_after_first_episode(args: list[str], partial: Path, stop: str) -> tuple[int, str, float]:
+    sig, to_group, started = STOPS[stop]
+    proc = subprocess.Popen(args, start_new_session=True, preexec_fn=started, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 120
     while time.time() < deadline and len(_lines(partial)) < 2 and proc.poll() is None:
         time.sleep(0.02)
     assert proc.poll() is None and len(_lines(partial)) >= 2, "the run never scored a first episode"
-    os.killpg(proc.pid, signal.SIGINT)
+    if to_group:
+        os.killpg(proc.pid, sig)
+    else:
+        os.kill(proc.pid, sig)
     t = time.time()
     _, err = proc.communicate(timeout=60)
     stopped_in = time.time() - t
@@ -69,17 +86,19 @@ def straight(bench_data: Path, tmp_path_factory: pytest.TempPathFactory) -> dict
                           figures=0, config=CFG, workers=1, contexts=(5, 10)).read_text())
 
 
-@pytest.mark.parametrize("backend", ["local", "dask"])
-def test_ctrl_c_stops_a_generative_run_which_resumes_to_the_same_results(bench_data: Path, tmp_path: Path,
-                                                                          straight: dict, backend: str) -> None:
+@pytest.mark.parametrize(("backend", "stop"), [("local", "ctrl-c"), ("dask", "ctrl-c"), ("local", "slurm"),
+                                               ("local", "kill"), ("dask", "kill")])
+def test_a_stopped_generative_run_resumes_to_the_same_results(bench_data: Path, tmp_path: Path, straight: dict,
+                                                              backend: str, stop: str) -> None:
     """With ``--backend dask`` the LocalCluster's worker processes get the SIGINT too: no traceback of theirs."""
     args = [*BENCH, "run", "--model", f"{PLUGINS}:SlowGenerative", "--data", str(bench_data), "--out",
             str(tmp_path / "cut"), "--figures", "0", "--config", json.dumps(CFG), "--workers", "1",
             "--contexts", "5,10", "--backend", backend]
     partial = tmp_path / "cut" / "slow_generative" / "partial.jsonl"
-    code, err, stopped_in = _ctrl_c_after_first_episode(args, partial)
-    assert code == 130, err
-    assert f"interrupted: the episodes scored so far are kept in {partial}" in err and "Traceback" not in err, err
+    code, err, stopped_in = _stop_after_first_episode(args, partial, stop)
+    sig = STOPS[stop][0]
+    assert code == 128 + sig, err
+    assert f"{WORDS[sig]}: the episodes scored so far are kept in {partial}" in err and "Traceback" not in err, err
     assert stopped_in < 10  # not the rest of the run (4 episodes, several 0.15 s calls each)
     kept = _lines(partial)
     assert len(kept) >= 2 and not (partial.parent / "results.json").exists()
@@ -91,13 +110,15 @@ def test_ctrl_c_stops_a_generative_run_which_resumes_to_the_same_results(bench_d
     assert all(by_key[r["key"]] == r for r in map(json.loads, kept[1:]))  # kept as scored
 
 
-def test_ctrl_c_inside_a_plugin_call_is_the_users_stop_not_the_plugins_failure(bench_data: Path,
-                                                                                tmp_path: Path) -> None:
-    """The plugin runs in the calling process: the interrupt lands in its call (a 60 s sleep on scene 1)."""
+@pytest.mark.parametrize("stop", ["ctrl-c", "kill"])
+def test_a_stop_inside_a_plugin_call_is_the_users_not_the_plugins_failure(bench_data: Path, tmp_path: Path,
+                                                                           stop: str) -> None:
+    """The plugin runs in the calling process: the signal lands in its call (a 60 s sleep on scene 1)."""
     args = [*BENCH, "run", "--model", f"{PLUGINS}:Sleeps", "--data", str(bench_data), "--out", str(tmp_path),
             "--figures", "0", "--batch-size", "1", "--config", json.dumps({"scene": 1, "seconds": 60.0})]
     partial = tmp_path / "sleeps" / "partial.jsonl"
-    code, err, stopped_in = _ctrl_c_after_first_episode(args, partial)
-    assert code == 130 and "interrupted: the episodes scored so far are kept" in err, err
+    code, err, stopped_in = _stop_after_first_episode(args, partial, stop)
+    sig = STOPS[stop][0]
+    assert code == 128 + sig and f"{WORDS[sig]}: the episodes scored so far are kept" in err, err
     assert "raised KeyboardInterrupt" not in err and stopped_in < 10, err
     assert len(_lines(partial)) >= 2

@@ -113,8 +113,11 @@ def test_resumes_after_sigkill_with_nothing_lost_or_duplicated(tiny_dataset: Pat
     assert r.returncode == 0 and "nothing to do" in r.stdout
 
 
-def test_ctrl_c_stops_with_130_and_the_same_command_resumes(tiny_dataset: Path, tmp_path: Path) -> None:
-    """A terminal's Ctrl-C (SIGINT to the process group, the workers included)."""
+@pytest.mark.parametrize(("sig", "words"), [(signal.SIGINT, "interrupted"), (signal.SIGTERM, "stopped by SIGTERM")],
+                         ids=["ctrl-c", "sigterm"])
+def test_a_stop_exits_128_plus_the_signal_and_the_same_command_resumes(tiny_dataset: Path, tmp_path: Path,
+                                                                      sig: int, words: str) -> None:
+    """A terminal's Ctrl-C, or Slurm's SIGTERM: the signal to the whole process group, the workers included."""
     out = tmp_path / "cut"
     args = [*CLI, *TINY_ARGS, "--workers", "2", "--config", str(_tiny_json(tmp_path)), "--out", str(out)]
     proc = subprocess.Popen(args, start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
@@ -123,10 +126,10 @@ def test_ctrl_c_stops_with_130_and_the_same_command_resumes(tiny_dataset: Path, 
     while time.time() < deadline and not (scenes.exists() and any(scenes.glob("*.npz"))) and proc.poll() is None:
         time.sleep(0.02)
     assert proc.poll() is None, "finished before the first scene was saved"
-    os.killpg(proc.pid, signal.SIGINT)
+    os.killpg(proc.pid, sig)
     _, err = proc.communicate(timeout=60)
-    assert proc.returncode == 130, err
-    assert f"interrupted: the scenes finished so far are kept in {out / '.work'}" in err and "Traceback" not in err
+    assert proc.returncode == 128 + sig, err
+    assert f"{words}: the scenes finished so far are kept in {out / '.work'}" in err and "Traceback" not in err
     assert not (out / "manifest.json").exists()
     r = subprocess.run(args, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr

@@ -1,10 +1,13 @@
-"""Writing files crash-safely, the project's one convention for it: write to ``NAME.tmp``, flush and fsync,
-then rename over ``NAME``. A reader never sees a half-written file; a kill leaves at most a ``.tmp``."""
+"""Writing files crash-safely, the project's one convention for it: write to ``NAME.<unique>.tmp``, flush and
+fsync, then rename over ``NAME``. A reader never sees a half-written file; a kill leaves at most a ``.tmp``.
+The temporary name is the writer's own, so processes that write the same file at once (the Dask workers of a
+benchmark run building one image cache) never rename each other's half-written file."""
 
 from __future__ import annotations
 
 import contextlib
 import os
+import uuid
 from collections.abc import Iterator
 from pathlib import Path
 from typing import IO, Any
@@ -16,7 +19,7 @@ from .errors import McLocError
 def atomic_open(path: Path | str, mode: str = "w", **kw: Any) -> Iterator[IO[Any]]:
     """Open a temporary file beside ``path`` for writing; it replaces ``path`` only if the block succeeds."""
     path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
+    tmp = path.with_name(f"{path.name}.{uuid.uuid4().hex[:12]}.tmp")
     try:
         with open(tmp, mode, **kw) as f:
             yield f

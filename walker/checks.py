@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import uuid
 from pathlib import Path
 from typing import Any
 
@@ -86,7 +87,7 @@ def split_cache(data: Any, fingerprint: str, split: str, size: int) -> np.ndarra
 
 def _build(data: Any, split: str, size: int, shape: tuple[int, ...], path: Path) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+    tmp = path.with_name(f"{path.name}.{uuid.uuid4().hex[:12]}.tmp")  # the writer's own (workers on several machines)
     try:
         out = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.uint16, shape=shape)
         for i in range(shape[0]):

@@ -282,7 +282,8 @@ def _train(cfg: TrainConfig, resume: bool, progress: bool) -> dict[str, Any]:
         log_path = out / LOG
         if ddp.main:
             out.mkdir(parents=True, exist_ok=True)
-            (out / f"{LAST}.tmp").unlink(missing_ok=True)  # a checkpoint write cut by a kill
+            for cut in out.glob(f"{LAST}.*tmp"):  # a checkpoint write cut by a kill
+                cut.unlink(missing_ok=True)
             _truncate_log(log_path, start)
             (out / "config.json").write_text(json.dumps(conf, indent=1, sort_keys=True) + "\n")
         share = cfg.batch // ddp.world

@@ -4,7 +4,8 @@ Each task is one batch's work of one kind: the x, y search, the yaw search (gene
 (discriminative). On its worker, a task loads its batch from the dataset (the same path on every machine, as
 for ``mcloc-gen``), masks the truth down to its search's conditioning and hands both to that worker's plugin
 host of its kind (:mod:`benchmark.hosts`: one process per kind, worker and run, which loads the plugin once
-and never sees the truth; closed on every worker when the run ends). The calling process validates and
+and never sees the truth; closed on every worker when the run ends, and by the worker itself once idle for
+:data:`HOST_IDLE_S`, for a run whose calling process died without ending it). The calling process validates and
 scores every output against the truth, logs it to ``partial.jsonl`` and writes the results, exactly as a local
 run does: the batch plan, the hosts' one thread each and the scoring are the same, so results.json is the
 same but for its timing.
@@ -17,6 +18,7 @@ from __future__ import annotations
 
 import signal
 import threading
+import time
 import uuid
 from collections.abc import Callable
 from pathlib import Path
@@ -31,8 +33,13 @@ from .pipeline import Job, Scorer
 from .search import SearchInput, masked
 
 SCHEDULER_TIMEOUT_S = 10
+# a host no task has used for this long is closed: a run ends by releasing its hosts, so an idle one belongs to
+# a run whose calling process is gone (killed, or its machine lost) or stalled; a later task would start it anew
+HOST_IDLE_S = 600.0
 _lock = threading.Lock()
 _hosts: dict[tuple[Any, ...], tuple[Host, threading.Lock]] = {}
+_used: dict[tuple[Any, ...], float] = {}  # when a task last took or gave back each host (time.monotonic)
+_reaper: list[threading.Thread] = []
 _sources: dict[tuple[Any, ...], Any] = {}
 _ended: set[str] = set()  # the runs whose hosts this worker has closed
 
@@ -54,7 +61,8 @@ def _source(root: str, image_size: int, use_cache: bool, fingerprint: str) -> An
     return src
 
 
-def _host(spec: PluginSpec, role: Role, run_id: str) -> tuple[Host, threading.Lock]:
+def _host(spec: PluginSpec, role: Role, run_id: str) -> tuple[tuple[Any, ...], tuple[Host, threading.Lock]]:
+    """This worker's host of ``role`` for the run (started on first use), its key and its lock."""
     key = (spec.model, repr(sorted(spec.config.items())), spec.device, spec.checkpoint, role, run_id)
     with _lock:
         if run_id in _ended:
@@ -64,7 +72,34 @@ def _host(spec: PluginSpec, role: Role, run_id: str) -> tuple[Host, threading.Lo
             host = Host(spec, role)
             host.ready()
             got = _hosts[key] = (host, threading.Lock())
-    return got
+        _used[key] = time.monotonic()
+        if not _reaper:
+            _reaper.append(threading.Thread(target=_close_idle_hosts, name="mcloc-idle-hosts", daemon=True))
+            _reaper[0].start()
+    return key, got
+
+
+def _given_back(key: tuple[Any, ...]) -> None:
+    with _lock:
+        if key in _hosts:
+            _used[key] = time.monotonic()
+
+
+def _close_idle_hosts() -> None:
+    """On a worker, for as long as it runs: kill the hosts that no task has used for :data:`HOST_IDLE_S`."""
+    while True:
+        time.sleep(min(max(HOST_IDLE_S / 10, 0.05), 60.0))
+        now, idle = time.monotonic(), []
+        with _lock:
+            for key, (host, busy) in list(_hosts.items()):
+                if now - _used.get(key, now) > HOST_IDLE_S and busy.acquire(blocking=False):
+                    del _hosts[key]
+                    _used.pop(key, None)
+                    idle.append((host, busy))
+        for host, busy in idle:
+            host.proc.kill()
+            host.proc.wait()
+            busy.release()
 
 
 def batch_task(spec: PluginSpec, role: Role, data: tuple[str, int, bool, str], part: list[Any], n: int,
@@ -77,10 +112,13 @@ def batch_task(spec: PluginSpec, role: Role, data: tuple[str, int, bool, str], p
     batch = src.batch(part)
     inp = None if role.work == "localize" else SearchInput(masked(src.poses(part)[:, -1], role.work))
     try:
-        host, lock = _host(spec, role, run_id)
-        with lock:
-            host.submit(n, batch, inp)
-            return host.recv()
+        key, (host, lock) = _host(spec, role, run_id)
+        try:
+            with lock:
+                host.submit(n, batch, inp)
+                return host.recv()
+        finally:
+            _given_back(key)
     except LocalizerError:
         if run_id in _ended:  # the run ended meanwhile and killed the host: nobody waits for this answer
             return _ended_result(n, role)
@@ -99,6 +137,8 @@ def release_hosts(run_id: str) -> int:
         _ended.add(run_id)  # a task of the run that starts later gets no new host
         keys = [k for k in _hosts if k[-1] == run_id]
         mine = [_hosts.pop(k)[0] for k in keys]
+        for k in keys:
+            _used.pop(k, None)
     for h in mine:
         # killed, not asked to stop: a host still busy with a cancelled task would finish it first, and its
         # pipes are that task's to close (batch_task sees the run ended)

@@ -97,6 +97,46 @@ def test_an_interrupted_dask_run_resumes(bench_data: Path, tmp_path: Path, clust
     _same(run(f"{PLUGINS}:SlowGenerative", bench_data, out=tmp_path / "local", **kw), dask)
 
 
+def _set_idle(seconds: float) -> None:
+    from benchmark import dask_backend
+
+    dask_backend.HOST_IDLE_S = seconds
+
+
+def test_the_hosts_of_a_run_whose_process_was_killed_are_closed_once_idle(bench_data: Path, tmp_path: Path,
+                                                                         cluster: Any) -> None:
+    """A SIGKILLed calling process cannot release its hosts; the workers close them once no task uses them."""
+    import subprocess
+    import sys
+    import time
+
+    from distributed import Client
+
+    with Client(cluster.scheduler_address) as c:
+        c.run(_set_idle, 2.0)
+    try:
+        partial = tmp_path / "slow_generative" / "partial.jsonl"
+        proc = subprocess.Popen([sys.executable, "-m", "benchmark.cli", "run", "--model", f"{PLUGINS}:SlowGenerative",
+                                 "--data", str(bench_data), "--out", str(tmp_path), "--figures", "0", "--batch-size",
+                                 "1", "--config", json.dumps({"delay": 0.1}), "--backend", "dask", "--scheduler",
+                                 cluster.scheduler_address], stdout=subprocess.DEVNULL,
+                                stderr=(tmp_path / "stderr").open("w"))
+        deadline = time.time() + 120
+        while time.time() < deadline and proc.poll() is None and not (partial.exists() and '"key"' in partial.read_text()):
+            time.sleep(0.05)
+        assert proc.poll() is None, (tmp_path / "stderr").read_text()
+        proc.kill()
+        proc.wait()
+        assert sum(_hosts_left(cluster)) > 0  # the run's hosts outlive its process
+        deadline = time.time() + 60
+        while time.time() < deadline and _hosts_left(cluster) != [0, 0]:
+            time.sleep(0.2)
+        assert _hosts_left(cluster) == [0, 0]
+    finally:
+        with Client(cluster.scheduler_address) as c:
+            c.run(_set_idle, 600.0)
+
+
 def test_an_unreachable_scheduler_is_one_line_and_exit_2(bench_data: Path, tmp_path: Path) -> None:
     from click.testing import CliRunner
 

@@ -33,12 +33,13 @@ from .pipeline import Job, Scorer
 from .search import SearchInput, masked
 
 SCHEDULER_TIMEOUT_S = 10
-# a host no task has used for this long is closed: a run ends by releasing its hosts, so an idle one belongs to
-# a run whose calling process is gone (killed, or its machine lost) or stalled; a later task would start it anew
+# a run of which no task has used this worker's hosts for this long has its hosts here closed: a run ends by
+# releasing its hosts, so an idle one's calling process is gone (killed, or its machine lost) or stalled; a later
+# task would start them anew
 HOST_IDLE_S = 600.0
 _lock = threading.Lock()
 _hosts: dict[tuple[Any, ...], tuple[Host, threading.Lock]] = {}
-_used: dict[tuple[Any, ...], float] = {}  # when a task last took or gave back each host (time.monotonic)
+_active: dict[str, float] = {}  # per run: when one of its tasks last took or gave back a host here (monotonic)
 _reaper: list[threading.Thread] = []
 _sources: dict[tuple[Any, ...], Any] = {}
 _ended: set[str] = set()  # the runs whose hosts this worker has closed
@@ -61,8 +62,8 @@ def _source(root: str, image_size: int, use_cache: bool, fingerprint: str) -> An
     return src
 
 
-def _host(spec: PluginSpec, role: Role, run_id: str) -> tuple[tuple[Any, ...], tuple[Host, threading.Lock]]:
-    """This worker's host of ``role`` for the run (started on first use), its key and its lock."""
+def _host(spec: PluginSpec, role: Role, run_id: str) -> tuple[Host, threading.Lock]:
+    """This worker's host of ``role`` for the run (started on first use) and its lock."""
     key = (spec.model, repr(sorted(spec.config.items())), spec.device, spec.checkpoint, role, run_id)
     with _lock:
         if run_id in _ended:
@@ -72,30 +73,38 @@ def _host(spec: PluginSpec, role: Role, run_id: str) -> tuple[tuple[Any, ...], t
             host = Host(spec, role)
             host.ready()
             got = _hosts[key] = (host, threading.Lock())
-        _used[key] = time.monotonic()
+        _active[run_id] = time.monotonic()
         if not _reaper:
             _reaper.append(threading.Thread(target=_close_idle_hosts, name="mcloc-idle-hosts", daemon=True))
             _reaper[0].start()
-    return key, got
+    return got
 
 
-def _given_back(key: tuple[Any, ...]) -> None:
+def _given_back(run_id: str) -> None:
     with _lock:
-        if key in _hosts:
-            _used[key] = time.monotonic()
+        if run_id in _active:
+            _active[run_id] = time.monotonic()
 
 
 def _close_idle_hosts() -> None:
-    """On a worker, for as long as it runs: kill the hosts that no task has used for :data:`HOST_IDLE_S`."""
+    """On a worker, for as long as it runs: kill the hosts of each run that no task has used here for
+    :data:`HOST_IDLE_S` (one still at work, however long, keeps its run's hosts: the run is alive)."""
     while True:
-        time.sleep(min(max(HOST_IDLE_S / 10, 0.05), 60.0))
+        time.sleep(min(max(HOST_IDLE_S / 10, 0.05), 1.0))
         now, idle = time.monotonic(), []
         with _lock:
-            for key, (host, busy) in list(_hosts.items()):
-                if now - _used.get(key, now) > HOST_IDLE_S and busy.acquire(blocking=False):
-                    del _hosts[key]
-                    _used.pop(key, None)
-                    idle.append((host, busy))
+            for run_id, last in list(_active.items()):
+                if now - last <= HOST_IDLE_S:
+                    continue
+                keys = [k for k in _hosts if k[-1] == run_id]
+                locks = [_hosts[k][1] for k in keys]
+                free = [lk for lk in locks if lk.acquire(blocking=False)]
+                if len(free) < len(locks):
+                    for lk in free:
+                        lk.release()
+                    continue
+                del _active[run_id]
+                idle += [_hosts.pop(k) for k in keys]
         for host, busy in idle:
             host.proc.kill()
             host.proc.wait()
@@ -112,13 +121,13 @@ def batch_task(spec: PluginSpec, role: Role, data: tuple[str, int, bool, str], p
     batch = src.batch(part)
     inp = None if role.work == "localize" else SearchInput(masked(src.poses(part)[:, -1], role.work))
     try:
-        key, (host, lock) = _host(spec, role, run_id)
+        host, lock = _host(spec, role, run_id)
         try:
             with lock:
                 host.submit(n, batch, inp)
                 return host.recv()
         finally:
-            _given_back(key)
+            _given_back(run_id)
     except LocalizerError:
         if run_id in _ended:  # the run ended meanwhile and killed the host: nobody waits for this answer
             return _ended_result(n, role)
@@ -137,8 +146,7 @@ def release_hosts(run_id: str) -> int:
         _ended.add(run_id)  # a task of the run that starts later gets no new host
         keys = [k for k in _hosts if k[-1] == run_id]
         mine = [_hosts.pop(k)[0] for k in keys]
-        for k in keys:
-            _used.pop(k, None)
+        _active.pop(run_id, None)
     for h in mine:
         # killed, not asked to stop: a host still busy with a cancelled task would finish it first, and its
         # pipes are that task's to close (batch_task sees the run ended)

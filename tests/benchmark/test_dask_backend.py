@@ -137,6 +137,33 @@ def test_the_hosts_of_a_run_whose_process_was_killed_are_closed_once_idle(bench_
             c.run(_set_idle, 600.0)
 
 
+def test_a_task_at_work_keeps_its_runs_idle_hosts_and_their_end_closes_them(bench_data: Path,
+                                                                            monkeypatch: pytest.MonkeyPatch) -> None:
+    """On one worker (here, this process): while an x, y task of a run computes for longer than HOST_IDLE_S, the
+    run's idle yaw host stays (the run is alive); once no task has used them for HOST_IDLE_S, both close."""
+    import time
+
+    from benchmark import dask_backend
+    from benchmark.hosts import PluginSpec, Role
+
+    monkeypatch.setattr(dask_backend, "HOST_IDLE_S", 0.5)
+    spec = PluginSpec(f"{PLUGINS}:SlowGenerative", {}, "cpu", None)
+    xy, xy_busy = dask_backend._host(spec, Role("xy", "coarse"), "run-1")
+    yaw, _ = dask_backend._host(spec, Role("yaw", "coarse"), "run-1")
+    try:
+        with xy_busy:  # a task at work on the x, y host
+            time.sleep(2.0)
+            assert xy.proc.poll() is None and yaw.proc.poll() is None
+        dask_backend._given_back("run-1")
+        deadline = time.time() + 10
+        while time.time() < deadline and (xy.proc.poll() is None or yaw.proc.poll() is None):
+            time.sleep(0.05)
+        assert xy.proc.poll() is not None and yaw.proc.poll() is not None
+        assert not [k for k in dask_backend._hosts if k[-1] == "run-1"]
+    finally:
+        dask_backend.release_hosts("run-1")
+
+
 def test_an_unreachable_scheduler_is_one_line_and_exit_2(bench_data: Path, tmp_path: Path) -> None:
     from click.testing import CliRunner
 

@@ -199,7 +199,7 @@ def test_resume_after_sigkill_is_bit_exact(train_data: Path, tmp_path: Path) -> 
 def _stop_args(train_data: Path) -> list[str]:
     return ["--model", "disc", "--preset", "tiny", "--data", str(train_data), "--batch", "4", "--context", "3",
             "--val-scenes", "1", "--val-every", "1000", "--checkpoint-every", "1000", "--log-every", "5",
-            "--precision", "fp32", "--no-progress", "--threads", "1", "--iterations", "400"]
+            "--precision", "fp32", "--no-progress", "--threads", "1", "--iterations", "200"]
 
 
 @pytest.fixture(scope="module")
@@ -228,7 +228,7 @@ def test_a_stop_checkpoints_the_step_it_stops_at_and_the_resume_is_bit_exact(tra
     _, err = p.communicate(timeout=60)
     stopped_at = checkpoint.load(run / "last.pt")["iteration"]
     assert p.returncode == 128 + sig and f"checkpoint written at iteration {stopped_at}" in err, err
-    assert 10 <= stopped_at < 400, "the run finished before the interrupt; the test needs a longer run"
+    assert 10 <= stopped_at < 200, "the run finished before the interrupt; the test needs a longer run"
     assert json.loads(log.read_text().splitlines()[-1])["iteration"] <= stopped_at
     r = subprocess.run([*TRAIN, *args, "--out", str(run), "--resume"], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr

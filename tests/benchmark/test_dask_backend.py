@@ -164,10 +164,14 @@ def test_a_task_at_work_keeps_its_runs_idle_hosts_and_their_end_closes_them(benc
         dask_backend.release_hosts("run-1")
 
 
-def test_an_unreachable_scheduler_is_one_line_and_exit_2(bench_data: Path, tmp_path: Path) -> None:
+def test_an_unreachable_scheduler_is_one_line_and_exit_2(bench_data: Path, tmp_path: Path,
+                                                        monkeypatch: pytest.MonkeyPatch) -> None:
     from click.testing import CliRunner
 
+    from benchmark import dask_backend
     from benchmark.cli import main
+
+    monkeypatch.setattr(dask_backend, "SCHEDULER_TIMEOUT_S", 2)  # the client retries a refused port until then
 
     r = CliRunner().invoke(main, ["run", "--model", "uniform", "--data", str(bench_data), "--out", str(tmp_path),
                                   "--backend", "dask", "--scheduler", "tcp://127.0.0.1:9"], catch_exceptions=False)

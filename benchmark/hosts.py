@@ -206,7 +206,9 @@ def _serve(rx: Connection, tx: Connection) -> None:
                 if msg[0] == "stop":
                     return
         except (EOFError, OSError):
-            tasks.put(("stop",))
+            # the pipe closed with no stop: the parent is gone (killed, or its Dask worker died), and no one
+            # will read this call's answer, which for a generative search can be minutes of both cores away
+            os._exit(0)
 
     threading.Thread(target=reader, name="mcloc-host-read", daemon=True).start()
     while True:

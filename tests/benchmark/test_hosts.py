@@ -69,6 +69,30 @@ def test_a_host_outlives_a_stop_sent_to_the_whole_process_group(bench_data: Path
     assert host.proc.returncode == 0  # it ended when asked, not by the signal
 
 
+def test_a_host_whose_parent_is_gone_ends_at_once_not_after_its_call(bench_data: Path) -> None:
+    """The run's process killed (SIGKILL, the OOM killer) mid-call: its pipes close with no stop, and the host
+    ends at once instead of computing for no one (a generative search: minutes of a core)."""
+    import time
+
+    from benchmark.episodes import EpisodeSource
+    from benchmark.hosts import Host, PluginSpec, Role
+
+    src = EpisodeSource(bench_data)
+    batch = src.batch(src.specs((5,))[:2])
+    host = Host(PluginSpec(f"{PLUGINS}:Sleeps", {"scene": 1, "seconds": 60.0}, "cpu", None), Role("localize", "coarse"))
+    try:
+        host.ready()
+        assert "k5-s1" in batch.keys
+        host.submit(0, batch)
+        time.sleep(0.5)  # the host is in its 60 s call
+        host.tx.close()  # what the parent's death does to its ends of the pipes
+        host.rx.close()
+        host.proc.wait(timeout=10)
+    finally:
+        host.proc.kill()
+        host.proc.wait()
+
+
 def test_a_search_process_that_dies_is_an_error_naming_it(bench_data: Path, tmp_path: Path) -> None:
     with pytest.raises(LocalizerError, match=r"yaw process .* stopped unexpectedly \(exit code 3\)"):
         run(f"{PLUGINS}:KillsItsProcess", bench_data, out=tmp_path, figures=0)

@@ -80,6 +80,16 @@ class Distributed:
         dist.all_reduce(t)
         return {k: float(v) / self.world for k, v in zip(keys, t.tolist(), strict=True)}
 
+    def any(self, flag: bool) -> bool:
+        """Whether ``flag`` is set in any process (every process calls this at the same iterations)."""
+        if self.world == 1:
+            return flag
+        import torch.distributed as dist
+
+        t = torch.tensor([int(flag)], dtype=torch.int64)
+        dist.all_reduce(t, op=dist.ReduceOp.MAX)
+        return bool(t.item())
+
     def close(self) -> None:
         if self.world > 1:
             import torch.distributed as dist
@@ -231,20 +241,24 @@ class Interrupted(KeyboardInterrupt):
         self.iteration = iteration
 
 
+REPEAT_S = 2.0  # a signal this soon after the first is the same stop (torchrun passes on the one its workers got)
+
+
 @contextlib.contextmanager
-def _stop_between_steps(enabled: bool) -> Iterator[list[bool]]:
+def _stop_between_steps() -> Iterator[list[bool]]:
     """While inside, a first Ctrl-C (SIGINT) or SIGTERM only sets the flag it yields, so the step in progress
-    finishes and the loop writes a checkpoint at it before it stops; a second one interrupts at once. Only where
-    ``enabled`` (one process: under DDP the processes would stop at different steps), in the main thread, each
-    signal over its default handler."""
-    flag = [False]
+    finishes and the loop writes a checkpoint at it before it stops; one more than REPEAT_S seconds later
+    interrupts at once. In the main thread, each signal over its default handler. Under torchrun a terminal's
+    Ctrl-C, or Slurm's SIGTERM, reaches each process twice (from the signal's sender and from torchrun)."""
+    flag, first = [False], [0.0]
 
     def note(signum: int, frame: Any) -> None:
-        if flag[0]:
+        if not flag[0]:
+            flag[0], first[0] = True, time.monotonic()
+        elif time.monotonic() - first[0] > REPEAT_S:
             raise KeyboardInterrupt
-        flag[0] = True
 
-    with stops_handled(note, only_over_default=True) if enabled else contextlib.nullcontext():
+    with stops_handled(note, only_over_default=True):
         yield flag
 
 
@@ -293,7 +307,7 @@ def _train(cfg: TrainConfig, resume: bool, progress: bool) -> dict[str, Any]:
         rec: dict[str, Any] = {}
         log = open(log_path, "a") if ddp.main else None  # noqa: SIM115 - closed in finally
         t_start = time.perf_counter() - wall_before
-        with _stop_between_steps(ddp.world == 1) as stop:
+        with _stop_between_steps() as signalled:
             try:
                 for it in range(start, cfg.iterations):
                     t0 = time.perf_counter()
@@ -326,10 +340,11 @@ def _train(cfg: TrainConfig, resume: bool, progress: bool) -> dict[str, Any]:
                         bar.set_postfix(loss=f"{stats['loss']:.4g}", k=k)
                     bar.update(1)
                     due = done % cfg.checkpoint_every == 0 or done == cfg.iterations
-                    if ddp.main and (due or stop[0]):
+                    stop = ddp.any(signalled[0])  # under DDP all processes stop after the same step
+                    if ddp.main and (due or stop):
                         checkpoint.save(out / LAST, net.state_dict(), conf, done, opt.state_dict(),
                                         extra={"wall_s": time.perf_counter() - t_start})
-                    if stop[0] and done < cfg.iterations:
+                    if stop and done < cfg.iterations:
                         raise Interrupted(done)
             finally:
                 bar.close()

@@ -314,6 +314,58 @@ def test_two_gloo_processes_match_one_with_the_same_global_batch(train_data: Pat
     assert len(g1) == 6 and np.allclose(g1, g2, rtol=1e-9, atol=0), (g1, g2)
 
 
+def test_a_stop_signal_repeated_at_once_is_one_stop_and_a_later_one_stops_at_once(monkeypatch: pytest.MonkeyPatch
+                                                                                 ) -> None:
+    """Under torchrun the processes get a terminal's Ctrl-C, or Slurm's SIGTERM, twice: from the sender and again
+    from torchrun. That must not cut the step short (no checkpoint); a signal sent later still does."""
+    from baselines.gqn import train as tr
+
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # else the handler would not be installed
+    monkeypatch.setattr(tr, "REPEAT_S", 0.3)
+    with tr._stop_between_steps() as flag:
+        try:
+            os.kill(os.getpid(), signal.SIGTERM)
+            os.kill(os.getpid(), signal.SIGINT)  # each handler runs as its kill returns, in this thread
+        except KeyboardInterrupt:
+            pytest.fail("the repeated signal stopped the run at once")
+        assert flag[0]
+        time.sleep(0.4)
+        with pytest.raises(KeyboardInterrupt):
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(5)
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
+
+
+@pytest.mark.slow
+def test_under_torchrun_a_stop_checkpoints_the_same_step_in_every_process(train_data: Path, tmp_path: Path) -> None:
+    """Slurm's SIGTERM to the job (torchrun and both processes, each of which torchrun then signals again):
+    the processes agree on the step to stop after, the checkpoint is written at it, and a resumed torchrun run
+    ends on the weights of one never stopped, bit for bit."""
+    args = [*_stop_args(train_data)[:-1], "60"]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+
+    def torchrun(out: Path, port: int, *extra: str) -> list[str]:
+        return [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", str(port),
+                "-m", "baselines.gqn.cli", *args, "--out", str(out), *extra]
+
+    ref, run = tmp_path / "ref", tmp_path / "run"
+    subprocess.run(torchrun(ref, 29541), check=True, capture_output=True, env=env)
+    p = subprocess.Popen(torchrun(run, 29542), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                         start_new_session=True, preexec_fn=sigint_at_default, env=env)
+    log, deadline = run / "log.jsonl", time.time() + 120
+    while time.time() < deadline and not (log.exists() and log.read_text().count("\n") >= 2):
+        time.sleep(0.02)
+    os.killpg(p.pid, signal.SIGTERM)
+    _, err = p.communicate(timeout=60)
+    stopped_at = checkpoint.load(run / "last.pt")["iteration"]
+    assert 10 <= stopped_at < 60, "the run finished before the stop; the test needs a longer run"
+    assert err.count(f"stopped by SIGTERM (checkpoint written at iteration {stopped_at})") == 2, err[-3000:]
+    r = subprocess.run(torchrun(run, 29543, "--resume"), capture_output=True, text=True, env=env)
+    assert r.returncode == 0, r.stderr[-2000:]
+    a, b = _weights(ref / "last.pt"), _weights(run / "last.pt")
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
 @pytest.mark.parametrize("model,loads", [("disc", True), ("disc_att", True), ("gen_att", False)])
 def test_a_recipe_key_only_another_model_reads_does_not_refuse_a_checkpoint(tmp_path: Path, model: str,
                                                                             loads: bool) -> None:

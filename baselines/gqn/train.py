@@ -64,7 +64,15 @@ class Distributed:
         if self.world > 1:
             import torch.distributed as dist
 
-            dist.init_process_group("gloo" if device == "cpu" else "nccl")
+            if device == "cpu":
+                dist.init_process_group("gloo")
+                return
+            if ":" in device:
+                raise TrainError(f"--device {device} under torchrun: pass --device cuda, and each process takes the "
+                                 "GPU of its LOCAL_RANK")
+            torch.cuda.set_device(int(os.environ.get("LOCAL_RANK", "0")))  # "cuda" is then this process's GPU
+            # the gradients go by NCCL; the logged figures and the stop flag, CPU tensors, by gloo
+            dist.init_process_group("cpu:gloo,cuda:nccl")
 
     @property
     def main(self) -> bool:

@@ -210,13 +210,13 @@ def never_stopped(train_data: Path, tmp_path_factory: pytest.TempPathFactory) ->
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])
 def test_a_stop_checkpoints_the_step_it_stops_at_and_the_resume_is_bit_exact(train_data: Path, tmp_path: Path,
-                                                                             never_stopped: Path, sig: int) -> None:
-    """A terminal's Ctrl-C, or Slurm's SIGTERM at its time limit (either to the process group): the step in
-    progress finishes, a checkpoint is written at it (none would be before iteration 1000 otherwise) and the run
-    exits with 128 + the signal; --resume then ends on the weights of a run never interrupted."""
-    args, ref = _stop_args(train_data), never_stopped
+                                                                             never_stopped: Path) -> None:
+    """Slurm's SIGTERM at a job's time limit, to the process group (Ctrl-C takes the same handler: the unit test
+    above sends both): the step in progress finishes, a checkpoint is written at it (none would be before
+    iteration 1000 otherwise) and the run exits with 143; --resume then ends on the weights of a run never
+    interrupted."""
+    args, ref, sig = _stop_args(train_data), never_stopped, signal.SIGTERM
     run = tmp_path / "run"
     p = subprocess.Popen([*TRAIN, *args, "--out", str(run)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                          text=True, start_new_session=True,
@@ -339,31 +339,23 @@ def test_a_stop_signal_repeated_at_once_is_one_stop_and_a_later_one_stops_at_onc
 @pytest.mark.slow
 def test_under_torchrun_a_stop_checkpoints_the_same_step_in_every_process(train_data: Path, tmp_path: Path) -> None:
     """Slurm's SIGTERM to the job (torchrun and both processes, each of which torchrun then signals again):
-    the processes agree on the step to stop after, the checkpoint is written at it, and a resumed torchrun run
-    ends on the weights of one never stopped, bit for bit."""
-    args = [*_stop_args(train_data)[:-1], "60"]
+    the processes agree on the step to stop after, both say so, and the checkpoint is written at it (the resume
+    from it is the one-process code, tested above). Processes that stopped at different steps would leave one
+    waiting in an all-reduce until torchrun kills it; before the agreement none wrote a checkpoint."""
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-
-    def torchrun(out: Path, port: int, *extra: str) -> list[str]:
-        return [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", str(port),
-                "-m", "baselines.gqn.cli", *args, "--out", str(out), *extra]
-
-    ref, run = tmp_path / "ref", tmp_path / "run"
-    subprocess.run(torchrun(ref, 29541), check=True, capture_output=True, env=env)
-    p = subprocess.Popen(torchrun(run, 29542), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                         start_new_session=True, preexec_fn=sigint_at_default, env=env)
+    run = tmp_path / "run"
+    p = subprocess.Popen([sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port",
+                          "29541", "-m", "baselines.gqn.cli", *_stop_args(train_data), "--out", str(run)],
+                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                         preexec_fn=sigint_at_default, env=env)
     log, deadline = run / "log.jsonl", time.time() + 120
     while time.time() < deadline and not (log.exists() and log.read_text().count("\n") >= 2):
         time.sleep(0.02)
     os.killpg(p.pid, signal.SIGTERM)
     _, err = p.communicate(timeout=60)
     stopped_at = checkpoint.load(run / "last.pt")["iteration"]
-    assert 10 <= stopped_at < 60, "the run finished before the stop; the test needs a longer run"
+    assert 10 <= stopped_at < 200, "the run finished before the stop; the test needs a longer run"
     assert err.count(f"stopped by SIGTERM (checkpoint written at iteration {stopped_at})") == 2, err[-3000:]
-    r = subprocess.run(torchrun(run, 29543, "--resume"), capture_output=True, text=True, env=env)
-    assert r.returncode == 0, r.stderr[-2000:]
-    a, b = _weights(ref / "last.pt"), _weights(run / "last.pt")
-    assert all(torch.equal(a[k], b[k]) for k in a)
 
 
 @pytest.mark.parametrize("model,loads", [("disc", True), ("disc_att", True), ("gen_att", False)])

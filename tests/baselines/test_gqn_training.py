@@ -171,31 +171,6 @@ def test_compiled_steps_compute_the_eager_loss_and_a_switch_is_recorded_and_repl
     assert [(r["compiled"], r["sigma"] > 0.3) for r in rows] == [(False, True), (False, True), (True, False)]
 
 
-@pytest.mark.slow
-def test_resume_after_sigkill_is_bit_exact(train_data: Path, tmp_path: Path) -> None:
-    args = ["--model", "disc", "--preset", "tiny", "--data", str(train_data), "--batch", "4", "--context", "3",
-            "--val-scenes", "1", "--val-every", "1000", "--checkpoint-every", "5", "--log-every", "5",
-            "--precision", "fp32", "--no-progress", "--threads", "1"]
-    ref = tmp_path / "ref"
-    subprocess.run([*TRAIN, *args, "--out", str(ref), "--iterations", "400"], check=True, capture_output=True)
-    run = tmp_path / "run"
-    p = subprocess.Popen([*TRAIN, *args, "--out", str(run), "--iterations", "400"], stdout=subprocess.DEVNULL,
-                         stderr=subprocess.DEVNULL)
-    deadline = time.time() + 120
-    while time.time() < deadline and not (run / "last.pt").exists():
-        time.sleep(0.05)
-    time.sleep(0.3)
-    os.kill(p.pid, signal.SIGKILL)
-    p.wait()
-    killed_at = checkpoint.load(run / "last.pt")["iteration"]
-    assert 0 < killed_at < 400, "the run finished before the kill; the test needs a longer run"
-    subprocess.run([*TRAIN, *args, "--out", str(run), "--iterations", "400", "--resume"], check=True,
-                   capture_output=True)
-    a, b = _weights(ref / "last.pt"), _weights(run / "last.pt")
-    assert all(torch.equal(a[k], b[k]) for k in a)
-    assert not list(run.glob("*.tmp"))
-
-
 def _stop_args(train_data: Path) -> list[str]:
     return ["--model", "disc", "--preset", "tiny", "--data", str(train_data), "--batch", "4", "--context", "3",
             "--val-scenes", "1", "--val-every", "1000", "--checkpoint-every", "1000", "--log-every", "5",
@@ -207,6 +182,28 @@ def never_stopped(train_data: Path, tmp_path_factory: pytest.TempPathFactory) ->
     ref = tmp_path_factory.mktemp("never_stopped")
     subprocess.run([*TRAIN, *_stop_args(train_data), "--out", str(ref)], check=True, capture_output=True)
     return ref
+
+
+@pytest.mark.slow
+def test_resume_after_sigkill_is_bit_exact(train_data: Path, tmp_path: Path, never_stopped: Path) -> None:
+    """Killed between periodic checkpoints (every 5 iterations; how often a run checkpoints does not change its
+    weights), resumed from the last: the weights of a run never stopped."""
+    args = _stop_args(train_data)
+    args[args.index("--checkpoint-every") + 1] = "5"
+    run = tmp_path / "run"
+    p = subprocess.Popen([*TRAIN, *args, "--out", str(run)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 120
+    while time.time() < deadline and not (run / "last.pt").exists():
+        time.sleep(0.05)
+    time.sleep(0.3)
+    os.kill(p.pid, signal.SIGKILL)
+    p.wait()
+    killed_at = checkpoint.load(run / "last.pt")["iteration"]
+    assert 0 < killed_at < 200, "the run finished before the kill; the test needs a longer run"
+    subprocess.run([*TRAIN, *args, "--out", str(run), "--resume"], check=True, capture_output=True)
+    a, b = _weights(never_stopped / "last.pt"), _weights(run / "last.pt")
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert not list(run.glob("*.tmp"))
 
 
 @pytest.mark.slow

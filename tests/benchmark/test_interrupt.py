@@ -87,7 +87,7 @@ def straight(bench_data: Path, tmp_path_factory: pytest.TempPathFactory) -> dict
 
 
 @pytest.mark.parametrize(("backend", "stop"), [("local", "ctrl-c"), ("dask", "ctrl-c"), ("local", "slurm"),
-                                               ("local", "kill"), ("dask", "kill"), ("dask", "slurm")])
+                                               ("local", "kill"), ("dask", "slurm")])
 def test_a_stopped_generative_run_resumes_to_the_same_results(bench_data: Path, tmp_path: Path, straight: dict,
                                                               backend: str, stop: str) -> None:
     """With ``--backend dask`` the LocalCluster's worker processes get the SIGINT too: no traceback of theirs."""

@@ -15,11 +15,16 @@ from typing import IO, Any
 from .errors import McLocError
 
 
+def temp_beside(path: Path) -> Path:
+    """``NAME.<unique>.tmp`` beside ``path``: this writer's own, whatever process or machine writes it too."""
+    return path.with_name(f"{path.name}.{uuid.uuid4().hex[:12]}.tmp")
+
+
 @contextlib.contextmanager
 def atomic_open(path: Path | str, mode: str = "w", **kw: Any) -> Iterator[IO[Any]]:
     """Open a temporary file beside ``path`` for writing; it replaces ``path`` only if the block succeeds."""
     path = Path(path)
-    tmp = path.with_name(f"{path.name}.{uuid.uuid4().hex[:12]}.tmp")
+    tmp = temp_beside(path)
     try:
         with open(tmp, mode, **kw) as f:
             yield f

@@ -22,9 +22,10 @@ def last_stop() -> int:
     return _last[0]
 
 
-def stop_words(signum: int | None = None) -> tuple[str, int]:
-    """``("interrupted", 130)`` for Ctrl-C, ``("stopped by SIGTERM", 143)``: the CLIs' words and exit code."""
-    signum = last_stop() if signum is None else signum
+def stop_words() -> tuple[str, int]:
+    """``("interrupted", 130)`` after Ctrl-C, ``("stopped by SIGTERM", 143)``: the CLIs' words and exit code for
+    :func:`last_stop`."""
+    signum = last_stop()
     word = "interrupted" if signum == signal.SIGINT else f"stopped by {signal.Signals(signum).name}"
     return word, 128 + signum
 

@@ -17,14 +17,13 @@ from __future__ import annotations
 
 import hashlib
 import os
-import uuid
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from mcloc.downscale import block_sums
-from mcloc.files import write_text_atomic
+from mcloc.files import temp_beside, write_text_atomic
 
 from .shards import ShardError, load_manifest, sha256
 
@@ -87,7 +86,7 @@ def split_cache(data: Any, fingerprint: str, split: str, size: int) -> np.ndarra
 
 def _build(data: Any, split: str, size: int, shape: tuple[int, ...], path: Path) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f"{path.name}.{uuid.uuid4().hex[:12]}.tmp")  # the writer's own (workers on several machines)
+    tmp = temp_beside(path)  # an array written in place (a memmap), so not through atomic_open
     try:
         out = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.uint16, shape=shape)
         for i in range(shape[0]):

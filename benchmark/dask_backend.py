@@ -21,6 +21,7 @@ import threading
 import time
 import uuid
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -30,6 +31,7 @@ from .api import LocalizerError
 from .hosts import Host, PluginSpec, Result, Role, search_scores_of
 from .messages import Received
 from .pipeline import Job, Scorer
+from .results import ModelInfo
 from .search import SearchInput, masked
 
 SCHEDULER_TIMEOUT_S = 10
@@ -153,6 +155,38 @@ def release_hosts(run_id: str) -> int:
         h.proc.kill()
         h.proc.wait()
     return len(mine)
+
+
+def describe_task(spec: PluginSpec) -> ModelInfo:
+    """On a worker: build the plugin of ``spec`` in a host of its own (so that neither its memory nor a GPU
+    context stays in the worker), and say what the run records of it."""
+    import socket
+
+    from .harness import BenchError
+
+    host = Host(spec, Role("describe", "full"))
+    try:
+        return host.ready()
+    except (BenchError, LocalizerError) as e:
+        raise type(e)(f"on Dask worker {socket.gethostname()}: {e}") from None
+    finally:
+        host.close()
+
+
+def describe_on_cluster(client: Any, model: str, config: dict[str, Any] | None, device: str,
+                        checkpoint: Path | str | None) -> tuple[ModelInfo, PluginSpec]:
+    """What the run records of the plugin, built once on one of ``client``'s workers, and the spec every worker's
+    hosts build it from: its config as resolved there. A ``checkpoint`` is taken to be at the same path on every
+    machine, as the dataset is, and so is a plugin file: paths relative to this process's folder."""
+    from .registry import absolute
+
+    ck = None if checkpoint is None else str(Path(checkpoint).resolve())
+    info: ModelInfo = client.submit(describe_task, PluginSpec(absolute(model), dict(config or {}), device, ck),
+                                    pure=False).result()
+    spec = PluginSpec(absolute(model), dict(info.config), device, info.checkpoint)
+    # recorded as typed, as a local run records them
+    info = replace(info, spec=model, checkpoint=info.checkpoint if checkpoint is None else str(checkpoint))
+    return info, spec
 
 
 def connect(scheduler: str | None, workers: int | None) -> Any:

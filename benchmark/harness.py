@@ -134,18 +134,23 @@ def _check_args(data: Path, out: Path, batch_size: int, episodes: int | None, se
         raise BenchError(f"--data {data}: not a dataset folder (no manifest.json)")
 
 
-def _header(model: str, loc: Localizer, src: EpisodeSource, seed: int, contexts: tuple[int, ...],
-            episodes: int | None, image_size: int, search: str) -> RunHeader:
+def describe(model: str, loc: Localizer) -> ModelInfo:
+    """What a run records of the plugin ``model`` built as ``loc``: its class, package, resolved config, device and
+    checkpoint (with its sha256)."""
     cls = type(loc)
     package, package_version = _package_of(cls)
     ck = loc.checkpoint_path
-    info = ModelInfo(spec=model, name=loc.name, kind=loc.kind, target=f"{cls.__module__}:{cls.__qualname__}",
+    return ModelInfo(spec=model, name=loc.name, kind=loc.kind, target=f"{cls.__module__}:{cls.__qualname__}",
                      package=package, package_version=package_version, config=loc.config, device=loc.device,
                      checkpoint=str(ck) if ck else None, checkpoint_sha256=sha256(ck) if ck else None,
                      checkpoint_trained_on=loc.checkpoint_fingerprint() if ck else None)
+
+
+def _header(info: ModelInfo, src: EpisodeSource, seed: int, contexts: tuple[int, ...], episodes: int | None,
+            image_size: int, search: str) -> RunHeader:
     return RunHeader(results_version=RESULTS_VERSION, protocol=PROTOCOL, dataset=src.describe(), model=info,
                      seed=seed, contexts=list(contexts), episodes_per_context=episodes, image_size=image_size,
-                     search=search if loc.kind == "generative" else None)
+                     search=search if info.kind == "generative" else None)
 
 
 def _open_run(run_dir: Path, header: RunHeader) -> tuple[Path, PartialLog | None]:
@@ -190,25 +195,43 @@ def run(model: str, data: Path | str = "data", out: Path | str = "results", cont
     _check_args(data, Path(out), batch_size or 1, episodes, search, figures, seed, tuple(contexts), call_timeout,
                 workers)
     t_start = time.perf_counter()
-    loc = make_localizer(model, config, device, checkpoint)
-    run_dir = Path(out) / loc.name
-    make_folder(run_dir, BenchError)
-    if batch_size is None:
-        batch_size = default_batch(loc.kind, device)
-    with folder_lock(run_dir, "mcloc-bench run"):
-        # nothing of the episodes is a local of this frame, which stays on the stack beside the plugin; nor the
-        # plugin, which _run_locked releases where other processes do the scoring
-        box = [loc]
-        del loc
-        try:
-            with stop_noted():
-                return _run_locked(model, box, run_dir, _Args(data, tuple(contexts), episodes, seed, image_size,
-                                                              use_cache, figures, batch_size, search, chunk,
-                                                              call_timeout, workers, backend, scheduler,
-                                                              threads_per_worker),
-                                   progress, t_start)
-        except KeyboardInterrupt:
-            raise Interrupted(run_dir / "partial.jsonl") from None
+    client = None
+    try:
+        if backend == "dask":
+            # the plugin is built on a worker, never here: its device (and what its config resolves to there) is
+            # the workers', so a run sent from a login node without a GPU can still use --device cuda
+            from .dask_backend import connect, describe_on_cluster
+
+            check_device(device, BenchError, here=False)
+            client = connect(scheduler, workers)
+            info, spec = describe_on_cluster(client, model, config, device, checkpoint)
+            box: list[Localizer] = []
+        else:
+            loc = make_localizer(model, config, device, checkpoint)
+            info = describe(model, loc)
+            spec = PluginSpec(model, dict(loc.config), device, info.checkpoint)
+            box = [loc]
+            # nothing of the episodes is a local of this frame, which stays on the stack beside the plugin; nor the
+            # plugin, which _run_locked releases where other processes do the scoring
+            del loc
+        run_dir = Path(out) / info.name
+        make_folder(run_dir, BenchError)
+        if batch_size is None:
+            batch_size = default_batch(info.kind, device)
+        with folder_lock(run_dir, "mcloc-bench run"):
+            try:
+                with stop_noted():
+                    return _run_locked(info, spec, box, client, run_dir,
+                                       _Args(data, tuple(contexts), episodes, seed, image_size, use_cache, figures,
+                                             batch_size, search, chunk, call_timeout, workers, threads_per_worker),
+                                       progress, t_start)
+            except KeyboardInterrupt:
+                raise Interrupted(run_dir / "partial.jsonl") from None
+    finally:
+        if client is not None:
+            from .dask_backend import close
+
+            close(client)
 
 
 DISCRIMINATIVE_BATCH = 16
@@ -250,8 +273,6 @@ class _Args:
     chunk: int | None
     call_timeout: float | None
     workers: int | None
-    backend: str
-    scheduler: str | None
     threads: int
 
 
@@ -268,14 +289,13 @@ def _release(box: list[Localizer]) -> None:
         torch.cuda.empty_cache()
 
 
-def _run_locked(model: str, box: list[Localizer], run_dir: Path, a: _Args,
+def _run_locked(info: ModelInfo, spec: PluginSpec, box: list[Localizer], client: Any, run_dir: Path, a: _Args,
                 progress: Callable[[int, int], None] | None, t_start: float) -> Path:
     contexts, figures, search = a.contexts, a.figures, a.search
-    loc = box[0]
-    generative, device = loc.kind == "generative", loc.device
+    generative = info.kind == "generative"
     src = EpisodeSource(a.data, image_size=a.image_size, use_cache=a.use_cache)
     specs = src.specs(contexts, a.seed, a.episodes)
-    header = _header(model, loc, src, a.seed, contexts, a.episodes, a.image_size, search)
+    header = _header(info, src, a.seed, contexts, a.episodes, a.image_size, search)
     results_path, log = _open_run(run_dir, header)
     if log is None:
         return results_path
@@ -285,29 +305,20 @@ def _run_locked(model: str, box: list[Localizer], run_dir: Path, a: _Args,
     redo = [s for s in figure_specs if s.key() in log.done]  # scored before a resume: their maps are re-made
     if redo:
         parts.append(redo)
-    job = Job(name=loc.name, src=src, header=header, log=log, specs=specs, parts=parts, figure_specs=figure_specs,
+    job = Job(name=info.name, src=src, header=header, log=log, specs=specs, parts=parts, figure_specs=figure_specs,
               generative=generative, finish=_finish, results_path=results_path, todo=len(todo),
               t_start=t_start)
     del src, log, specs, parts, todo, figure_specs, redo  # the worker has them: none stays beside the plugin
-    ck = loc.checkpoint_path
-    spec = PluginSpec(model, dict(loc.config), device, str(ck) if ck else None)
-    if a.backend == "dask" or generative:
-        del loc
-        _release(box)
-    if a.backend == "dask":
-        from .dask_backend import close, connect, execute_dask
+    if client is not None:
+        from .dask_backend import execute_dask
 
-        client = connect(a.scheduler, a.workers)
-        try:
-            return execute_dask(job, spec, search, a.chunk, a.call_timeout, client, progress)
-        finally:
-            close(client)
+        return execute_dask(job, spec, search, a.chunk, a.call_timeout, client, progress)
     runner: Caller | HostPlan
     if generative:  # the searches run in hosts of their own (benchmark.hosts), each loading the plugin
-        runner = HostPlan(spec, search, a.chunk, a.call_timeout, a.workers or default_workers(device), a.threads)
+        _release(box)
+        runner = HostPlan(spec, search, a.chunk, a.call_timeout, a.workers or default_workers(spec.device), a.threads)
     else:
         runner = Caller(box.pop(), search, a.chunk, a.call_timeout)
-        del loc
     del a
     return execute(runner, job, progress)
 

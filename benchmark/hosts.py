@@ -28,9 +28,10 @@ import numpy as np
 
 from .api import LocalizerError
 from .episodes import EpisodeBatch, owned_read_only
+from .results import ModelInfo
 from .search import SearchInput
 
-WORKS = ("xy", "yaw", "localize")
+WORKS = ("xy", "yaw", "localize", "describe")  # describe: build the plugin, say what it is, end
 THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
 
 
@@ -46,7 +47,7 @@ class PluginSpec:
 
 @dataclass(frozen=True)
 class Role:
-    """What a host does: ``work`` (a search kind, ``"xy"`` or ``"yaw"``, or ``"localize"``), with the run's
+    """What a host does: ``work`` (a search kind, ``"xy"`` or ``"yaw"``, ``"localize"``, or ``"describe"``), with the run's
     search mode, candidates per call (None: the plugin's limit), call timeout and thread count."""
 
     work: str
@@ -114,13 +115,15 @@ class Host:
         self.pending -= 1
         return msg
 
-    def ready(self) -> None:
-        """Wait until the host has built its plugin (raising the error if it could not)."""
+    def ready(self) -> ModelInfo:
+        """Wait until the host has built its plugin (raising the error if it could not); what the run records of
+        that instance (:func:`benchmark.harness.describe`)."""
         msg = self._recv_raw()
-        if msg != ("ready",):
-            if isinstance(msg, tuple) and msg and msg[0] == "failed":
-                raise msg[1]
-            raise LocalizerError(f"a benchmark host sent {msg!r} instead of ready")
+        if isinstance(msg, tuple) and len(msg) == 2 and msg[0] == "ready" and isinstance(msg[1], ModelInfo):
+            return msg[1]
+        if isinstance(msg, tuple) and msg and msg[0] == "failed":
+            raise msg[1]
+        raise LocalizerError(f"a benchmark host sent {msg!r} instead of ready")
 
     def _recv_raw(self) -> Any:
         try:
@@ -186,16 +189,19 @@ def _batch(arrays: tuple[np.ndarray, ...], keys: tuple[str, ...]) -> EpisodeBatc
 
 def _serve(rx: Connection, tx: Connection) -> None:
     from .calls import Caller
-    from .harness import make_localizer
+    from .harness import describe, make_localizer
 
     spec, role = rx.recv()
     try:
         loc = make_localizer(spec.model, spec.config, spec.device, spec.checkpoint)
+        info = describe(spec.model, loc)
     except BaseException as e:  # noqa: BLE001 - handed to the parent, which raises it
         tx.send(("failed", _picklable(e)))
         return
+    tx.send(("ready", info))
+    if role.work == "describe":
+        return
     caller = Caller(loc, role.search, role.chunk, role.call_timeout)
-    tx.send(("ready",))
     tasks: Queue = Queue()
 
     def reader() -> None:

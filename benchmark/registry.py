@@ -48,11 +48,23 @@ def plugin_module_name(path: Path) -> str:
     return f"mcloc_plugin_{digest}"
 
 
+def _is_file_target(mod_part: str) -> bool:
+    return mod_part.endswith(".py") or "/" in mod_part
+
+
+def absolute(model: str) -> str:
+    """``model`` with a plugin file's path made absolute (for processes that may run in another folder)."""
+    mod_part, _, attr = model.rpartition(":")
+    if mod_part and attr and _is_file_target(mod_part):
+        return f"{Path(mod_part).resolve()}:{attr}"
+    return model
+
+
 def _load_target(target: str) -> type:
     mod_part, _, attr = target.rpartition(":")
     if not mod_part or not attr:
         raise LocalizerError(f"model {target!r}: expected NAME, package.module:Class or path/to/file.py:Class")
-    if mod_part.endswith(".py") or "/" in mod_part:
+    if _is_file_target(mod_part):
         path = Path(mod_part)
         if not path.is_file():
             raise LocalizerError(f"model {target!r}: no file {path}")

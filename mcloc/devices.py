@@ -9,12 +9,13 @@ class DeviceError(McLocError, ValueError):
     """A device that is malformed or not on this machine."""
 
 
-def check_device(device: str, error: type[McLocError] = DeviceError) -> None:
-    """``cpu`` or ``cuda[:N]`` with that CUDA device present; raises ``error`` (one line) otherwise."""
+def check_device(device: str, error: type[McLocError] = DeviceError, here: bool = True) -> None:
+    """``cpu`` or ``cuda[:N]``, with that CUDA device present unless ``here`` is false (the device is another
+    machine's: a Dask worker's); raises ``error`` (one line) otherwise."""
     base, _, index = device.partition(":")
     if base not in ("cpu", "cuda") or (base == "cpu" and index) or (index and not index.isdigit()):
         raise error(f"--device must be cpu or cuda[:N], got {device!r}")
-    if base == "cuda":
+    if base == "cuda" and here:
         import torch
 
         if not torch.cuda.is_available():

@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from benchmark.api import DiscriminativeLocalizer, GenerativeLocalizer
+from benchmark.api import DiscriminativeLocalizer, GenerativeLocalizer, LocalizerError
 from benchmark.belief import SHAPES, PoseBelief
 from benchmark.episodes import EpisodeBatch, EpisodeSource
 from benchmark.grids import PITCH, YAW, X, Y, Z
@@ -84,6 +84,18 @@ class OracleGenerative(GenerativeLocalizer):
         d = np.sum((poses[..., :2] - state[:, None, :2]) ** 2, -1)
         dyaw = np.radians((poses[..., 3] - state[:, None, 3] + 180) % 360 - 180)
         return -d / 0.001 - dyaw**2 / 0.01
+
+
+class NotInProcess(OracleGenerative):
+    """The generative oracle, refusing to be built in the process ``not_in_pid`` (a run's calling process)."""
+
+    name = "not_in_process"
+    default_config = {"data": "", "not_in_pid": 0}
+
+    def __init__(self, config: dict[str, Any] | None = None, device: str = "cpu"):
+        super().__init__(config, device)
+        if os.getpid() == self.config["not_in_pid"]:
+            raise LocalizerError(f"built in process {os.getpid()}, which was to build none")
 
 
 class Raises(DiscriminativeLocalizer):

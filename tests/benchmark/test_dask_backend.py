@@ -12,7 +12,7 @@ from typing import Any
 import pytest
 
 from benchmark.api import LocalizerError
-from benchmark.harness import run
+from benchmark.harness import BenchError, run
 
 PLUGINS = "tests.benchmark.plugins_for_tests"
 pytestmark = pytest.mark.slow  # a cluster and its workers' plugin hosts: about a minute in all
@@ -55,6 +55,41 @@ def test_a_dask_run_gives_the_local_runs_results(bench_data: Path, tmp_path: Pat
     _same(local, dask)
     assert (dask.parent / "figures").is_dir() and (dask.parent / "table.md").is_file()
     assert _hosts_left(cluster) == [0, 0]  # no worker keeps the plugin loaded (memory, a GPU) after the run
+
+
+def test_the_plugin_is_built_on_the_workers_never_in_the_calling_process(bench_data: Path, tmp_path: Path,
+                                                                         cluster: Any) -> None:
+    """The header's instance too: its device and resolved config are the workers' (a run sent from a login node
+    without a GPU can use --device cuda); a plugin file named by a relative path is found from any folder."""
+    from distributed import Client
+
+    cfg = {"data": str(bench_data), "not_in_pid": os.getpid()}
+    with pytest.raises(LocalizerError, match="which was to build none"):  # a local run builds one here
+        run(f"{PLUGINS}:NotInProcess", bench_data, out=tmp_path / "local", figures=0, config=cfg)
+    plugin = os.path.relpath(Path(__file__).with_name("plugins_for_tests.py"))
+    with Client(cluster.scheduler_address) as c:
+        folders = c.run(os.getcwd)
+        c.run(os.chdir, str(tmp_path))  # the workers' folder is not this process's, as on another machine
+        try:
+            res = json.loads(run(f"{plugin}:NotInProcess", bench_data, out=tmp_path / "dask", figures=0, config=cfg,
+                                 backend="dask", scheduler=cluster.scheduler_address).read_text())
+        finally:
+            for worker, folder in folders.items():
+                c.run(os.chdir, folder, workers=[worker])
+    assert res["header"]["model"]["spec"] == f"{plugin}:NotInProcess"  # recorded as typed
+    assert res["header"]["model"]["config"] == cfg
+    for k in ("5", "10", "20"):
+        assert res["per_context"][k]["xy_mse"]["value"] == 0.0 and res["per_context"][k]["yaw_mse_rad2"]["value"] == 0.0
+
+
+def test_the_device_is_the_workers_one(bench_data: Path, tmp_path: Path, cluster: Any) -> None:
+    import torch
+
+    if torch.cuda.is_available():
+        pytest.skip("needs a machine without CUDA, to see whose device is checked")
+    with pytest.raises(BenchError, match=r"^on Dask worker .*: --device cuda: no CUDA device is available here"):
+        run("uniform", bench_data, out=tmp_path, device="cuda", backend="dask", scheduler=cluster.scheduler_address)
+    assert not (tmp_path / "uniform").exists()
 
 
 def test_a_worker_killed_mid_run_loses_nothing_and_counts_nothing_twice(bench_data: Path, tmp_path: Path,

@@ -66,6 +66,23 @@ def folder_lock(folder: Path | str, who: str, name: str = ".lock", shown: Path |
         f.close()
 
 
+@contextlib.contextmanager
+def waiting_lock(path: Path | str) -> Iterator[None]:
+    """Hold an exclusive ``flock`` on the file ``path`` (created if missing), waiting for another holder to let
+    go: one builder of a shared file at a time, across processes (released when the process ends, even by a
+    kill)."""
+    import fcntl
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "a") as f:
+        fcntl.flock(f, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+
+
 def not_a_file(path: Path | str, what: str = "file") -> str | None:
     """Why ``path`` cannot be read as a ``what``: "does not exist", "is a folder, not a ``what``", "is not a
     regular file"; None when it is a regular file."""

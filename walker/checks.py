@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from mcloc.downscale import block_sums
-from mcloc.files import temp_beside, write_text_atomic
+from mcloc.files import temp_beside, waiting_lock, write_text_atomic
 
 from .shards import ShardError, load_manifest, sha256
 
@@ -71,17 +71,29 @@ def split_cache(data: Any, fingerprint: str, split: str, size: int) -> np.ndarra
         return None
     path = cache_dir() / f"{fingerprint}-{split}-{size}.npy"
     shape = (data.num_scenes(split), cfg.frames, 3, size, size)
-    if path.exists():
-        try:
-            ok = _sum_path(path).read_text().strip() == sha256(path)
-        except OSError:
-            ok = False
-        if ok:
-            arr = np.load(path, mmap_mode="r", allow_pickle=False)
-            if arr.shape == shape and arr.dtype == np.uint16:
-                return arr
-    _build(data, split, size, shape, path)
-    return np.load(path, mmap_mode="r", allow_pickle=False)
+    arr = _valid(path, shape)
+    if arr is None:
+        # one builder at a time (the Dask workers of a run, two users' runs): the others wait and take its file
+        with waiting_lock(path.with_name(path.name + ".lock")):
+            arr = _valid(path, shape)
+            if arr is None:
+                _build(data, split, size, shape, path)
+                arr = np.load(path, mmap_mode="r", allow_pickle=False)
+    return arr
+
+
+def _valid(path: Path, shape: tuple[int, ...]) -> np.ndarray | None:
+    """The cache at ``path``, memory-mapped, if it is there whole: its checksum and its shape match."""
+    if not path.exists():
+        return None
+    try:
+        ok = _sum_path(path).read_text().strip() == sha256(path)
+    except OSError:
+        ok = False
+    if not ok:
+        return None
+    arr = np.load(path, mmap_mode="r", allow_pickle=False)
+    return arr if arr.shape == shape and arr.dtype == np.uint16 else None
 
 
 def _build(data: Any, split: str, size: int, shape: tuple[int, ...], path: Path) -> None:

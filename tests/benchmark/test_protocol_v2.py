@@ -11,6 +11,7 @@ import shutil
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -317,3 +318,43 @@ def test_the_package_of_a_plugin_class_is_its_distribution_or_none() -> None:
     assert _package_of(np.ndarray) == ("numpy", np.__version__)      # no entry point: found by its files
     loose = type("Loose", (), {"__module__": "mcloc_plugin_123"})     # a file.py:Class plugin
     assert _package_of(loose) == (None, None)
+
+
+def test_two_openers_of_a_missing_frame_cache_build_it_once(bench_data: Path, tmp_path: Path,
+                                                            monkeypatch: pytest.MonkeyPatch) -> None:
+    """The Dask workers of a run, or two users' runs, start together on a new dataset: one builds the cache, the
+    other waits for it and maps the same file."""
+    import threading
+
+    import walker.checks as cache
+
+    monkeypatch.setenv("MCLOC_CACHE", str(tmp_path))
+    src = EpisodeSource(bench_data, image_size=16)
+    builds: list[str] = []
+    inside, second = threading.Event(), threading.Event()
+    real = cache._build
+
+    def build(*a: Any) -> None:
+        builds.append(threading.current_thread().name)
+        if len(builds) == 1:
+            inside.set()
+            second.wait(1.0)  # an opener that did not wait for this build would start its own meanwhile
+        else:
+            second.set()
+        real(*a)
+
+    monkeypatch.setattr(cache, "_build", build)
+    got: dict[str, Any] = {}
+
+    def open_cache(name: str) -> None:
+        got[name] = cache.split_cache(src.data, src.fingerprint, "test", 16)
+
+    first = threading.Thread(target=open_cache, args=("first",), name="first")
+    first.start()
+    assert inside.wait(30)
+    other = threading.Thread(target=open_cache, args=("other",), name="other")
+    other.start()
+    first.join()
+    other.join()
+    assert builds == ["first"]
+    assert np.array_equal(got["first"], got["other"]) and got["other"].shape[-1] == 16

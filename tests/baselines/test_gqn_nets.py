@@ -192,11 +192,11 @@ def test_compiled_scoring_matches_eager() -> None:
                       rng.uniform(-180, 180, (2, 5)), np.zeros((2, 5))], -1)
     eager = Gen(config={"preset": "tiny", "precision": "fp32", "rows": 4})
     comp = Gen(config={"preset": "tiny", "precision": "fp32", "rows": 8, "compile": True})
-    # rows 8, batch 2: 10 candidates per episode go as 8 (one episode per call) and 2 (both episodes, 2
-    # candidates each); 3 as 2 episodes x 4 (one candidate repeated); 1 as 2 x 1. A batch of 3 with 3 candidates
-    # goes as 2 x 4 and then the last episode twice (repeated to fill the call).
+    # rows 8, batch 2: 11 candidates per episode go as 8 (one episode per call) and 3 (both episodes, 4
+    # candidates each, the last repeated); 3 as 2 episodes x 4 too; 1 as 2 x 1. A batch of 3 with 3 candidates
+    # goes as 2 x 4 and then the last episode twice (repeated to fill the call). Three shapes, each compiled once.
     three, _ = synthetic_batch(3, 3)
-    for bt, cands in ((batch, np.concatenate([poses, poses[:, ::-1]], 1)), (batch, poses[:, :3]),
+    for bt, cands in ((batch, np.concatenate([poses, poses[:, ::-1], poses[:, :1]], 1)), (batch, poses[:, :3]),
                       (batch, poses[:, 1:2]), (three, np.concatenate([poses, poses[:1]])[:, :3])):
         a = eager.log_likelihood(eager.encode(bt), bt, cands)
         b = comp.log_likelihood(comp.encode(bt), bt, cands)

@@ -135,9 +135,9 @@ def test_same_seed_same_checkpoint_and_resume_continues_exactly(train_data: Path
 @pytest.mark.slow
 def test_compiled_steps_compute_the_eager_loss_and_a_switch_is_recorded_and_replayed(train_data: Path,
                                                                                      tmp_path: Path) -> None:
-    """4 eager iterations, then 4 compiled ones with --resume: the compiled losses match an all-eager run's,
-    the run records where it switched, and the card's two commands replay it bit for bit. A compiled run steps
-    eagerly while sigma anneals (a new sigma each step would compile a new graph)."""
+    """1 eager iteration, then 7 with --compile --resume: the compiled losses match an all-eager run's, the run
+    records where it switched, and the card's two commands replay it bit for bit. A compiled run steps eagerly
+    while sigma anneals (a new sigma each step would compile a new graph): iteration 1 is eager too."""
     from baselines.gqn import bundled
 
     kw = {"model": "gen", "iterations": 8, "checkpoint_every": 4, "log_every": 1, "anneal_iterations": 2}
@@ -147,28 +147,24 @@ def test_compiled_steps_compute_the_eager_loss_and_a_switch_is_recorded_and_repl
     args = ["--model", "gen", "--preset", "tiny", "--data", str(train_data), "--out", str(tmp_path / "mixed"),
             "--batch", "4", "--context", "3", "--val-scenes", "1", "--val-every", "50", "--checkpoint-every", "4",
             "--log-every", "1", "--precision", "fp32", "--anneal-iterations", "2", "--no-progress"]
-    for extra in (["--iterations", "4"], ["--iterations", "8", "--compile", "--resume"]):
+    for extra in (["--iterations", "1"], ["--iterations", "8", "--compile", "--resume"]):
         r = subprocess.run([*TRAIN, *args, *extra], capture_output=True, text=True)
         assert r.returncode == 0, r.stderr
     eager, mixed = ([json.loads(x) for x in (tmp_path / r / "log.jsonl").read_text().splitlines()]
                     for r in ("eager", "mixed"))
-    assert [r["compiled"] for r in mixed] == [False] * 4 + [True] * 4
+    assert [(r["compiled"], r["sigma"] > 0.3) for r in mixed] == [(False, True)] * 2 + [(True, False)] * 6
     np.testing.assert_allclose([r["loss"] for r in mixed], [r["loss"] for r in eager], rtol=1e-4)
     blob = checkpoint.load(tmp_path / "mixed" / "last.pt")
-    assert blob["config"]["compile_segments"] == [[0, False], [4, True]]
+    assert blob["config"]["compile_segments"] == [[0, False], [1, True]]
     cmd = bundled.training_command({**blob["config"], "out": str(tmp_path / "again")}, 8)
     first, second = cmd.split(" && ")
-    assert "--iterations 4" in first and "--compile" not in first
+    assert "--iterations 1" in first and "--compile" not in first
     assert "--iterations 8" in second and second.endswith("--compile --resume")
     for c in (first, second):
         r = subprocess.run([*TRAIN, *c.split()[1:], "--no-progress"], capture_output=True, text=True)
         assert r.returncode == 0, r.stderr
     wa, wb = _weights(tmp_path / "mixed" / "last.pt"), _weights(tmp_path / "again" / "last.pt")
     assert all(torch.equal(wa[k], wb[k]) for k in wa)
-    fresh = tmp_path / "fresh"
-    train(_cfg(train_data, fresh, **{**kw, "iterations": 3}, compile=True), progress=False)
-    rows = [json.loads(x) for x in (fresh / "log.jsonl").read_text().splitlines()]
-    assert [(r["compiled"], r["sigma"] > 0.3) for r in rows] == [(False, True), (False, True), (True, False)]
 
 
 def _stop_args(train_data: Path) -> list[str]:

@@ -11,6 +11,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -229,8 +230,14 @@ def test_a_stop_checkpoints_the_step_it_stops_at_and_the_resume_is_bit_exact(tra
     assert all(torch.equal(a[k], b[k]) for k in a)
 
 
-def _cli(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([*TRAIN, *args], capture_output=True, text=True)
+def _refused(main: Any, *args: str) -> str:
+    """A CLI's one-line refusal (exit 2) of ``args``, run in this process (the refusals come before any work);
+    its stderr."""
+    from click.testing import CliRunner
+
+    r = CliRunner().invoke(main, list(args))
+    assert r.exit_code == 2 and "Traceback" not in r.stderr and r.stderr.strip().count("\n") == 0, r.stderr
+    return r.stderr
 
 
 def test_checkpoint_refusals_are_one_line_errors_with_exit_2(train_data: Path, tmp_path: Path) -> None:
@@ -238,12 +245,14 @@ def test_checkpoint_refusals_are_one_line_errors_with_exit_2(train_data: Path, t
     good = tmp_path / "g" / "last.pt"
     base = ["--data", str(train_data), "--batch", "4", "--context", "3", "--val-scenes", "1", "--iterations", "4",
             "--precision", "fp32", "--no-progress"]
-    r = _cli("--model", "gen", "--preset", "tiny", *base, "--out", str(tmp_path / "g"))
-    assert r.returncode == 2 and "--resume" in r.stderr
-    r = _cli("--model", "gen", "--preset", "small", *base, "--out", str(tmp_path / "g"), "--resume")
-    assert r.returncode == 2 and "preset 'tiny'" in r.stderr and "Traceback" not in r.stderr
-    r = _cli("--model", "gen", "--preset", "tiny", *base, "--out", str(tmp_path / "g"), "--resume", "--lr", "0.1")
-    assert r.returncode == 2 and "lr: checkpoint 0.0005 vs now 0.1" in r.stderr
+    from baselines.gqn.cli import main as train_main
+    from benchmark.cli import main as bench_main
+
+    assert "--resume" in _refused(train_main, "--model", "gen", "--preset", "tiny", *base, "--out", str(tmp_path / "g"))
+    assert "preset 'tiny'" in _refused(train_main, "--model", "gen", "--preset", "small", *base, "--out",
+                                       str(tmp_path / "g"), "--resume")
+    assert "lr: checkpoint 0.0005 vs now 0.1" in _refused(train_main, "--model", "gen", "--preset", "tiny", *base,
+                                                          "--out", str(tmp_path / "g"), "--resume", "--lr", "0.1")
     with pytest.raises(checkpoint.CheckpointError, match="holds a 'gen' model, not 'disc'"):
         checkpoint.load(good, "disc")
     cut = tmp_path / "cut.pt"
@@ -258,14 +267,10 @@ def test_checkpoint_refusals_are_one_line_errors_with_exit_2(train_data: Path, t
     torch.save({"format": checkpoint.FORMAT, "x": os.system}, evil)
     with pytest.raises(checkpoint.CheckpointError, match="would run code"):
         checkpoint.load(evil)
-    r = subprocess.run([sys.executable, "-m", "benchmark.cli", "run", "--model", "gen", "--config",
-                        '{"preset": "tiny"}', "--checkpoint", str(cut), "--data", str(train_data), "--out",
-                        str(tmp_path / "res")], capture_output=True, text=True)
-    assert r.returncode == 2 and "not a readable checkpoint" in r.stderr and "Traceback" not in r.stderr
-    r = subprocess.run([sys.executable, "-m", "benchmark.cli", "run", "--model", "gen", "--config",
-                        '{"preset": "tiny"}', "--data", str(train_data), "--out", str(tmp_path / "res")],
-                       capture_output=True, text=True)  # no checkpoint ships for the tiny preset
-    assert r.returncode == 2 and "mcloc-train --model gen" in r.stderr
+    bench = ["run", "--model", "gen", "--config", '{"preset": "tiny"}', "--data", str(train_data), "--out",
+             str(tmp_path / "res")]
+    assert "not a readable checkpoint" in _refused(bench_main, *bench, "--checkpoint", str(cut))
+    assert "mcloc-train --model gen" in _refused(bench_main, *bench)  # no checkpoint ships for the tiny preset
 
 
 def test_a_checkpoint_scores_in_the_benchmark(train_data: Path, tmp_path: Path) -> None:

@@ -102,7 +102,8 @@ def test_a_stopped_generative_run_resumes_to_the_same_results(bench_data: Path, 
     assert stopped_in < 10  # not the rest of the run (4 episodes, several 0.15 s calls each)
     kept = _lines(partial)
     assert len(kept) >= 2 and not (partial.parent / "results.json").exists()
-    r = subprocess.run(args, capture_output=True, text=True, timeout=300)
+    # resumed locally: a log is either backend's to resume (a Dask run resumed on Dask: test_dask_backend.py)
+    r = subprocess.run([*args[:-1], "local"], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     resumed = json.loads((partial.parent / "results.json").read_text())
     assert resumed["episodes"] == straight["episodes"] and resumed["per_context"] == straight["per_context"]

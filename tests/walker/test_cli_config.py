@@ -102,8 +102,19 @@ def test_unusable_files_and_thresholds_are_one_line_errors(tiny_dataset: Path, t
     f.write_text(json.dumps({"prune": {"min_displacement": 10000.0, "max_attempts": 1}}))
     _one_line_error(_run(*base, "--scenes", "1", "--config", str(f), "--out", str(tmp_path / "p")),
                     "attempts were pruned", "prune.min_displacement")
-    _one_line_error(_run("--preset", "tiny", "--quiet", "--backend", "dask", "--scheduler", "tcp://127.0.0.1:9",
-                         "--out", str(tmp_path / "s")), "cannot reach the Dask scheduler")
+
+
+def test_an_unreachable_scheduler_is_one_line_and_exit_2(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from click.testing import CliRunner
+
+    from walker import backends
+    from walker.cli import main
+
+    monkeypatch.setattr(backends, "SCHEDULER_TIMEOUT_S", 2)  # the client retries a refused port until then
+    r = CliRunner().invoke(main, ["--preset", "tiny", "--quiet", "--backend", "dask", "--scheduler",
+                                  "tcp://127.0.0.1:9", "--out", str(tmp_path / "s")])
+    assert r.exit_code == 2 and "Traceback" not in r.stderr and r.stderr.strip().count("\n") == 0, r.stderr
+    assert "cannot reach the Dask scheduler" in r.stderr
 
 
 def test_a_work_folder_left_after_the_manifest_is_cleaned_up(tiny_dataset: Path, tmp_path: Path) -> None:

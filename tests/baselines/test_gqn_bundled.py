@@ -131,21 +131,24 @@ def test_the_report_says_when_the_checkpoint_was_trained_on_other_data(disc_run:
 
 @pytest.mark.slow
 def test_figure_commands_draw_from_checkpoints(train_data: Path, tmp_path: Path) -> None:
+    from click.testing import CliRunner
+
+    from baselines.gqn.cli import main
+
     runs = {m: _train(train_data, tmp_path / m, m, iterations=2) for m in ("gen", "gen_att", "disc_att")}
     cfg = ["--data", str(train_data), "--k", "3", "--scenes", "2"]
     for cmd, models in (("sample", ("gen", "gen_att")), ("attention", ("gen_att", "disc_att"))):
         argv = [cmd, *cfg, "--out", str(tmp_path / f"{cmd}.png")]
         for m in models:
             argv += ["--model", m, "--checkpoint", str(runs[m] / "last.pt")]
-        r = subprocess.run([*TRAIN, *argv], capture_output=True, text=True)
-        assert r.returncode == 0, r.stderr
+        r = CliRunner().invoke(main, argv)  # in this process: the entry point is the other tests' (TRAIN)
+        assert r.exit_code == 0, r.output
         assert (tmp_path / f"{cmd}.png").read_bytes()[:4] == b"\x89PNG"
-    r = subprocess.run([*TRAIN, "curves", *(str(p) for p in runs.values()), "--out", str(tmp_path / "c.png")],
-                       capture_output=True, text=True)
-    assert r.returncode == 0, r.stderr
-    r = subprocess.run([*TRAIN, "sample", *cfg, "--model", "disc", "--out", str(tmp_path / "x.png")],
-                       capture_output=True, text=True)
-    assert r.returncode == 2 and "this figure is drawn for gen, gen_att" in r.stderr
+    r = CliRunner().invoke(main, ["curves", *(str(p) for p in runs.values()), "--out", str(tmp_path / "c.png")])
+    assert r.exit_code == 0, r.output
+    assert (tmp_path / "c.png").read_bytes()[:4] == b"\x89PNG"
+    r = CliRunner().invoke(main, ["sample", *cfg, "--model", "disc", "--out", str(tmp_path / "x.png")])
+    assert r.exit_code == 2 and "this figure is drawn for gen, gen_att" in r.stderr
 
 
 @pytest.mark.parametrize(("model", "preset"), [("gen_att", "tiny"), ("disc_att", "tiny"), ("gen_att", "tiny_match")])
@@ -190,11 +193,12 @@ def paper_like_split(tmp_path_factory: pytest.TempPathFactory) -> Path:
 # xy_logp (the panorama's kernel maps around the context poses are a prior from the start), the bundled ones
 # 10.5 above it. `disc_att` (small_match), on yaw: initial weights 0.85 nats above uniform's summed yaw_logp,
 # the bundled ones 1.75 above it. `gen`'s initial weights score 6.9 nats below uniform's yaw_logp summed over
-# k = 10, 20, the bundled ones 2.2 above it; `gen_att`'s (small_match) initial weights 8.65 below uniform's
-# yaw_logp summed over k = 5, 10, 20, the bundled ones 1.96 above it. On x, y the generative models' xy_mse is
+# k = 10, 20, the bundled ones 2.2 above it; `gen_att`'s (small_match) initial weights 6.68 below uniform's
+# yaw_logp summed over k = 10, 20, the bundled ones 1.75 above it (at k = 5, 1.97 below and 0.20 above: left
+# out, as for `gen`, to save the slow suite a third of the scoring). On x, y the generative models' xy_mse is
 # still above uniform's (docs/results.md). perf/bundled_margins.py measures these margins.
 BEATS_UNIFORM = {"disc": ("xy_logp", (5, 10, 20), 9.0), "disc_att": ("yaw_logp", (5, 10, 20), 1.3),
-                 "gen": ("yaw_logp", (10, 20), 1.0), "gen_att": ("yaw_logp", (5, 10, 20), 1.0)}
+                 "gen": ("yaw_logp", (10, 20), 1.0), "gen_att": ("yaw_logp", (10, 20), 1.0)}
 
 
 def test_only_models_that_beat_uniform_ship_one_each_at_its_plugins_preset() -> None:

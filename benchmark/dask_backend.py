@@ -166,7 +166,9 @@ def describe_task(spec: PluginSpec) -> ModelInfo:
 
     host = Host(spec, Role("describe", "full"))
     try:
-        return host.ready()
+        info = host.ready()
+        assert info is not None  # a describe host's ready carries it
+        return info
     except (BenchError, LocalizerError) as e:
         raise type(e)(f"on Dask worker {socket.gethostname()}: {e}") from None
     finally:
@@ -180,10 +182,11 @@ def describe_on_cluster(client: Any, model: str, config: dict[str, Any] | None, 
     machine, as the dataset is, and so is a plugin file: paths relative to this process's folder."""
     from .registry import absolute
 
+    target = absolute(model)
     ck = None if checkpoint is None else str(Path(checkpoint).resolve())
-    info: ModelInfo = client.submit(describe_task, PluginSpec(absolute(model), dict(config or {}), device, ck),
+    info: ModelInfo = client.submit(describe_task, PluginSpec(target, dict(config or {}), device, ck),
                                     pure=False).result()
-    spec = PluginSpec(absolute(model), dict(info.config), device, info.checkpoint)
+    spec = PluginSpec(target, dict(info.config), device, info.checkpoint)
     # recorded as typed, as a local run records them
     info = replace(info, spec=model, checkpoint=info.checkpoint if checkpoint is None else str(checkpoint))
     return info, spec

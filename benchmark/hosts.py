@@ -115,11 +115,11 @@ class Host:
         self.pending -= 1
         return msg
 
-    def ready(self) -> ModelInfo:
-        """Wait until the host has built its plugin (raising the error if it could not); what the run records of
-        that instance (:func:`benchmark.harness.describe`)."""
+    def ready(self) -> ModelInfo | None:
+        """Wait until the host has built its plugin (raising the error if it could not); for a ``describe`` host,
+        what the run records of that instance (:func:`benchmark.harness.describe`)."""
         msg = self._recv_raw()
-        if isinstance(msg, tuple) and len(msg) == 2 and msg[0] == "ready" and isinstance(msg[1], ModelInfo):
+        if isinstance(msg, tuple) and len(msg) == 2 and msg[0] == "ready" and isinstance(msg[1], ModelInfo | None):
             return msg[1]
         if isinstance(msg, tuple) and msg and msg[0] == "failed":
             raise msg[1]
@@ -194,12 +194,12 @@ def _serve(rx: Connection, tx: Connection) -> None:
     spec, role = rx.recv()
     try:
         loc = make_localizer(spec.model, spec.config, spec.device, spec.checkpoint)
-        info = describe(spec.model, loc)
+        info = describe(spec.model, loc) if role.work == "describe" else None  # hashes the checkpoint: only here
     except BaseException as e:  # noqa: BLE001 - handed to the parent, which raises it
         tx.send(("failed", _picklable(e)))
         return
     tx.send(("ready", info))
-    if role.work == "describe":
+    if info is not None:
         return
     caller = Caller(loc, role.search, role.chunk, role.call_timeout)
     tasks: Queue = Queue()

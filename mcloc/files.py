@@ -46,41 +46,30 @@ class FolderBusy(McLocError):
 
 
 @contextlib.contextmanager
-def folder_lock(folder: Path | str, who: str, name: str = ".lock", shown: Path | str | None = None) -> Iterator[None]:
-    """Hold an exclusive lock on ``folder`` (a ``flock`` on ``folder/name``, released when the process ends,
-    even by a kill) or raise :class:`FolderBusy`: "another ``who`` is writing into ``folder``"."""
-    import fcntl
-
-    folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
-    f = open(folder / name, "w")  # noqa: SIM115 - held for the block
-    try:
-        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except BlockingIOError:
-        f.close()
-        raise FolderBusy(f"another {who} is writing into {shown or folder}") from None
-    try:
-        yield
-    finally:
-        fcntl.flock(f, fcntl.LOCK_UN)
-        f.close()
-
-
-@contextlib.contextmanager
-def waiting_lock(path: Path | str) -> Iterator[None]:
-    """Hold an exclusive ``flock`` on the file ``path`` (created if missing), waiting for another holder to let
-    go: one builder of a shared file at a time, across processes (released when the process ends, even by a
-    kill)."""
+def file_lock(path: Path | str, busy: Exception | None = None) -> Iterator[None]:
+    """Hold an exclusive ``flock`` on the file ``path`` (created if missing; released when the process ends, even
+    by a kill): wait for another holder to let go, or raise ``busy`` at once if one is given."""
     import fcntl
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     with open(path, "a") as f:
-        fcntl.flock(f, fcntl.LOCK_EX)
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | (0 if busy is None else fcntl.LOCK_NB))
+        except BlockingIOError:
+            raise busy from None
         try:
             yield
         finally:
             fcntl.flock(f, fcntl.LOCK_UN)
+
+
+@contextlib.contextmanager
+def folder_lock(folder: Path | str, who: str, name: str = ".lock", shown: Path | str | None = None) -> Iterator[None]:
+    """Hold an exclusive lock on ``folder`` (a :func:`file_lock` on ``folder/name``) or raise :class:`FolderBusy`:
+    "another ``who`` is writing into ``folder``"."""
+    with file_lock(Path(folder) / name, FolderBusy(f"another {who} is writing into {shown or folder}")):
+        yield
 
 
 def not_a_file(path: Path | str, what: str = "file") -> str | None:

@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from mcloc.downscale import block_sums
-from mcloc.files import temp_beside, waiting_lock, write_text_atomic
+from mcloc.files import file_lock, temp_beside, write_text_atomic
 
 from .shards import ShardError, load_manifest, sha256
 
@@ -74,7 +74,7 @@ def split_cache(data: Any, fingerprint: str, split: str, size: int) -> np.ndarra
     arr = _valid(path, shape)
     if arr is None:
         # one builder at a time (the Dask workers of a run, two users' runs): the others wait and take its file
-        with waiting_lock(path.with_name(path.name + ".lock")):
+        with file_lock(path.with_name(path.name + ".lock")):
             arr = _valid(path, shape)
             if arr is None:
                 _build(data, split, size, shape, path)

@@ -8,6 +8,7 @@ import json
 import os
 import sys
 import weakref
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -18,6 +19,7 @@ from benchmark.episodes import EpisodeBatch, EpisodeSource
 from benchmark.grids import PITCH, YAW, X, Y, Z
 
 EPS = 1e-6
+NOT_IN_PROCESS_WEIGHTS = b"not_in_process weights"
 
 
 def pip_install_env(package: Any, site: Any) -> dict[str, str]:
@@ -96,6 +98,10 @@ class NotInProcess(OracleGenerative):
         super().__init__(config, device)
         if os.getpid() == self.config["not_in_pid"]:
             raise LocalizerError(f"built in process {os.getpid()}, which was to build none")
+
+    def load_checkpoint(self, path: Path) -> None:
+        if path.read_bytes() != NOT_IN_PROCESS_WEIGHTS:
+            raise LocalizerError(f"{path} is not a not_in_process checkpoint")
 
 
 class Raises(DiscriminativeLocalizer):

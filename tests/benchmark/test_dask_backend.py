@@ -3,6 +3,7 @@ killed mid-run, an interrupted run resumed."""
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import signal
@@ -60,24 +61,33 @@ def test_a_dask_run_gives_the_local_runs_results(bench_data: Path, tmp_path: Pat
 def test_the_plugin_is_built_on_the_workers_never_in_the_calling_process(bench_data: Path, tmp_path: Path,
                                                                          cluster: Any) -> None:
     """The header's instance too: its device and resolved config are the workers' (a run sent from a login node
-    without a GPU can use --device cuda); a plugin file named by a relative path is found from any folder."""
+    without a GPU can use --device cuda); a plugin file and a checkpoint named by relative paths are found from
+    any folder (relative to the calling process's)."""
     from distributed import Client
+
+    from tests.benchmark.plugins_for_tests import NOT_IN_PROCESS_WEIGHTS
 
     cfg = {"data": str(bench_data), "not_in_pid": os.getpid()}
     with pytest.raises(LocalizerError, match="which was to build none"):  # a local run builds one here
         run(f"{PLUGINS}:NotInProcess", bench_data, out=tmp_path / "local", figures=0, config=cfg)
     plugin = os.path.relpath(Path(__file__).with_name("plugins_for_tests.py"))
+    weights = tmp_path / "weights" / "ck.bin"
+    weights.parent.mkdir()
+    weights.write_bytes(NOT_IN_PROCESS_WEIGHTS)
+    ck = os.path.relpath(weights)
     with Client(cluster.scheduler_address) as c:
         folders = c.run(os.getcwd)
         c.run(os.chdir, str(tmp_path))  # the workers' folder is not this process's, as on another machine
         try:
             res = json.loads(run(f"{plugin}:NotInProcess", bench_data, out=tmp_path / "dask", figures=0, config=cfg,
-                                 backend="dask", scheduler=cluster.scheduler_address).read_text())
+                                 checkpoint=ck, backend="dask", scheduler=cluster.scheduler_address).read_text())
         finally:
             for worker, folder in folders.items():
                 c.run(os.chdir, folder, workers=[worker])
     assert res["header"]["model"]["spec"] == f"{plugin}:NotInProcess"  # recorded as typed
     assert res["header"]["model"]["config"] == cfg
+    assert res["header"]["model"]["checkpoint"] == ck  # recorded as typed, as a local run records it
+    assert res["header"]["model"]["checkpoint_sha256"] == hashlib.sha256(NOT_IN_PROCESS_WEIGHTS).hexdigest()
     for k in ("5", "10", "20"):
         assert res["per_context"][k]["xy_mse"]["value"] == 0.0 and res["per_context"][k]["yaw_mse_rad2"]["value"] == 0.0
 

@@ -25,6 +25,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+from mcloc.dask_client import connect_scheduler
 from mcloc.signals import stops_handled
 
 from .api import LocalizerError
@@ -34,7 +35,6 @@ from .pipeline import Job, Scorer
 from .results import ModelInfo
 from .search import SearchInput, masked
 
-SCHEDULER_TIMEOUT_S = 10
 # a run of which no task has used this worker's hosts for this long has its hosts here closed: a run ends by
 # releasing its hosts, so an idle one's calling process is gone (killed, or its machine lost) or stalled; a later
 # task would start them anew
@@ -209,10 +209,7 @@ def connect(scheduler: str | None, workers: int | None) -> Any:
         client = Client(cluster)
         client._mcloc_cluster = cluster  # closed with the client (see close)
         return client
-    try:
-        return Client(scheduler, timeout=SCHEDULER_TIMEOUT_S)
-    except (OSError, TimeoutError) as e:
-        raise BenchError(f"--scheduler {scheduler}: cannot reach the Dask scheduler ({e})") from None
+    return connect_scheduler(scheduler, BenchError, "mcloc-bench")
 
 
 def close(client: Any) -> None:

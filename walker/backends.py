@@ -12,8 +12,6 @@ from .config import GenConfig
 from .job import GenError
 from .scene import SceneRecord, make_scene
 
-SCHEDULER_TIMEOUT_S = 10
-
 _local = threading.local()
 
 
@@ -70,13 +68,11 @@ def run_local(cfg_dict: dict[str, Any], todo: list[int], workers: int) -> Iterat
 
 
 def run_dask(cfg_dict: dict[str, Any], todo: list[int], scheduler: str) -> Iterator[SceneRecord]:
-    from distributed import Client, as_completed
+    from distributed import as_completed
 
-    try:
-        client = Client(scheduler, timeout=SCHEDULER_TIMEOUT_S)
-    except (OSError, TimeoutError) as e:
-        raise GenError(f"--scheduler {scheduler}: cannot reach the Dask scheduler ({e})") from None
-    with client:
+    from mcloc.dask_client import connect_scheduler
+
+    with connect_scheduler(scheduler, GenError, "mcloc-gen") as client:
         futs = [client.submit(scene_task, cfg_dict, i, pure=False) for i in todo]
         for fut in as_completed(futs):
             rec = fut.result()

@@ -213,10 +213,10 @@ def test_an_unreachable_scheduler_is_one_line_and_exit_2(bench_data: Path, tmp_p
                                                         monkeypatch: pytest.MonkeyPatch) -> None:
     from click.testing import CliRunner
 
-    from benchmark import dask_backend
     from benchmark.cli import main
+    from mcloc import dask_client
 
-    monkeypatch.setattr(dask_backend, "SCHEDULER_TIMEOUT_S", 2)  # the client retries a refused port until then
+    monkeypatch.setattr(dask_client, "SCHEDULER_TIMEOUT_S", 2)  # the client retries a refused port until then
 
     r = CliRunner().invoke(main, ["run", "--model", "uniform", "--data", str(bench_data), "--out", str(tmp_path),
                                   "--backend", "dask", "--scheduler", "tcp://127.0.0.1:9"], catch_exceptions=False)

@@ -107,10 +107,10 @@ def test_unusable_files_and_thresholds_are_one_line_errors(tiny_dataset: Path, t
 def test_an_unreachable_scheduler_is_one_line_and_exit_2(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     from click.testing import CliRunner
 
-    from walker import backends
+    from mcloc import dask_client
     from walker.cli import main
 
-    monkeypatch.setattr(backends, "SCHEDULER_TIMEOUT_S", 2)  # the client retries a refused port until then
+    monkeypatch.setattr(dask_client, "SCHEDULER_TIMEOUT_S", 2)  # the client retries a refused port until then
     r = CliRunner().invoke(main, ["--preset", "tiny", "--quiet", "--backend", "dask", "--scheduler",
                                   "tcp://127.0.0.1:9", "--out", str(tmp_path / "s")])
     assert r.exit_code == 2 and "Traceback" not in r.stderr and r.stderr.strip().count("\n") == 0, r.stderr

@@ -1,0 +1,38 @@
+"""A client of the Dask scheduler a user named with ``--scheduler``: shared by ``mcloc-gen`` and ``mcloc-bench``.
+
+A scheduler that cannot be reached is the caller's error, in one line. A scheduler with no workers yet (a batch
+system still queueing them) is waited on, as Dask does, but said once on stderr: the run would otherwise sit at
+0 with no word of why."""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable
+from typing import Any
+
+SCHEDULER_TIMEOUT_S = 10  # the client retries a refused port until then
+
+
+def _stderr(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def connect_scheduler(scheduler: str, err: type[Exception], tool: str,
+                      notice: Callable[[str], None] = _stderr) -> Any:
+    """A ``distributed.Client`` of ``scheduler`` once it has at least one worker; ``err`` (one line naming the
+    address) when it cannot be reached; ``notice`` hears once that ``tool`` waits for a first worker."""
+    from distributed import Client
+
+    try:
+        client = Client(scheduler, timeout=SCHEDULER_TIMEOUT_S)
+    except (OSError, TimeoutError) as e:
+        raise err(f"--scheduler {scheduler}: cannot reach the Dask scheduler ({e})") from None
+    try:
+        if not client.scheduler_info().get("workers"):
+            notice(f"{tool}: the Dask scheduler at {scheduler} has no workers yet; waiting for one to join "
+                   "(Ctrl-C stops)")
+            client.wait_for_workers(1)
+    except BaseException:
+        client.close()
+        raise
+    return client

@@ -299,7 +299,7 @@ def test_two_gloo_processes_match_one_with_the_same_global_batch(train_data: Pat
     r = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port",
                         "29531", "-m", "baselines.gqn.cli", *args, "--out", str(tmp_path / "two")],
                        capture_output=True, text=True, env=env)
-    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.returncode == 0, r.stderr[-12000:]  # the ranks' own messages come before torchrun's summary
     a, b = _weights(tmp_path / "one" / "last.pt"), _weights(tmp_path / "two" / "last.pt")
     start = build("gen_att", TINY).state_dict()
     assert all(v.dtype == torch.float64 for v in a.values() if v.is_floating_point())

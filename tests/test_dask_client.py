@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import threading
 import time
+from typing import Any
 
 import pytest
 
@@ -16,7 +17,7 @@ def test_a_scheduler_without_workers_is_said_and_waited_on() -> None:
     from distributed import LocalCluster
 
     heard: list[str] = []
-    got: list[object] = []
+    got: list[Any] = []
     with LocalCluster(n_workers=0, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
         t = threading.Thread(target=lambda: got.append(connect_scheduler(cluster.scheduler_address, RuntimeError,
                                                                          "mcloc-x", heard.append)), daemon=True)
@@ -32,7 +33,7 @@ def test_a_scheduler_without_workers_is_said_and_waited_on() -> None:
         assert got, "no client once a worker joined"
         client = got[0]
         try:
-            assert client.submit(sum, [1, 2]).result(timeout=30) == 3  # type: ignore[attr-defined]
+            assert client.submit(sum, [1, 2]).result(timeout=30) == 3
         finally:
-            client.close()  # type: ignore[attr-defined]
+            client.close()
         assert len(heard) == 1

@@ -33,11 +33,10 @@ def _fail(msg: str) -> None:
 
 
 def _contexts(s: str) -> tuple[int, ...]:
-    try:
-        ks = tuple(int(v) for v in s.split(",") if v.strip())
-    except ValueError:
-        _fail(f"--contexts must be comma-separated integers, got {s!r}")
-    return ks  # the harness checks that they are positive and distinct
+    items = [v.strip() for v in s.split(",")]
+    if not all(v.lstrip("-").isdigit() for v in items):
+        _fail(f"--contexts must be comma-separated integers with none left empty, got {s!r}")
+    return tuple(int(v) for v in items)  # the harness checks that they are positive and distinct
 
 
 def _config(s: str | None) -> dict:
@@ -46,10 +45,15 @@ def _config(s: str | None) -> dict:
     def no_constant(c: str) -> None:
         raise ValueError(f"{c} is not a number JSON allows")
 
+    from mcloc.files import loads_bounded, read_json
+
     try:
-        v = json.loads(Path(s[1:]).read_text() if s.startswith("@") else s, parse_constant=no_constant)
-    except (ValueError, OSError) as e:
-        _fail(f"--config: {e}")
+        if s.startswith("@"):
+            v = read_json(s[1:], "--config", parse_constant=no_constant)
+        else:
+            v = loads_bounded(s, "--config", parse_constant=no_constant)
+    except McLocError as e:
+        _fail(str(e))
     if not isinstance(v, dict):
         _fail("--config must be a JSON object (or @file.json)")
     return v
@@ -174,6 +178,10 @@ def table_cmd(results: tuple[Path, ...], out: Path | None, allow_mixed: bool) ->
 
     from .report import merge_tables
 
+    seen = [p.resolve() for p in results]
+    twice = next((p for p, r in zip(results, seen, strict=True) if seen.count(r) > 1), None)
+    if twice is not None:
+        _fail(f"{twice} is given twice; each results file is one row")
     if out is not None:
         _check_table_out(out, results)
     try:
@@ -189,28 +197,28 @@ def table_cmd(results: tuple[Path, ...], out: Path | None, allow_mixed: bool) ->
 
 
 def _check_table_out(out: Path, inputs: tuple[Path, ...]) -> None:
-    """Refuse an ``--out`` that would destroy something: an input, a results file, a folder, a device."""
-    from mcloc.files import check_output_file
+    """The output rule (:func:`mcloc.files.claim_output`) for the table: a new file, or a table written before."""
+    from mcloc.files import claim_output
 
     if out.resolve() in {p.resolve() for p in inputs}:
         _fail(f"--out {out} is one of the results files being merged; write the table elsewhere")
-    try:
-        check_output_file(out)   # not a folder, not a device
-    except McLocError as e:
-        _fail(str(e))
-    if out.name == "results.json" or (out.is_file() and _is_results(out)):
-        _fail(f"--out {out} holds (or is named as) a benchmark results file; the table is Markdown: use e.g. table.md")
     if not out.parent.is_dir():
         _fail(f"--out {out}: the folder {out.parent} does not exist")
+    try:
+        claim_output(out, is_table, "a table that mcloc-bench wrote")
+    except McLocError as e:
+        _fail(str(e))
 
 
-def _is_results(path: Path) -> bool:
+def is_table(path: Path) -> bool:
+    """Whether ``path`` holds a table :func:`benchmark.report.merge_tables` wrote: it opens with a metric heading
+    and the model column."""
     try:
         with open(path, "rb") as f:
-            head = f.read(4096)
-        return head.lstrip().startswith(b"{") and b'"header"' in head
+            head = f.read(4096).decode(errors="replace").splitlines()
     except OSError:
         return False
+    return len(head) >= 3 and head[0].startswith("### ") and head[2].startswith("| model |")
 
 
 if __name__ == "__main__":

@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from mcloc.dask_client import connect_scheduler
+from mcloc.errors import McLocError
 from mcloc.signals import stops_handled
 
 from .api import LocalizerError
@@ -130,10 +131,10 @@ def batch_task(spec: PluginSpec, role: Role, data: tuple[str, int, bool, str], p
                 return host.recv()
         finally:
             _given_back(run_id)
-    except LocalizerError:
+    except LocalizerError as e:
         if run_id in _ended:  # the run ended meanwhile and killed the host: nobody waits for this answer
             return _ended_result(n, role)
-        raise
+        return Result(n, role.work, error=e)  # an answer, not a raise: the worker would log a traceback
 
 
 def _ended_result(n: int, role: Role) -> Result:
@@ -157,9 +158,11 @@ def release_hosts(run_id: str) -> int:
     return len(mine)
 
 
-def describe_task(spec: PluginSpec) -> ModelInfo:
+def describe_task(spec: PluginSpec) -> ModelInfo | McLocError:
     """On a worker: build the plugin of ``spec`` in a host of its own (so that neither its memory nor a GPU
-    context stays in the worker), and say what the run records of it."""
+    context stays in the worker), and say what the run records of it. A user's error (no GPU there, a bad
+    checkpoint) is returned, not raised: a raised one is logged by the worker, traceback and all, on the
+    caller's terminal when the cluster is local."""
     import socket
 
     from .harness import BenchError
@@ -170,7 +173,7 @@ def describe_task(spec: PluginSpec) -> ModelInfo:
         assert info is not None  # a describe host's ready carries it
         return info
     except (BenchError, LocalizerError) as e:
-        raise type(e)(f"on Dask worker {socket.gethostname()}: {e}") from None
+        return type(e)(f"on Dask worker {socket.gethostname()}: {e}")
     finally:
         host.close()
 
@@ -184,8 +187,9 @@ def describe_on_cluster(client: Any, model: str, config: dict[str, Any] | None, 
 
     target = absolute(model)
     ck = None if checkpoint is None else str(Path(checkpoint).resolve())
-    info: ModelInfo = client.submit(describe_task, PluginSpec(target, dict(config or {}), device, ck),
-                                    pure=False).result()
+    info = client.submit(describe_task, PluginSpec(target, dict(config or {}), device, ck), pure=False).result()
+    if isinstance(info, McLocError):
+        raise info
     spec = PluginSpec(target, dict(info.config), device, info.checkpoint)
     # recorded as typed, as a local run records them
     info = replace(info, spec=model, checkpoint=info.checkpoint if checkpoint is None else str(checkpoint))

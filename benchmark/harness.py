@@ -9,7 +9,6 @@ already scored. How the work flows between the plugin and the harness's worker p
 from __future__ import annotations
 
 import inspect
-import math
 import os
 import platform
 import time
@@ -33,6 +32,8 @@ from .pipeline import HostPlan, Job, batch_plan, execute
 from .registry import GROUP, resolve
 from .results import RESULTS_VERSION, ModelInfo, PartialLog, Results, ResultsError, RunHeader, metric_info, now
 from .search import DEFAULT_MODE, MODES
+
+MAX_CALL_TIMEOUT = 7 * 24 * 3600  # seconds: longer limits overflow the wait's timer and mean no limit at all
 
 
 class BenchError(McLocError):
@@ -116,8 +117,9 @@ def _check_args(data: Path, out: Path, batch_size: int, episodes: int | None, se
         raise BenchError(f"--contexts must be positive integers, got {','.join(map(str, contexts))}")
     if len(set(contexts)) != len(contexts):
         raise BenchError(f"--contexts names a context size twice: {','.join(map(str, contexts))}")
-    if call_timeout is not None and not (call_timeout > 0 and math.isfinite(call_timeout)):
-        raise BenchError(f"--call-timeout must be a positive number of seconds, got {call_timeout}")
+    if call_timeout is not None and not (0 < call_timeout <= MAX_CALL_TIMEOUT):
+        raise BenchError(f"--call-timeout must be a positive number of seconds, at most {MAX_CALL_TIMEOUT} (a week), "
+                         f"got {call_timeout}")
     if batch_size < 1:
         raise BenchError(f"--batch-size must be >= 1, got {batch_size}")
     if episodes is not None and episodes < 1:
@@ -192,7 +194,12 @@ def run(model: str, data: Path | str = "data", out: Path | str = "results", cont
         raise BenchError("--scheduler needs --backend dask")
     if scheduler is not None and workers is not None:
         raise BenchError("--workers has no effect with --scheduler (the cluster's workers do the work): drop it")
-    _check_args(data, Path(out), batch_size or 1, episodes, search, figures, seed, tuple(contexts), call_timeout,
+    if scheduler is not None:
+        from mcloc.dask_client import check_scheduler_address
+
+        check_scheduler_address(scheduler, BenchError)
+    batch = 1 if batch_size is None else batch_size
+    _check_args(data, Path(out), batch, episodes, search, figures, seed, tuple(contexts), call_timeout,
                 workers)
     t_start = time.perf_counter()
     client = None

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from mcloc.files import atomic_open
+from mcloc.files import PNG_SOFTWARE, atomic_open
 
 from .belief import PoseBelief
 from .episodes import EpisodeSpec
@@ -157,7 +157,7 @@ def write_figures(folder: Path, name: str, specs: list[EpisodeSpec], target_imag
         fig.suptitle(f"{name}: test scene {s.scene}, k={s.k}, target frame {s.target}", fontsize=9)
         fig.tight_layout()
         p = folder / f"episode_k{s.k}_scene{s.scene}.png"
-        fig.savefig(p)
+        fig.savefig(p, metadata={"Software": PNG_SOFTWARE})
         plt.close(fig)
         paths.append(p)
     return paths

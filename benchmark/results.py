@@ -13,12 +13,13 @@ import dataclasses
 import datetime
 import json
 import os
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from mcloc.errors import McLocError
-from mcloc.files import write_text_atomic
+from mcloc.files import read_json, write_text_atomic
 
 from .metrics import METRICS
 
@@ -101,8 +102,8 @@ class Results:
     def load(cls, path: Path | str) -> Results:
         """Read and check a results file; :class:`ResultsError` names what is wrong."""
         try:
-            d = json.loads(Path(path).read_text())
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+            d = read_json(path, "results file")
+        except McLocError as e:
             raise ResultsError(f"{path}: not an mcloc-bench results file ({e})") from e
         if not isinstance(d, dict) or "header" not in d or not isinstance(d["header"], dict):
             raise ResultsError(f"{path}: not an mcloc-bench results file (no header)")
@@ -132,6 +133,34 @@ def now() -> str:
     return datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
 
 
+_CRC = '{"crc32":"'
+_EPISODE = '","episode":'
+
+
+def partial_line(encoded: str) -> str:
+    """A scored episode's line in ``partial.jsonl``: its JSON ``encoded`` with the CRC-32 of those characters,
+    ``{"crc32":"<8 hex>","episode":<encoded>}``, so a line changed on disk is found on resume."""
+    return f"{_CRC}{zlib.crc32(encoded.encode()):08x}{_EPISODE}{encoded}}}"
+
+
+def read_partial_line(line: str, n: int, path: Path) -> dict[str, Any]:
+    """The episode record of line ``n`` of ``path``, checked against its CRC; :class:`ResultsError` otherwise."""
+    at = len(_CRC) + 8
+    enc = line[at + len(_EPISODE):-1]
+    ok = (line.startswith(_CRC) and line[at:at + len(_EPISODE)] == _EPISODE and line.endswith("}")
+          and line[len(_CRC):at] == f"{zlib.crc32(enc.encode()):08x}")
+    rec = None
+    if ok:
+        try:
+            rec = json.loads(enc)
+        except ValueError:
+            rec = None
+    if not isinstance(rec, dict) or not isinstance(rec.get("key"), str):
+        raise ResultsError(f"{path} line {n} is corrupted (it does not match the checksum written with it): delete "
+                           "that line to score its episode again, or remove the file to score the whole run again")
+    return rec
+
+
 class PartialLog:
     """``partial.jsonl``: the header on the first line, then one scored episode per line, flushed per batch.
 
@@ -142,6 +171,8 @@ class PartialLog:
         self.path = path
         self.done: dict[str, dict[str, Any]] = {}
         self.encoded: dict[str, str] = {}
+        if path.is_symlink() or (path.exists() and not path.is_file()):
+            raise ResultsError(f"{path} is not a regular file, so it is not a partial log of a run: remove it")
         if path.exists():
             self._resume(header)
         else:
@@ -160,8 +191,8 @@ class PartialLog:
         if old is None or old.identity() != header.identity():
             raise ResultsError(f"{self.path} holds an unfinished run with other arguments; re-run with those "
                                "arguments to finish it, or remove it")
-        for line in lines[1:]:
-            rec = json.loads(line)
+        for n, line in enumerate(lines[1:], start=2):
+            rec = read_partial_line(line, n, self.path)
             self.done[rec["key"]], self.encoded[rec["key"]] = rec, dumps(rec)
         if good < len(data):
             with open(self.path, "r+b") as f:
@@ -170,7 +201,7 @@ class PartialLog:
 
     def append(self, records: list[dict[str, Any]]) -> None:
         lines = [dumps(r) for r in records]
-        self._f.write("".join(line + "\n" for line in lines))
+        self._f.write("".join(partial_line(line) + "\n" for line in lines))
         self._f.flush()  # in the OS's hands: survives the process being killed
         for r, line in zip(records, lines, strict=True):
             self.done[r["key"]], self.encoded[r["key"]] = r, line

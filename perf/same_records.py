@@ -14,12 +14,14 @@ import math
 from pathlib import Path
 from typing import Any
 
+from benchmark.results import read_partial_line
+
 
 def records(path: Path) -> dict[str, dict[str, Any]]:
     """Episode key -> record, from a results.json or a partial.jsonl (whose first line is the header)."""
     text = path.read_text()
     if path.suffix == ".jsonl":
-        rows = [json.loads(line) for line in text.splitlines()[1:] if line.strip()]
+        rows = [read_partial_line(line, n, path) for n, line in enumerate(text.splitlines()[1:], start=2) if line.strip()]
     else:
         rows = json.loads(text)["episodes"]
     return {r["key"]: r for r in rows}

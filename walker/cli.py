@@ -12,7 +12,6 @@ Examples::
 
 from __future__ import annotations
 
-import json
 import logging
 import sys
 from pathlib import Path
@@ -43,10 +42,12 @@ def _config_layers(preset_name: str, config_json: Path | None, flags: dict[str, 
     from .presets import PRESETS, merge
 
     if config_json:
+        from mcloc.files import read_json
+
         try:
-            file_layer = json.loads(config_json.read_text())
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-            raise ConfigError(f"--config {config_json}: not a readable JSON file ({e})") from None
+            file_layer = read_json(config_json, "--config")
+        except McLocError as e:
+            raise ConfigError(str(e)) from None
         if not isinstance(file_layer, dict):
             raise ConfigError(f"--config {config_json} must hold a JSON object, got {type(file_layer).__name__}")
     else:
@@ -110,6 +111,13 @@ def main(ctx: click.Context, scenes: int | None, out: Path, preset_name: str, se
 
     if backend == "dask" and workers is not None:
         _fail("--workers has no effect with --backend dask (the cluster's workers do the work): drop it")
+    if scheduler is not None:
+        from mcloc.dask_client import check_scheduler_address
+
+        try:
+            check_scheduler_address(scheduler, ConfigError)
+        except ConfigError as e:
+            _fail(str(e))
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     flags = {"--scenes": scenes, "--seed": seed, "--size": size, "--frames": frames, "--test-fraction": test_fraction,
              "--shard-size": shard_size, "--compression": compression}

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from mcloc.errors import McLocError
-from mcloc.files import check_output_file, save_figure
+from mcloc.files import claim_figure, save_figure
 from worldgen import blocks as B
 from worldgen.textures import ATLAS_TILES, TILE, TILE_INDEX, atlas
 
@@ -47,7 +47,7 @@ def top_down_map(world: object, x0: int, y0: int, x1: int, y1: int) -> np.ndarra
 
 def preview(data: Path | str, out: Path | str, split: str = "train", scene: int = 0, frames: int = 20) -> Path:
     """Write a PNG of scene ``scene`` of ``split``: ``frames`` evenly spaced frames and the trajectory map."""
-    check_output_file(out, ".png")
+    claim_figure(out)
     import matplotlib
 
     matplotlib.use("Agg")

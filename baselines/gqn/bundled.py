@@ -12,6 +12,7 @@ checkpoint when no ``--checkpoint`` is given.
 from __future__ import annotations
 
 import json
+import math
 import os
 import platform
 import subprocess
@@ -21,13 +22,15 @@ from typing import Any
 
 import torch
 
-from mcloc.files import atomic_open
+from mcloc.errors import McLocError
+from mcloc.files import atomic_open, make_folder, read_json
 from mcloc.precision import cpu_model
 from walker.shards import sha256
 
 from . import checkpoint
 from .config import TrainConfig, default_anneal
 from .presets import GENERATIVE
+from .runlog import read_log
 from .shipped import WEIGHTS, bundled_checkpoint, card
 from .train import recorded_segments
 
@@ -75,8 +78,8 @@ def _commit() -> str | None:
     return out.stdout.strip() or None
 
 
-def _losses(log: Path) -> dict[str, Any]:
-    rows = [json.loads(line) for line in log.read_text().splitlines() if line.strip()]
+def _losses(run: Path) -> dict[str, Any]:
+    rows = read_log(run)
     if not rows:
         return {}
     tail = rows[-LAST_ROWS:]
@@ -90,9 +93,9 @@ def _losses(log: Path) -> dict[str, Any]:
 def _calibration(path: Path, src: Path, model: str) -> dict[str, Any]:
     """The fit that ``mcloc-train calibrate`` wrote to ``path``, checked to be of ``src``'s weights."""
     try:
-        cal = json.loads(Path(path).read_text())
-    except (OSError, ValueError) as e:
-        raise checkpoint.CheckpointError(f"calibration {path} is not readable JSON: {e}") from None
+        cal = read_json(path, "calibration")
+    except McLocError as e:
+        raise checkpoint.CheckpointError(str(e)) from None
     if not isinstance(cal, dict) or not isinstance(cal.get("temperature"), dict):
         raise checkpoint.CheckpointError(f"calibration {path} was not written by mcloc-train calibrate")
     if cal.get("checkpoint_sha256") != sha256(src) or cal.get("model") != model:
@@ -101,37 +104,81 @@ def _calibration(path: Path, src: Path, model: str) -> dict[str, Any]:
     return cal
 
 
-def bundle(run: Path, folder: Path | None = None, dataset_command: str | None = None, note: str | None = None,
-           calibration: Path | None = None) -> Path:
+class BundleError(McLocError):
+    """A run that cannot be bundled, or a folder that cannot take the bundle."""
+
+
+def bundle(run: Path, folder: Path | str, dataset_command: str | None = None, note: str | None = None,
+           calibration: Path | None = None, force: bool = False) -> Path:
     """Write ``folder/MODEL-PRESET.pt`` (float16 weights only) and its card from run folder ``run``; with
-    ``calibration`` (a generative run's ``mcloc-train calibrate`` output), the fitted temperatures too."""
-    run, folder = Path(run), folder or WEIGHTS
+    ``calibration`` (a generative run's ``mcloc-train calibrate`` output), the fitted temperatures too. Weights
+    already in ``folder`` are replaced only with ``force``; a run whose last loss or weights are not finite is
+    refused."""
+    run, folder = Path(run), Path(folder)
     src = run / "last.pt"
     blob = checkpoint.load(src)
     cfg = blob["config"]
-    cal = _calibration(calibration, src, cfg["model"]) if calibration is not None else None
-    weights = {k: (v.half() if v.is_floating_point() else v) for k, v in blob["model"].items()}
     name = f"{cfg['model']}-{cfg['preset']}"
+    cal = _calibration(calibration, src, cfg["model"]) if calibration is not None else None
+    _check_finite(run, blob)
+    _check_target(folder, name, force)
+    weights = {k: (v.half() if v.is_floating_point() else v) for k, v in blob["model"].items()}
     out = folder / f"{name}.pt"
     extra: dict[str, Any] = {"bundled_from_sha256": sha256(src), "weights_dtype": "float16"}
     if cal is not None:
         extra["temperature"] = cal["temperature"]
-    checkpoint.save(out, weights, cfg, blob["iteration"], extra=extra)
+    try:
+        checkpoint.save(out, weights, cfg, blob["iteration"], extra=extra)
+        _write_card(folder / f"{name}.json", _card(cfg, blob, out, run, src, dataset_command, note, cal))
+    except OSError as e:
+        raise BundleError(f"--out {folder}: cannot write the bundle ({e.strerror or e})") from None
+    return out
+
+
+def _check_finite(run: Path, blob: dict[str, Any]) -> None:
+    rows = read_log(run)
+    last = rows[-1].get("loss") if rows else None
+    if not isinstance(last, int | float) or not math.isfinite(last):
+        raise BundleError(f"{run}: its last logged loss is {last!r}, not a finite number; a diverged or unlogged "
+                          "run is not bundled")
+    bad = next((k for k, v in blob["model"].items() if v.is_floating_point() and not bool(torch.isfinite(v).all())),
+               None)
+    if bad is not None:
+        raise BundleError(f"{run}/last.pt: weight {bad} holds NaN or infinite values; the run is not bundled")
+
+
+def _check_target(folder: Path, name: str, force: bool) -> None:
+    """The output rule for a bundle: a folder that can be written, and no weights replaced without ``force``."""
+    make_folder(folder, BundleError)
+    for p in (folder / f"{name}.pt", folder / f"{name}.json"):
+        if p.is_symlink() or (p.exists() and not p.is_file()):
+            raise BundleError(f"--out {folder}: {p} exists and is not a regular file; it is left as it is")
+        if p.exists() and not force:
+            raise BundleError(f"--out {folder} already holds {p.name}; pass --force to replace that bundle")
+
+
+def _card(cfg: dict[str, Any], blob: dict[str, Any], out: Path, run: Path, src: Path, dataset_command: str | None,
+          note: str | None, cal: dict[str, Any] | None) -> dict[str, Any]:
     manifest = Path(cfg["data"]) / "manifest.json"
     scenes = None
-    if manifest.is_file():
-        splits = json.loads(manifest.read_text()).get("splits", {})
-        scenes = {k: v.get("scenes") for k, v in splits.items()}
+    try:
+        splits = read_json(manifest, "manifest").get("splits", {}) if manifest.is_file() else {}
+        scenes = {k: v.get("scenes") for k, v in splits.items()} or None
+    except (McLocError, AttributeError):
+        scenes = None
     card = {"model": cfg["model"], "preset": cfg["preset"], "checkpoint": out.name, "sha256": sha256(out),
             "weights_dtype": "float16", "iterations": blob["iteration"],
             "dataset": {"command": dataset_command, "fingerprint": cfg.get("fingerprint"), "scenes": scenes},
             "commit": _commit(), "training_command": training_command(cfg, blob["iteration"]),
             "machine": {"platform": platform.platform(), "cpu": cpu_model(), "cores": os.cpu_count(),
                         "device": cfg.get("device"), "threads": cfg.get("threads"), "torch": torch.__version__},
-            **_losses(run / "log.jsonl"), "note": note}
+            **_losses(run), "note": note}
     if cal is not None:
         card["calibration"] = {**{k: v for k, v in cal.items() if k not in ("per_k", "checkpoint")},
                                "per_k": {k: {a: v[a] for a in ("at_1", "at_fit")} for k, v in cal["per_k"].items()}}
-    with atomic_open(folder / f"{name}.json", "w") as f:
+    return card
+
+
+def _write_card(path: Path, card: dict[str, Any]) -> None:
+    with atomic_open(path, "w") as f:
         f.write(json.dumps(card, indent=1, sort_keys=True) + "\n")
-    return out

@@ -147,3 +147,14 @@ def calibrate(checkpoint: Path, data: Path | None = None, episodes: int = 30,
             "dataset": str(data), "fingerprint": source.fingerprint,
             "validation_scenes": [source.n_scenes - val, source.n_scenes - 1], "episodes_per_k": episodes,
             "contexts": list(contexts), "search": "coarse", "precision": plugin.config["precision"], **result}
+
+
+def is_calibration(path: Path) -> bool:
+    """Whether ``path`` holds what :func:`calibrate` returns, as ``mcloc-train calibrate`` writes it."""
+    from mcloc.files import read_json
+
+    try:
+        d = read_json(path, "calibration")
+    except McLocError:
+        return False
+    return isinstance(d, dict) and {"model", "checkpoint_sha256", "temperature", "per_k"} <= set(d)

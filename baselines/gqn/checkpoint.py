@@ -5,6 +5,7 @@ nothing is unpickled). Written to a temporary name, flushed and renamed, so a ki
 
 from __future__ import annotations
 
+import hashlib
 import json
 import pickle
 from dataclasses import asdict
@@ -14,7 +15,7 @@ from typing import Any
 import torch
 
 from mcloc.errors import McLocError
-from mcloc.files import atomic_open, not_a_file
+from mcloc.files import atomic_open, not_a_file, read_json
 
 FORMAT = "mcloc-gqn-checkpoint-v1"
 
@@ -32,6 +33,7 @@ def save(path: Path, model: dict[str, torch.Tensor], config: dict[str, Any], ite
             "extra": json.dumps(extra or {}, sort_keys=True)}
     if optimizer is not None:
         blob["optimizer"] = optimizer
+    blob["digest"] = digest(blob)
     with atomic_open(path, "wb") as f:
         torch.save(blob, f)
 
@@ -42,6 +44,7 @@ def load(path: Path | str, model: str | None = None, sizes: dict[str, int] | Non
     why = not_a_file(path, "checkpoint file")
     if why:
         raise CheckpointError(f"checkpoint {path} {why}")
+    carded = _check_card(path)
     try:
         blob = torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError:
@@ -53,6 +56,13 @@ def load(path: Path | str, model: str | None = None, sizes: dict[str, int] | Non
                               f"{first[:200]}") from None
     if not isinstance(blob, dict) or blob.get("format") != FORMAT:
         raise CheckpointError(f"{path} is not an mcloc GQN checkpoint (expected format {FORMAT!r})")
+    written = blob.get("digest")
+    if written is None:
+        if not carded:
+            _unverified(path)
+    elif written != digest(blob):
+        raise CheckpointError(f"checkpoint {path} is corrupted: its contents do not match the checksum written with "
+                              "it (a damaged copy or a changed file); use an intact copy")
     blob = dict(blob)
     blob["config"] = json.loads(blob["config"])
     blob["extra"] = json.loads(blob.get("extra", "{}"))
@@ -63,6 +73,57 @@ def load(path: Path | str, model: str | None = None, sizes: dict[str, int] | Non
         raise CheckpointError(f"{path} holds preset {cfg.get('preset')!r} with sizes {cfg.get('sizes')}, "
                               f"which differ from the requested {sizes}")
     return blob
+
+
+def digest(blob: dict[str, Any]) -> str:
+    """sha256 over everything in a checkpoint but its digest: every tensor's name, dtype, shape and bytes, and
+    every other value's repr, in sorted key order (the zip container's own bytes do not enter)."""
+    h = hashlib.sha256()
+
+    def walk(name: str, v: Any) -> None:
+        if isinstance(v, torch.Tensor):
+            t = v.detach().cpu().contiguous().reshape(-1)
+            h.update(f"{name}:{t.dtype}:{tuple(v.shape)}\n".encode())
+            h.update(t.view(torch.uint8).numpy().tobytes() if t.numel() else b"")
+        elif isinstance(v, dict):
+            for k in sorted(v, key=str):
+                walk(f"{name}/{k}", v[k])
+        elif isinstance(v, list | tuple):
+            for i, x in enumerate(v):
+                walk(f"{name}[{i}]", x)
+        else:
+            h.update(f"{name}={v!r}\n".encode())
+
+    walk("", {k: v for k, v in blob.items() if k != "digest"})
+    return h.hexdigest()
+
+
+def _check_card(path: Path) -> bool:
+    """A bundled checkpoint (a provenance card ``NAME.json`` beside ``NAME.pt`` names it) must have the card's
+    sha256; True when a card vouched for the file."""
+    from walker.shards import sha256
+
+    card = path.with_suffix(".json")
+    if not card.is_file():
+        return False
+    try:
+        c = read_json(card, "provenance card", limit=1 << 20)
+    except McLocError:
+        return False
+    if not isinstance(c, dict) or c.get("checkpoint") != path.name or not isinstance(c.get("sha256"), str):
+        return False
+    if sha256(path) != c["sha256"]:
+        raise CheckpointError(f"checkpoint {path} is corrupted: its sha256 differs from the one on its card {card} "
+                              "(a damaged or changed file); reinstall or fetch an intact copy")
+    return True
+
+
+def _unverified(path: Path) -> None:
+    """A checkpoint from before checkpoints carried a digest: loaded, and said once on stderr."""
+    import sys
+
+    print(f"mcloc: note: checkpoint {path} carries no checksum (written by an older mcloc); it is loaded unverified",
+          file=sys.stderr)
 
 
 def complete_sizes(sizes: Any, model: str | None = None) -> Any:

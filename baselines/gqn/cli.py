@@ -33,6 +33,8 @@ def _train_options(f: Any) -> Any:
             f = click.option(flag, "compile_", is_flag=True, help=help_)(f)
         elif fld.name == "out":
             f = click.option(flag, default=None, type=click.Path(path_type=Path), help=help_)(f)
+        elif fld.default is None:   # decided by the run from its data (e.g. --val-scenes)
+            f = click.option(flag, default=None, type=int, help=help_)(f)
         elif fld.name in CHOICES:
             f = click.option(flag, default=fld.default, show_default=True, type=click.Choice(list(CHOICES[fld.name])),
                              help=help_)(f)
@@ -83,6 +85,17 @@ def main(ctx: click.Context, resume: bool, no_progress: bool, compile_: bool, **
                (f" ({summary})" if summary else ""))
 
 
+def parse_contexts(text: str, flag: str = "--contexts") -> tuple[int, ...]:
+    """Comma-separated positive, distinct context sizes; anything else is one line and exit 2."""
+    items = [x.strip() for x in text.split(",")]
+    if not all(x.isdigit() and int(x) > 0 for x in items):
+        _fail(f"{flag} must be comma-separated positive integers, got {text!r}")
+    ks = tuple(int(x) for x in items)
+    if len(set(ks)) != len(ks):
+        _fail(f"{flag} {text!r} names a context size twice")
+    return ks
+
+
 def _checkpoints(models: tuple[str, ...], checkpoints: tuple[Path, ...], allowed: tuple[str, ...]) -> dict[str, Path | None]:
     for m in models:
         if m not in allowed:
@@ -96,11 +109,11 @@ def _checkpoints(models: tuple[str, ...], checkpoints: tuple[Path, ...], allowed
 def _run(fn: Any, *args: Any, png: Path | None = None, **kw: Any) -> None:
     """``fn(*args, **kw)``, its McLocError as one line; ``png``: the figure it writes, checked before any work."""
     from mcloc.errors import McLocError
-    from mcloc.files import check_output_file
+    from mcloc.files import claim_figure
 
     try:
         if png is not None:
-            check_output_file(png, ".png")
+            claim_figure(png)
         click.echo(f"wrote {fn(*args, **kw)}")
     except McLocError as e:
         _fail(str(e))
@@ -158,15 +171,17 @@ def curves_cmd(runs: tuple[Path, ...], out: Path) -> None:
 @click.argument("run", type=click.Path(path_type=Path, exists=True, file_okay=False))
 @click.option("--dataset-command", required=True, help="the mcloc-gen command that made the training data")
 @click.option("--note", default=None, help="free text for the provenance card")
-@click.option("--out", default=None, type=click.Path(path_type=Path),
-              help="folder [default: the package's bundled weights folder]")
+@click.option("--out", default=Path("bundles"), show_default=True, type=click.Path(path_type=Path),
+              help="folder to write MODEL-PRESET.pt and .json into (the package ships baselines/gqn/weights)")
+@click.option("--force", is_flag=True, help="replace a bundle of the same model and preset already in --out")
 @click.option("--calibration", default=None, type=click.Path(path_type=Path, exists=True, dir_okay=False),
               help="JSON from `mcloc-train calibrate RUN/last.pt`: the bundle carries its temperatures")
-def bundle_cmd(run: Path, dataset_command: str, note: str | None, out: Path | None, calibration: Path | None) -> None:
+def bundle_cmd(run: Path, dataset_command: str, note: str | None, out: Path, force: bool,
+               calibration: Path | None) -> None:
     """Write RUN's weights (float16, weights only) and a provenance card as a bundled checkpoint."""
     from .bundled import bundle
 
-    _run(bundle, run, out, dataset_command, note, calibration)
+    _run(bundle, run, out, dataset_command, note, calibration, force=force)
 
 
 @main.command("calibrate")
@@ -186,14 +201,13 @@ def calibrate_cmd(checkpoint: Path, data: Path | None, episodes: int, contexts: 
     import json
 
     from mcloc.errors import McLocError
-    from mcloc.files import atomic_open, check_output_file
+    from mcloc.files import atomic_open, claim_output
 
+    from .calibrate import is_calibration
+
+    ks = parse_contexts(contexts)
     try:
-        ks = tuple(int(x) for x in contexts.split(","))
-    except ValueError:
-        _fail(f"--contexts must be comma-separated integers, got {contexts!r}")
-    try:
-        check_output_file(out, ".json")
+        claim_output(out, is_calibration, "a calibration that mcloc-train calibrate wrote", suffix=".json")
         if threads:
             import torch
 
@@ -207,8 +221,11 @@ def calibrate_cmd(checkpoint: Path, data: Path | None, episodes: int, contexts: 
         result = calibrate(checkpoint, data, episodes, ks, precision)
     except McLocError as e:
         _fail(str(e))
-    with atomic_open(out, "w") as f:
-        f.write(json.dumps(result, indent=1) + "\n")
+    try:
+        with atomic_open(out, "w") as f:
+            f.write(json.dumps(result, indent=1) + "\n")
+    except OSError as e:
+        _fail(f"--out {out}: cannot write the calibration ({e.strerror or e})")
     for k, t in result["temperature"].items():
         one, at = result["per_k"][k]["at_1"], result["per_k"][k]["at_fit"]
         click.echo(f"k = {k}: temperature {t:.3g}; xy_logp {one['xy_logp']:.2f} -> {at['xy_logp']:.2f}, "

@@ -28,6 +28,9 @@ def opt(help: str, card: str | None = None) -> dict[str, Any]:
 CHOICES = {"model": MODELS, "preset": tuple(PRESETS), "precision": PRECISIONS}
 
 
+MAX_LR = 1.0  # Adam's step is about lr per weight: above 1 every run diverges
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     """A run's settings. Frozen: :meth:`resolved` fills in what the run decides when it starts (the context
@@ -53,7 +56,9 @@ class TrainConfig:
     anneal_iterations: int = field(default=0, metadata=opt(
         "iterations over which the output sigma anneals 1.5 -> 0.3 (0: 7.5% of --iterations, the paper's 300K of "
         "4M; a resumed run keeps its own)"))     # on the card for generative runs whose schedule is not the default
-    val_scenes: int = field(default=100, metadata=opt("train scenes held back for validation", "always"))
+    val_scenes: int | None = field(default=None, metadata=opt(
+        "train scenes held back for validation [default: 100, or half the train split where that is fewer]",
+        "always"))
     val_every: int = field(default=500, metadata=opt(""))
     val_batches: int = 4
     checkpoint_every: int = field(default=500, metadata=opt(""))
@@ -96,8 +101,12 @@ class TrainConfig:
             raise TrainError(f"--anneal-iterations must be >= 0, got {self.anneal_iterations}")
         if self.threads < 0:
             raise TrainError(f"--threads must be >= 0, got {self.threads}")
-        if not self.lr > 0:
-            raise TrainError(f"--lr must be > 0, got {self.lr}")
+        if not 0 < self.lr <= MAX_LR:  # also refuses NaN and inf
+            raise TrainError(f"--lr must be in (0, {MAX_LR}], got {self.lr}")
+        if not 0 <= self.seed < 2**63:
+            raise TrainError(f"--seed must be in [0, 2^63), got {self.seed}")
+        if self.val_scenes is not None and self.val_scenes < 1:
+            raise TrainError(f"--val-scenes must be >= 1 (validation needs held-back scenes), got {self.val_scenes}")
 
     def identity(self) -> dict[str, Any]:
         d = asdict(self)

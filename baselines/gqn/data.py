@@ -50,10 +50,13 @@ class Batch:
         return Batch(*t, self.target_cells.to(device), self.scenes, self.frames, self.poses5)
 
 
+DEFAULT_VAL_SCENES = 100  # train scenes held back for validation, or half the split where it is smaller
+
+
 class TrainData:
     """Batches of k context frames and 1 target, each from a random scene of the train split."""
 
-    def __init__(self, root: Path | str, image_size: int = 32, val_scenes: int = 100, split: str = "train"):
+    def __init__(self, root: Path | str, image_size: int = 32, val_scenes: int | None = None, split: str = "train"):
         root = Path(root)
         if not (root / "manifest.json").exists():
             raise DataError(f"--data {root}: not a dataset folder (no manifest.json); make one with mcloc-gen")
@@ -65,9 +68,11 @@ class TrainData:
         if self.data.config.size % image_size:
             raise DataError(f"image size {image_size} does not divide the dataset's {self.data.config.size}")
         verify_split(self.data, split)
-        if not 0 <= int(val_scenes) <= n // 2:
-            raise DataError(f"--val-scenes {val_scenes}: the {split} split of {root} has {n} scenes, so at most "
-                            f"{n // 2} can be held back for validation (and at least 0)")
+        if val_scenes is None:  # the default fits the data it is given; only an explicit number is refused
+            val_scenes = min(DEFAULT_VAL_SCENES, n // 2)
+        if not 1 <= int(val_scenes) <= n // 2:
+            raise DataError(f"--val-scenes {val_scenes}: the {split} split of {root} has {n} scenes, so from 1 to "
+                            f"{n // 2} can be held back for validation")
         self.val_scenes = int(val_scenes)
         self.n_train = n - self.val_scenes
         self.frames = self.data.config.frames

@@ -6,7 +6,6 @@ episode frame), so the figures show what the benchmark scores.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
@@ -19,6 +18,7 @@ from mcloc.files import save_figure
 
 from .nets.attention import PATCH, STRIDE
 from .presets import SHIPPED
+from .runlog import RunLogError, read_log
 
 
 def _model(name: str, ck: Path | None) -> Any:
@@ -195,9 +195,13 @@ def curves_figure(runs: list[Path], out: Path, smooth: int = 20) -> Path:
     seen = {True: 0, False: 0}
     settled: list[float] = []
     for run in runs:
-        rows = [json.loads(x) for x in (Path(run) / "log.jsonl").read_text().splitlines() if x.strip()]
+        rows = read_log(run)
         if not rows:
             continue
+        need = ("bits_per_dim", "sigma") if "kl" in rows[0] else ("loss",)
+        lacking = next((k for k in need if any(k not in r for r in rows)), None)
+        if lacking is not None:
+            raise RunLogError(f"{Path(run) / 'log.jsonl'}: a record lacks {lacking!r}; not a log this figure reads")
         label = Path(run).name
         it = np.array([r["iteration"] for r in rows])
         gen = "kl" in rows[0]
@@ -219,6 +223,7 @@ def curves_figure(runs: list[Path], out: Path, smooth: int = 20) -> Path:
         for j, key in enumerate(keys):
             v = np.convolve([r[key] for r in rows], np.ones(n) / n, mode="valid")
             axes[1, col].plot(it[n - 1:], v, style, color=f"C{j}", lw=1, label=f"{label} {key}")
+    settled = [v for v in settled if np.isfinite(v)]  # a diverged run's NaN stays off the axis limits
     if settled:
         lo, hi = min(settled), max(settled)
         pad = 0.1 * (hi - lo) + 1e-4

@@ -24,7 +24,8 @@ import numpy as np
 import torch
 
 from benchmark.belief import COMPONENTS
-from mcloc.files import folder_lock, make_folder, write_text_atomic
+from mcloc.errors import McLocError
+from mcloc.files import claim_output, folder_lock, make_folder, read_json, write_text_atomic
 from mcloc.signals import stops_handled
 
 from . import checkpoint
@@ -33,8 +34,8 @@ from .data import Batch, TrainData
 from .models import GENERATIVE, DiscriminativeGQN, autocast, build, set_precision
 from .nets.mixture import param_groups
 from .presets import preset
+from .runlog import LOG, read_log
 
-LOG = "log.jsonl"
 LAST = "last.pt"
 
 
@@ -164,6 +165,7 @@ def setup(given: TrainConfig, resume: bool,
     if out.exists() and not out.is_dir():
         raise TrainError(f"--out {out} is a file, not a folder")
     data = TrainData(cfg.data, val_scenes=cfg.val_scenes)
+    cfg = replace(cfg, val_scenes=data.val_scenes)
     ck = out / LAST
     blob = None
     if resume:
@@ -190,6 +192,8 @@ def setup(given: TrainConfig, resume: bool,
             raise TrainError(f"--resume: {ck} is at iteration {blob['iteration']}, past --iterations {cfg.iterations}")
     elif ck.exists():
         raise TrainError(f"{ck} exists: pass --resume to continue that run, or choose another --out")
+    else:
+        _claim_run_files(out)
     torch.manual_seed(cfg.seed)
     net = set_precision(build(cfg.model, preset(cfg.preset)).to(cfg.device), cfg.precision)
     opt = torch.optim.Adam(param_groups(net, cfg.lr), lr=cfg.lr)
@@ -201,6 +205,27 @@ def setup(given: TrainConfig, resume: bool,
         wall = float(blob["extra"].get("wall_s", 0.0))
     return cfg, net, opt, start, wall, data, compile_segments(None if blob is None else blob["config"], start,
                                                               cfg.compile)
+
+
+def _is_run_config(path: Path) -> bool:
+    try:
+        d = read_json(path, "run config", limit=1 << 20)
+    except McLocError:
+        return False
+    return isinstance(d, dict) and {"model", "fingerprint", "compile_segments"} <= set(d)
+
+
+def _is_run_log(path: Path) -> bool:
+    try:
+        return bool(read_log(path.parent)) or path.stat().st_size == 0
+    except McLocError:
+        return False
+
+
+def _claim_run_files(out: Path) -> None:
+    """The output rule for a new run: its ``config.json`` and ``log.jsonl`` may replace only a run's own."""
+    claim_output(out / "config.json", _is_run_config, "the config of an mcloc-train run")
+    claim_output(out / LOG, _is_run_log, "the log of an mcloc-train run")
 
 
 def compile_segments(saved: dict[str, Any] | None, start: int, compiled: bool) -> list[list[Any]]:
@@ -273,6 +298,7 @@ def _stop_between_steps() -> Iterator[list[bool]]:
 def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict[str, Any]:
     """Train to ``cfg.iterations``; returns the last logged record. Writes ``OUT/last.pt`` and ``OUT/log.jsonl``.
     One run per ``OUT`` at a time: the main process holds ``OUT/.lock``."""
+    cfg.resolved()  # every value checked before the folder is made
     if int(os.environ.get("RANK", "0")) != 0:
         return _train(cfg, resume, progress)
     with folder_lock(make_folder(cfg.out, TrainError), "mcloc-train"):
@@ -329,6 +355,9 @@ def _train(cfg: TrainConfig, resume: bool, progress: bool) -> dict[str, Any]:
                     step = compiled if compiled is not None and it >= cfg.anneal_iterations else model
                     with _autocast(cfg):
                         loss, stats = losses(step, cfg.model, b, sigma, noise)
+                    if ddp.any(not bool(torch.isfinite(loss.detach()))):  # before the step spoils the weights
+                        raise TrainError(f"the loss is not finite at iteration {it + 1} (--lr {cfg.lr}): training "
+                                         f"stopped; {out / LAST} holds the last checkpoint written before it, if any")
                     opt.zero_grad(set_to_none=True)
                     loss.backward()
                     opt.step()

@@ -47,7 +47,21 @@ CASES = {
     # name: (arguments, what the one line must say); {data}, {results}, {tmp} are filled in
     "table --out an input": (["table", "{results}", "--out", "{results}"], "is one of the results files"),
     "table --out another results file": (["table", "{results}", "--out", "{tmp}/r/results.json"],
-                                         "benchmark results file"),
+                                         "is not a table that mcloc-bench wrote"),
+    "table of one file twice": (["table", "{results}", "{results}"], "is given twice"),
+    "table of /dev/zero": (["table", "/dev/zero"], "is larger than 64 MiB"),
+    "config @/dev/zero": (["run", "--model", "uniform", "--data", "{data}", "--config", "@/dev/zero"],
+                          "is larger than 64 MiB"),
+    "config nested deeply": (["run", "--model", "uniform", "--data", "{data}", "--config", "[" * 100000],
+                             "nested too deeply"),
+    "contexts with an empty item": (["run", "--model", "uniform", "--data", "{data}", "--contexts", "5,,10"],
+                                    "none left empty"),
+    "batch size 0": (["run", "--model", "uniform", "--data", "{data}", "--batch-size", "0"],
+                     "--batch-size must be >= 1"),
+    "call timeout 1e10": (["run", "--model", "uniform", "--data", "{data}", "--call-timeout", "1e10"],
+                          "at most 604800"),
+    **{f"scheduler {a!r}": (["run", "--model", "uniform", "--data", "{data}", "--backend", "dask", "--scheduler", a],
+                            "is not a Dask scheduler address") for a in ("bad", "", "http://127.0.0.1:8787", "tcp://[::1")},
     "table --out a folder": (["table", "{results}", "--out", "{tmp}"], "is a folder"),
     "table --out /dev/full": (["table", "{results}", "--out", "/dev/full"], "is not a regular file"),
     "run --out /proc/x": (["run", "--model", "uniform", "--data", "{data}", "--out", "/proc/x"], "cannot create"),
@@ -102,6 +116,84 @@ def test_bad_bench_input_is_one_line_and_exit_2(case: str, bench_data: Path, sco
 def test_table_out_writes_markdown_beside_the_results(scored: Path, tmp_path: Path) -> None:
     r = CliRunner().invoke(main, ["table", str(scored), "--out", str(tmp_path / "t.md")], catch_exceptions=False)
     assert r.exit_code == 0 and (tmp_path / "t.md").read_text().startswith("### xy_mse")
+    before = (tmp_path / "t.md").stat().st_mtime_ns
+    r = CliRunner().invoke(main, ["table", str(scored), "--out", str(tmp_path / "t.md")], catch_exceptions=False)
+    assert r.exit_code == 0 and (tmp_path / "t.md").stat().st_mtime_ns != before   # its own table is replaced
+
+
+OTHERS = {  # files table --out must never replace: name -> where a copy comes from (None: made here)
+    "manifest.json": "{data}/manifest.json", "last.pt": "WEIGHTS/disc-small_match.pt", "partial.jsonl": None,
+    "notes.md": None}
+
+
+@pytest.mark.parametrize("name", sorted(OTHERS))
+def test_table_out_never_replaces_a_file_it_did_not_make(name: str, bench_data: Path, scored: Path,
+                                                         tmp_path: Path) -> None:
+    from baselines.gqn.shipped import WEIGHTS
+
+    target = tmp_path / name
+    src = OTHERS[name]
+    if src is None:
+        target.write_text(json.dumps(json.loads(scored.read_text())["header"]) + "\n" if name == "partial.jsonl"
+                          else "# my notes\n")
+    else:
+        shutil.copy(src.replace("{data}", str(bench_data)).replace("WEIGHTS", str(WEIGHTS)), target)
+    before = target.read_bytes()
+    r = CliRunner().invoke(main, ["table", str(scored), "--out", str(target)], catch_exceptions=False)
+    assert r.exit_code == 2 and "is not a table that mcloc-bench wrote; it is left as it is" in r.output, r.output
+    assert target.read_bytes() == before
+
+
+def _partial_of(bench_data: Path, tmp_path: Path) -> tuple[list[str], Path]:
+    """A finished run's partial log, as a run stopped after every episode would leave it (its lines, its path)."""
+    res = run("uniform", bench_data, out=tmp_path / "whole", figures=0)
+    d = json.loads(res.read_text())
+    part = tmp_path / "cut" / "uniform" / "partial.jsonl"
+    part.parent.mkdir(parents=True)
+    from benchmark.results import partial_line
+
+    lines = [json.dumps(d["header"])] + [partial_line(json.dumps(e, separators=(",", ":"))) for e in d["episodes"]]
+    return lines, part
+
+
+@pytest.mark.parametrize("change", ["a digit changed", "a line cut short"])
+def test_a_corrupted_middle_line_of_the_partial_log_is_one_line_naming_it(change: str, bench_data: Path,
+                                                                          tmp_path: Path) -> None:
+    lines, part = _partial_of(bench_data, tmp_path)
+    i = 2
+    lines[i] = lines[i].replace('"k":5', '"k":6') if change == "a digit changed" else lines[i][:50]
+    part.write_text("\n".join(lines) + "\n")
+    before = part.read_bytes()
+    r = CliRunner().invoke(main, ["run", "--model", "uniform", "--data", str(bench_data), "--out",
+                                  str(tmp_path / "cut"), "--figures", "0"], catch_exceptions=False)
+    assert r.exit_code == 2 and f"{part} line {i + 1} is corrupted" in r.output, r.output
+    assert part.read_bytes() == before and not (part.parent / "results.json").exists()
+
+
+def test_a_partial_log_that_is_a_folder_is_one_line(bench_data: Path, tmp_path: Path) -> None:
+    (tmp_path / "uniform" / "partial.jsonl").mkdir(parents=True)
+    r = CliRunner().invoke(main, ["run", "--model", "uniform", "--data", str(bench_data), "--out", str(tmp_path),
+                                  "--figures", "0"], catch_exceptions=False)
+    assert r.exit_code == 2 and "partial.jsonl is not a regular file" in r.output, r.output
+
+
+def test_bundled_weights_that_differ_from_their_card_are_refused(bench_data: Path, tmp_path: Path) -> None:
+    from baselines.gqn.shipped import WEIGHTS
+
+    for f in ("disc-small_match.pt", "disc-small_match.json"):
+        shutil.copy(WEIGHTS / f, tmp_path / f)
+    ck = tmp_path / "disc-small_match.pt"
+    argv = ["run", "--model", "disc", "--data", str(bench_data), "--checkpoint", str(ck), "--figures", "0",
+            "--contexts", "5", "--episodes", "1"]
+    r = CliRunner().invoke(main, [*argv, "--out", str(tmp_path / "intact")], catch_exceptions=False)
+    assert r.exit_code == 0, r.output                      # the copy with its card scores
+    b = bytearray(ck.read_bytes())
+    for i in range(len(b) // 2, len(b) // 2 + 1000):
+        b[i] ^= 0xFF
+    ck.write_bytes(bytes(b))
+    r = CliRunner().invoke(main, [*argv, "--out", str(tmp_path / "flipped")], catch_exceptions=False)
+    assert r.exit_code == 2 and "its sha256 differs from the one on its card" in r.output, r.output
+    assert not (tmp_path / "flipped" / "disc" / "results.json").exists()
 
 
 def test_a_plugin_given_as_a_file_resumes_in_a_new_process(bench_data: Path, tmp_path: Path) -> None:

@@ -17,6 +17,7 @@ from pathlib import Path
 import pytest
 
 from benchmark.harness import run
+from benchmark.results import read_partial_line
 from tests.conftest import sigint_at_default
 
 HERE = Path(__file__).parent
@@ -108,7 +109,7 @@ def test_a_stopped_generative_run_resumes_to_the_same_results(bench_data: Path, 
     resumed = json.loads((partial.parent / "results.json").read_text())
     assert resumed["episodes"] == straight["episodes"] and resumed["per_context"] == straight["per_context"]
     by_key = {e["key"]: e for e in resumed["episodes"]}
-    assert all(by_key[r["key"]] == r for r in map(json.loads, kept[1:]))  # kept as scored
+    assert all(by_key[r["key"]] == r for r in (read_partial_line(x, n, partial) for n, x in enumerate(kept[1:], 2)))
 
 
 @pytest.mark.parametrize("stop", ["ctrl-c", "kill"])

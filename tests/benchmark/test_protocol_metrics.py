@@ -13,6 +13,7 @@ from benchmark.belief import BeliefError, PoseBelief
 from benchmark.episodes import EpisodeSource, episode_specs
 from benchmark.grids import PITCH, YAW, X, Y, wrap_degrees
 from benchmark.harness import run
+from benchmark.results import partial_line
 from mcloc.precision import cpu_model
 
 HERE = Path(__file__).parent
@@ -236,7 +237,7 @@ def test_results_file_is_the_json_of_its_content_after_a_resume(bench_data: Path
     res = json.loads(first.read_text())
     assert first.read_text() == json.dumps(res, separators=(",", ":")) and not lines.exists()
     # A resumed run: keep the k=5 episodes in a partial file, drop results.json, run again.
-    keep = [json.dumps(res["header"])] + [json.dumps(e) for e in res["episodes"] if e["k"] == 5]
+    keep = [json.dumps(res["header"])] + [partial_line(json.dumps(e)) for e in res["episodes"] if e["k"] == 5]
     first.unlink()
     lines.write_text("\n".join(keep) + "\n")
     again = run("uniform", bench_data, out=tmp_path, figures=0, contexts=(5, 10))

@@ -22,6 +22,7 @@ from benchmark.belief import PoseBelief
 from benchmark.episodes import POSITION_SCALE, EpisodeBatch, EpisodeSource
 from benchmark.harness import BenchError, make_localizer, run
 from benchmark.registry import resolve
+from benchmark.results import partial_line
 
 HERE = Path(__file__).parent
 PLUGINS = HERE / "plugins_for_tests.py"
@@ -219,8 +220,8 @@ def test_resume_truncates_a_cut_last_line(bench_data: Path, tmp_path: Path) -> N
     first = json.loads(run("uniform", bench_data, out=tmp_path / "a", figures=0).read_text())
     part = tmp_path / "b" / "uniform" / "partial.jsonl"
     part.parent.mkdir(parents=True)
-    lines = [json.dumps(first["header"])] + [json.dumps(e) for e in first["episodes"][:2]]
-    part.write_text("\n".join(lines) + "\n" + json.dumps(first["episodes"][2])[:40])  # a kill mid-line
+    lines = [json.dumps(first["header"])] + [partial_line(json.dumps(e)) for e in first["episodes"][:2]]
+    part.write_text("\n".join(lines) + "\n" + partial_line(json.dumps(first["episodes"][2]))[:40])  # a kill mid-line
     again = json.loads(run("uniform", bench_data, out=tmp_path / "b", figures=0).read_text())
     assert again["episodes"] == first["episodes"] and again["timing"]["episodes_scored_now"] == len(first["episodes"]) - 2
 

@@ -77,7 +77,7 @@ def test_messages_name_the_flag_or_the_config_key(tmp_path: Path) -> None:
     _one_line_error(_run("--config", str(f), "--out", str(tmp_path / "a")), "config key 'policy.frames'")
     _one_line_error(_run("--frames", "1", "--out", str(tmp_path / "a")), "--frames:")
     f.write_text('{"seed": 1')
-    _one_line_error(_run("--config", str(f), "--out", str(tmp_path / "a")), "not a readable JSON file")
+    _one_line_error(_run("--config", str(f), "--out", str(tmp_path / "a")), "not valid JSON")
     _one_line_error(_run("--backend", "dask", "--scheduler", "tcp://127.0.0.1:1", "--workers", "2", "--out",
                          str(tmp_path / "a")), "--workers has no effect")
 

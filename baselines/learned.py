@@ -35,6 +35,14 @@ from .gqn.presets import SHIPPED
 ROWS_FP32_CPU = 128
 ROWS_BF16 = 1024
 
+# The MAP rows' pose prior per context size, fitted on data/d6000's train split (perf/fit_pose_prior.py ->
+# perf/results/pose_prior.json, rounded to 4 digits); other sizes interpolate (baselines.per_k).
+FITTED_PRIOR = {
+    "5": {"sigma_xy": 0.1292, "kappa_yaw": 5.818, "floor_xy": 0.06901, "floor_yaw": 0.7126},
+    "10": {"sigma_xy": 0.08581, "kappa_yaw": 8.077, "floor_xy": 0.04327, "floor_yaw": 0.5642},
+    "20": {"sigma_xy": 0.05144, "kappa_yaw": 8.077, "floor_xy": 0.02713, "floor_yaw": 0.2801},
+}
+
 
 def resolve_rows(rows: object, precision: str, device: str, owner: str) -> int:
     """None or ``auto`` (the default) -> :data:`ROWS_BF16` for bf16 or a CUDA device, else
@@ -51,19 +59,20 @@ class _Learned:
 
     devices: ClassVar[tuple[str, ...]] = ("cpu", "cuda")
     requires_checkpoint: ClassVar[bool] = True
+    network: ClassVar[str]   # the model whose network and checkpoints it uses (its name, but for the MAP rows)
     config: dict[str, Any]
     device: str
 
     @classmethod
     def checkpoint_help(cls) -> str:
         return (f"{cls.name} needs trained weights and ships none for this preset: train them with `mcloc-train "
-                f"--model {cls.name} --data data/ --out runs/{cls.name}` and pass "
-                f"`--checkpoint runs/{cls.name}/last.pt`")
+                f"--model {cls.network} --data data/ --out runs/{cls.network}` and pass "
+                f"`--checkpoint runs/{cls.network}/last.pt`")
 
     def default_checkpoint(self) -> Path | None:
         from .gqn.shipped import bundled_checkpoint
 
-        return bundled_checkpoint(self.name, self.config["preset"])
+        return bundled_checkpoint(self.network, self.config["preset"])
 
     def checkpoint_fingerprint(self) -> str | None:
         return None if self.trained_on is None else self.trained_on.get("fingerprint")
@@ -88,7 +97,7 @@ class _Learned:
             raise LocalizerError(f"{self.name}: {e}") from None
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(int(self.config["seed"]))
-            self.net = build(self.name, self.sizes)
+            self.net = build(self.network, self.sizes)
         self.net = set_precision(self.net.eval().to(self.device), self.config["precision"])
         self.sigma = 0.3
         self.trained_on: dict[str, Any] | None = None
@@ -97,7 +106,7 @@ class _Learned:
         from .gqn.checkpoint import CheckpointError, load
 
         try:
-            blob = load(path, self.name, self.sizes.to_dict())
+            blob = load(path, self.network, self.sizes.to_dict())
         except CheckpointError as e:
             raise LocalizerError(f"{self.name}: {e}") from None
         self.net.load_state_dict(blob["model"])
@@ -126,9 +135,14 @@ class _Generative(_Learned, GenerativeLocalizer):
     def __init__(self, config: dict[str, Any] | None = None, device: str = "cpu"):
         super().__init__(config, device)
         t = self.config["temperature"]
-        if t is not None:
+        if isinstance(t, dict):  # fitted per context size, as a bundle's calibration is
+            if not t or not all(isinstance(k, str) and k.isdigit() and isinstance(v, int | float)
+                                and not isinstance(v, bool) and 0 < v < float("inf") for k, v in t.items()):
+                raise LocalizerError(f"{self.name}: config key 'temperature' as a table must map context sizes "
+                                     f"(\"5\") to finite numbers > 0, got {t!r}")
+        elif t is not None:
             check_positive(self.config, ("temperature",), self.name)
-        self.temperature: float | dict[str, float] = 1.0 if t is None else float(t)
+        self.temperature: float | dict[str, float] = 1.0 if t is None else (dict(t) if isinstance(t, dict) else float(t))
         self._setup()
         # the run records the number chosen, as it records the precision
         self.config["rows"] = resolve_rows(self.config["rows"], self.config["precision"], self.device, self.name)
@@ -142,10 +156,10 @@ class _Generative(_Learned, GenerativeLocalizer):
             self.temperature = self.extra.get("temperature", 1.0)
 
     def _temperature(self, k: int) -> float:
-        from .gqn.calibrate import temperature_at
+        from .per_k import at_k
 
         t = self.temperature
-        return float(t) if not isinstance(t, dict) else temperature_at(t, k)
+        return float(t) if not isinstance(t, dict) else at_k(t, k)
 
     def encode(self, batch: EpisodeBatch) -> Any:
         import torch
@@ -228,21 +242,54 @@ class _Discriminative(_Learned, DiscriminativeLocalizer):
         return PoseBelief(**{c: maps[c].double().cpu().numpy() for c in COMPONENTS})
 
 
+class _MAP(_Generative):
+    """A generative model's maximum a posteriori score: its tempered log-likelihood plus the log-probability of
+    the candidate under the pose prior p(pose | context) (:mod:`baselines.pose_prior`, fitted on the train
+    split: ``perf/fit_pose_prior.py``). The paper's row is the likelihood alone; this is its own row."""
+
+    default_config: ClassVar[dict[str, Any]] = {**_Generative.default_config, "prior": FITTED_PRIOR}
+
+    def __init__(self, config: dict[str, Any] | None = None, device: str = "cpu"):
+        super().__init__(config, device)
+        from .pose_prior import prior_at
+
+        try:
+            prior_at(self.config["prior"], 1)
+        except ValueError as e:
+            raise LocalizerError(f"{self.name}: config key 'prior': {e}") from None
+
+    def log_likelihood(self, state: Any, batch: EpisodeBatch, poses: np.ndarray) -> np.ndarray:
+        from .pose_prior import prior_at
+
+        prior = prior_at(self.config["prior"], batch.k)
+        return super().log_likelihood(state, batch, poses) + prior.log_prob(batch.context_poses, poses)
+
+
 class Gen(_Generative):
-    name = "gen"
+    name = network = "gen"
     default_config: ClassVar[dict[str, Any]] = {**_Generative.default_config, "preset": SHIPPED[name]}
 
 
 class GenAtt(_Generative):
-    name = "gen_att"
+    name = network = "gen_att"
     default_config: ClassVar[dict[str, Any]] = {**_Generative.default_config, "preset": SHIPPED[name]}
 
 
+class GenMap(_MAP):
+    name, network = "gen_map", "gen"
+    default_config: ClassVar[dict[str, Any]] = {**_MAP.default_config, "preset": SHIPPED[network]}
+
+
+class GenAttMap(_MAP):
+    name, network = "gen_att_map", "gen_att"
+    default_config: ClassVar[dict[str, Any]] = {**_MAP.default_config, "preset": SHIPPED[network]}
+
+
 class Disc(_Discriminative):
-    name = "disc"
+    name = network = "disc"
     default_config: ClassVar[dict[str, Any]] = {**_Discriminative.default_config, "preset": SHIPPED[name]}
 
 
 class DiscAtt(_Discriminative):
-    name = "disc_att"
+    name = network = "disc_att"
     default_config: ClassVar[dict[str, Any]] = {**_Discriminative.default_config, "preset": SHIPPED[name]}

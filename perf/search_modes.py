@@ -31,6 +31,8 @@ from benchmark.episodes import EpisodeBatch, EpisodeSource
 from benchmark.grids import YAW, X, Y
 from benchmark.search import XY_BLOCK, YAW_BLOCK, SearchStats, conditioning_of, search_scores
 
+MAX_K = 20  # the recordings' context arrays are padded to this many poses
+
 
 def _axes() -> tuple[np.ndarray, np.ndarray]:
     """Every x value and every yaw value any mode asks for: cell centres, then block centres."""
@@ -44,8 +46,16 @@ def record(a: argparse.Namespace) -> None:
     from benchmark.harness import make_localizer
 
     loc = make_localizer(a.model, json.loads(a.config) if a.config else None, "cpu", a.checkpoint)
-    src = EpisodeSource(a.data)
-    by_k = [[s for s in src.specs((5, 10, 20), 0, a.episodes) if s.k == k][a.skip:] for k in (5, 10, 20)]
+    if a.validation:  # the run's held-back train scenes, as mcloc-train calibrate draws them; never the test split
+        from baselines.gqn.calibrate import validation_specs
+
+        src = EpisodeSource(a.data, split="train")
+        n_val = int(loc.trained_on["val_scenes"])  # type: ignore[attr-defined]
+        pool = validation_specs(src.n_scenes - n_val, n_val, src.frames, a.episodes)
+    else:
+        src = EpisodeSource(a.data)
+        pool = src.specs((5, 10, 20), 0, a.episodes)
+    by_k = [[s for s in pool if s.k == k][a.skip:] for k in (5, 10, 20)]
     specs = [s for trio in zip(*by_k, strict=True) for s in trio]  # k interleaved: a partial recording has all
     xs, yaws = _axes()
     nc = X.n  # the cells' x values come first in xs, then the block centres'
@@ -54,15 +64,17 @@ def record(a: argparse.Namespace) -> None:
     ci = np.concatenate([c[0].ravel() for c in cells])  # cell with cell and block with block: never mixed
     cj = np.concatenate([c[1].ravel() for c in cells])
     gx, gy = xs[ci], xs[cj]
-    out: dict[str, Any] = {"xs": xs, "yaws": yaws, "keys": [], "k": [], "truth": []}
+    split = "validation" if a.validation else "test"
+    out: dict[str, Any] = {"xs": xs, "yaws": yaws, "keys": [], "k": [], "truth": [], "split": split, "context": []}
     xy_all: list[np.ndarray] = []
     yaw_all: list[np.ndarray] = []
     before = 0.0
     if a.out.exists():  # extend an earlier recording of the same model and data: its episodes are kept
         old = np.load(a.out)
-        if str(old["model"]) != a.model or str(old["data"]) != str(a.data):
+        if str(old["model"]) != a.model or str(old["data"]) != str(a.data) or str(old.get("split", "test")) != split:
             raise SystemExit(f"{a.out} records {old['model']} on {old['data']}; use another --out")
         out["keys"], out["k"], out["truth"] = list(old["keys"]), list(old["k"]), list(old["truth"])
+        out["context"] = list(old["context"]) if "context" in old else [np.full((MAX_K, 5), np.nan)] * len(old["keys"])
         xy_all, yaw_all = list(old["xy"].reshape(len(old["keys"]), -1)), list(old["yaw"])
         before = float(old["seconds"])
     done = set(out["keys"])
@@ -91,6 +103,9 @@ def record(a: argparse.Namespace) -> None:
         out["keys"].append(s.key())
         out["k"].append(s.k)
         out["truth"].append(truth[0])
+        ctx = np.full((MAX_K, 5), np.nan)   # padded to the largest k: the first k rows are the context poses
+        ctx[:s.k] = src.poses([s])[0, :-1]
+        out["context"].append(ctx)
         print(f"{s.key()}: {time.perf_counter() - t0:.0f} s", flush=True)
         _save(a, out, xy_all, yaw_all, time.perf_counter() - t0)  # after each episode: a stopped run keeps its work
 
@@ -102,7 +117,8 @@ def _save(a: argparse.Namespace, out: dict[str, Any], xy_all: list[np.ndarray], 
     tmp = a.out.with_name(a.out.name + ".part.npz")
     np.savez_compressed(tmp, xy=np.array(xy_all).reshape(len(xy_all), xs.size, xs.size), yaw=np.array(yaw_all),
                         xs=xs, yaws=yaws, keys=np.array(out["keys"]), k=np.array(out["k"]),
-                        truth=np.array(out["truth"]), model=a.model, data=str(a.data), seconds=seconds)
+                        truth=np.array(out["truth"]), model=a.model, data=str(a.data), seconds=seconds,
+                        split=out["split"], context=np.array(out["context"]))
     tmp.replace(a.out)
 
 
@@ -148,15 +164,18 @@ def _load(paths: list[Path]) -> dict[str, Any]:
     if len({(str(r["model"]), str(r["data"])) for r in rs}) > 1:
         raise SystemExit("the recordings are of different models or datasets")
     seen: set[str] = set()
-    out: dict[str, Any] = {k: [] for k in ("xy", "yaw", "keys", "k", "truth")}
+    fields = ("xy", "yaw", "keys", "k", "truth") + (("context",) if all("context" in r for r in rs) else ())
+    out: dict[str, Any] = {k: [] for k in fields}
     for r in rs:
         for e, key in enumerate(r["keys"]):
             if str(key) not in seen:
                 seen.add(str(key))
                 for k in out:
                     out[k].append(r[k][e])
+    if len({str(r["split"]) if "split" in r else "test" for r in rs}) > 1:
+        raise SystemExit("the recordings are of different splits")
     out.update(model=rs[0]["model"], data=rs[0]["data"], xs=rs[0]["xs"], yaws=rs[0]["yaws"],
-               seconds=sum(float(r["seconds"]) for r in rs))
+               seconds=sum(float(r["seconds"]) for r in rs), split=str(rs[0]["split"]) if "split" in rs[0] else "test")
     return out
 
 
@@ -209,6 +228,8 @@ def main() -> None:
     rec.add_argument("--episodes", type=int, default=100)
     rec.add_argument("--skip", type=int, default=0, help="leave out the first N of them per k (recorded elsewhere)")
     rec.add_argument("--config", default=None)
+    rec.add_argument("--validation", action="store_true",
+                     help="the model's validation scenes (the last val_scenes of the train split) instead of test scenes")
     rec.add_argument("--checkpoint", default=None)
     rec.add_argument("--out", type=Path, required=True)
     cmp = sub.add_parser("compare")

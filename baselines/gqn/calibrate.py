@@ -28,6 +28,8 @@ from benchmark.metrics import score_batch
 from benchmark.search import SearchScores, conditioning_of, search_scores
 from mcloc.errors import McLocError
 
+from ..per_k import at_k
+
 TEMPERATURES = 2.0 ** (np.arange(-8, 65) / 8)
 """The temperatures tried: 1/2 to 256 in steps of 2^(1/8) (9% apart)."""
 SEED = 1
@@ -106,11 +108,8 @@ def fit(scored: list[Scored], temperatures: np.ndarray = TEMPERATURES) -> dict[s
 
 
 def temperature_at(fitted: dict[str, float], k: int) -> float:
-    """The temperature for ``k`` context images: log T linear in log k between the fitted context sizes, the
-    nearest one's outside them."""
-    ks = sorted(fitted, key=int)
-    logk = np.log([int(x) for x in ks])
-    return float(np.exp(np.interp(np.log(k), logk, np.log([fitted[x] for x in ks]))))
+    """The temperature for ``k`` context images (:func:`baselines.per_k.at_k`)."""
+    return at_k(fitted, k)
 
 
 def calibrate(checkpoint: Path, data: Path | None = None, episodes: int = 30,

@@ -24,7 +24,8 @@ sys.path.insert(0, str(HERE))
 
 def test_builtins_are_registered_through_the_entry_point_group() -> None:
     names = available()
-    for n in ("uniform", "context_prior", "nearest_image", "nearest_view", "gen", "gen_att", "disc", "disc_att"):
+    for n in ("uniform", "context_prior", "nearest_image", "nearest_view", "gen", "gen_att", "gen_map", "gen_att_map",
+              "disc", "disc_att"):
         assert n in names and names[n].startswith("baselines.")
 
 

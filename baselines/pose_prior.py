@@ -1,0 +1,110 @@
+"""A pose prior p(pose | context) for the MAP rows of the generative localizers, and its fit on a train split.
+
+The paper's generative search is maximum likelihood "without a prior on the camera pose". The MAP variants
+(``gen_map``, ``gen_att_map``) add this prior's log-probability to the model's log-likelihood per candidate.
+It is ``context_prior``'s kernel density (the target was recorded on the same walk as the context, so it
+lies near some context pose): an equal-weight mixture of isotropic Gaussians in x, y (``sigma_xy``,
+normalized units) and of von Mises kernels in yaw (``kappa_yaw``), each mixed with a uniform ``floor``. It
+is evaluated in closed form at any candidate, so it serves the coarse, refined and full searches alike, as
+the probability of the grid cell around the candidate (density times cell area).
+
+The x, y and yaw searches (``benchmark.search``) each vary their own coordinates with the others fixed, so
+adding ``log p(x, y) + log p(yaw)`` to every candidate adds the right term to each map and a constant, which
+normalization removes, to the other.
+
+:func:`fit_prior` chooses the four numbers by maximizing the mean log-probability of the true target cell over
+episodes of a *train* split (never the test split): ``perf/fit_pose_prior.py`` runs it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from benchmark.grids import YAW, X, Y
+
+XY_CELL = X.width * Y.width           # area of one x, y cell (normalized units squared)
+YAW_CELL = np.radians(YAW.width)      # width of one yaw cell (radians)
+
+
+@dataclass(frozen=True)
+class PosePrior:
+    sigma_xy: float
+    kappa_yaw: float
+    floor_xy: float
+    floor_yaw: float
+
+    def __post_init__(self) -> None:
+        for name, v in asdict(self).items():
+            if not (isinstance(v, int | float) and np.isfinite(v)):
+                raise ValueError(f"pose prior: {name} must be a finite number, got {v!r}")
+        if self.sigma_xy <= 0 or self.kappa_yaw <= 0:
+            raise ValueError("pose prior: sigma_xy and kappa_yaw must be > 0")
+        if not (0 < self.floor_xy < 1 and 0 < self.floor_yaw < 1):
+            raise ValueError("pose prior: floor_xy and floor_yaw must be in (0, 1)")
+
+    def log_xy(self, context: np.ndarray, xy: np.ndarray) -> np.ndarray:
+        """log p of the x, y cell at candidates ``xy`` (B, M, 2) given context poses (B, k, >=2): (B, M)."""
+        d2 = ((xy[:, :, None, :2] - context[:, None, :, :2]) ** 2).sum(-1)          # (B, M, k)
+        s2 = self.sigma_xy ** 2
+        log_k = -d2 / (2 * s2) + np.log(XY_CELL / (2 * np.pi * s2))
+        mix = _logmeanexp(log_k, -1)
+        return _logaddexp_weighted(mix, self.floor_xy, X.n * Y.n)
+
+    def log_yaw(self, context: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+        """log p of the yaw cell at candidate yaws ``yaw`` (B, M) in degrees given context poses (B, k, 5)."""
+        c = np.cos(np.radians(yaw[:, :, None] - context[:, None, :, 3]))            # (B, M, k)
+        log_norm = np.log(2 * np.pi * float(np.i0(self.kappa_yaw)))   # von Mises: exp(kappa cos) / (2 pi I0)
+        mix = _logmeanexp(self.kappa_yaw * c - log_norm + np.log(YAW_CELL), -1)
+        return _logaddexp_weighted(mix, self.floor_yaw, YAW.n)
+
+    def log_prob(self, context: np.ndarray, poses: np.ndarray) -> np.ndarray:
+        """``log p(x, y) + log p(yaw)`` at candidate poses (B, M, 5): what a MAP search adds to each score."""
+        return self.log_xy(context, poses[..., :2]) + self.log_yaw(context, poses[..., 3])
+
+
+def _logmeanexp(a: np.ndarray, axis: int) -> np.ndarray:
+    m = a.max(axis, keepdims=True)
+    return np.squeeze(m, axis) + np.log(np.exp(a - m).mean(axis))
+
+
+def _logaddexp_weighted(log_mix: np.ndarray, floor: float, cells: int) -> np.ndarray:
+    """log((1 - floor) * exp(log_mix) + floor / cells)."""
+    return np.logaddexp(np.log1p(-floor) + log_mix, np.log(floor / cells))
+
+
+FIELDS = ("sigma_xy", "kappa_yaw", "floor_xy", "floor_yaw")
+
+
+def prior_at(table: dict[str, dict[str, float]], k: int) -> PosePrior:
+    """The prior for ``k`` context images from a table fitted per context size ({"5": {field: value}, ...}):
+    each field by :func:`baselines.per_k.at_k`. Raises ValueError for a malformed table."""
+    from .per_k import at_k
+
+    if not isinstance(table, dict) or not table or not all(
+            isinstance(kk, str) and kk.isdigit() and isinstance(v, dict) and set(v) == set(FIELDS)
+            for kk, v in table.items()):
+        raise ValueError(f"pose prior: a table {{k: {{{', '.join(FIELDS)}}}}} per context size, got {table!r}")
+    for v in table.values():
+        PosePrior(**v)                                        # each entry checked
+    return PosePrior(**{f: at_k({kk: v[f] for kk, v in table.items()}, k) for f in FIELDS})
+
+
+SIGMAS = np.geomspace(0.01, 0.6, 41)
+KAPPAS = np.geomspace(0.05, 30.0, 40)
+FLOORS = np.geomspace(1e-4, 0.9, 40)
+
+
+def fit_prior(context: np.ndarray, truth: np.ndarray) -> tuple[PosePrior, dict[str, float]]:
+    """The prior that maximizes the mean log-probability of the true cells of episodes with context poses
+    ``context`` (N, k, 5) and targets ``truth`` (N, 5), over the grids :data:`SIGMAS`, :data:`KAPPAS` and
+    :data:`FLOORS` (x, y and yaw fitted apart: they are separate factors); also the fitted objective."""
+    xy, yaw = truth[:, None, :2], truth[:, None, 3]
+    best_xy = max((float(np.mean(PosePrior(s, 1.0, f, 0.5).log_xy(context, xy))), s, f)
+                   for s in SIGMAS for f in FLOORS)
+    best_yaw = max((float(np.mean(PosePrior(1.0, kap, 0.5, f).log_yaw(context, yaw))), kap, f)
+                    for kap in KAPPAS for f in FLOORS)
+    prior = PosePrior(sigma_xy=float(best_xy[1]), kappa_yaw=float(best_yaw[1]), floor_xy=float(best_xy[2]),
+                      floor_yaw=float(best_yaw[2]))
+    return prior, {"xy_logp": best_xy[0], "yaw_logp": best_yaw[0]}

@@ -1,0 +1,57 @@
+"""The far-miss diagnostic: it fails a likelihood that scores poses higher the farther they lie from the context
+(the generative models' far misses), passes one that scores them lower, and runs on a real tiny model's cells."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from baselines.gqn.far_misses import FAR, context_distance, episode, summarize
+from benchmark.grids import X, Y
+
+CONTEXT = np.array([[-0.3, -0.2, 0.0, 0.0, 0.0], [0.1, 0.25, 0.0, 90.0, 0.0], [0.35, -0.1, 0.0, -45.0, 0.0]])
+TRUTH = np.array([0.11, 0.21, 0.0, 80.0, 0.0])   # beside the second context pose
+
+
+def test_a_likelihood_that_grows_away_from_the_context_fails() -> None:
+    xy = 3.0 * context_distance(CONTEXT)            # unexplored cells explain the target best
+    r = episode(xy, TRUTH, CONTEXT)
+    assert r["ml_to_truth"] > FAR and r["ml_to_context"] > 0.5 and r["margin"] > 0
+    s = summarize([r], [5])["5"]
+    assert s["far_miss_rate"] == 1.0 and s["curve"][-1] > 0 and not s["passes"]
+
+
+def test_a_likelihood_that_knows_where_it_cannot_see_passes() -> None:
+    d_truth = np.hypot(*np.meshgrid(X.centres - TRUTH[0], Y.centres - TRUTH[1], indexing="ij"))
+    xy = -3.0 * context_distance(CONTEXT) - 10.0 * d_truth   # peaked at the truth, low far from every pose
+    r = episode(xy, TRUTH, CONTEXT)
+    assert r["ml_to_truth"] < X.width and r["margin"] == 0.0
+    s = summarize([r], [5])["5"]
+    assert s["far_miss_rate"] == 0.0 and s["curve"][0] == 0.0 and s["curve"][-1] < 0 and s["passes"]
+
+
+def test_the_diagnostic_runs_on_a_tiny_models_cells(train_data: Path, tmp_path: Path) -> None:
+    from baselines.gqn.calibrate import validation_specs
+    from baselines.gqn.train import TrainConfig, train
+    from benchmark.episodes import EpisodeSource
+    from benchmark.harness import make_localizer
+
+    run = tmp_path / "gen"
+    train(TrainConfig(model="gen", preset="tiny", data=str(train_data), out=str(run), iterations=2, batch=2,
+                      context=3, val_scenes=1, val_batches=1, precision="fp32"), progress=False)
+    loc = make_localizer("gen", {"preset": "tiny", "precision": "fp32", "temperature": 1.0}, "cpu", run / "last.pt")
+    src = EpisodeSource(train_data, split="train")
+    (spec,) = validation_specs(src.n_scenes - 1, 1, src.frames, 1, (5,))
+    poses = src.poses([spec])
+    truth, context = poses[0, -1], poses[0, :-1]
+    cx, cy = np.meshgrid(X.centres, Y.centres, indexing="ij")
+    cand = np.repeat(truth[None, None], cx.size, 1)
+    cand[0, :, 0], cand[0, :, 1] = cx.ravel(), cy.ravel()
+    batch = src.batch([spec])
+    xy = loc.log_likelihood(loc.encode(batch), batch, cand).reshape(X.n, Y.n)
+    r = episode(xy, truth, context)
+    assert np.isfinite(xy).all() and r["margin"] >= 0
+    assert r["ml_to_truth"] == pytest.approx(np.hypot(*(np.array(r["ml_xy"]) - truth[:2])))
+    assert r["margin"] == pytest.approx(xy.max() - xy[X.index(truth[0]), Y.index(truth[1])])

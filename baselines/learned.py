@@ -282,7 +282,10 @@ class GenMap(_MAP):
 
 class GenAttMap(_MAP):
     name, network = "gen_att_map", "gen_att"
-    default_config: ClassVar[dict[str, Any]] = {**_MAP.default_config, "preset": SHIPPED[network]}
+    # the temperature fitted for MAP on the bundled weights' validation scenes (perf/fit_map_temperature.py ->
+    # perf/results/map/gen_att_map_temperature.json); set "temperature" for other weights
+    default_config: ClassVar[dict[str, Any]] = {**_MAP.default_config, "preset": SHIPPED[network],
+                                                "temperature": {"5": 17.45, "10": 3.668, "20": 1.297}}
 
 
 class Disc(_Discriminative):

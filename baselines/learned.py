@@ -277,7 +277,9 @@ class GenAtt(_Generative):
 
 class GenMap(_MAP):
     name, network = "gen_map", "gen"
-    default_config: ClassVar[dict[str, Any]] = {**_MAP.default_config, "preset": SHIPPED[network]}
+    # fitted for MAP on the bundled weights' validation scenes (perf/results/map/gen_map_temperature.json)
+    default_config: ClassVar[dict[str, Any]] = {**_MAP.default_config, "preset": SHIPPED[network],
+                                                "temperature": {"5": 14.67, "10": 4.0, "20": 1.0}}
 
 
 class GenAttMap(_MAP):

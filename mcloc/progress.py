@@ -14,16 +14,22 @@ class LazyBar:
     def __init__(self, unit: str, quiet: bool = False):
         self.unit, self.quiet = unit, quiet
         self.bar: Any = None
+        self.closed = False
 
     def __call__(self, done: int, total: int) -> None:
-        if self.quiet:
+        if self.quiet or self.closed:
             return
         if self.bar is None:
             from tqdm import tqdm
 
             self.bar = tqdm(total=total, initial=done, unit=self.unit, dynamic_ncols=True, smoothing=SMOOTHING)
+        if done >= total:  # the last step: close() draws the final bar, once (an update would draw it too)
+            self.bar.n = done
+            self.close()
+            return
         self.bar.update(done - self.bar.n)
 
     def close(self) -> None:
-        if self.bar is not None:
+        if self.bar is not None and not self.closed:
             self.bar.close()
+        self.closed = True

@@ -68,7 +68,20 @@ def replay(r: dict[str, Any], contexts: list[np.ndarray], table: dict[str, Any] 
 
 
 METRICS = {"xy_mse": "xy_sqerr", "xy_logp": "xy_logp_true", "yaw_logp": "yaw_logp_true",
-           "yaw_mse": "yaw_sqerr_rad2", "cand": None}
+           "yaw_mse": "yaw_sqerr_rad2", "cand": None, "xy_est": "xy_est", "yaw_est": "yaw_est"}
+
+
+def agreement(rows: dict[str, dict[str, list[Any]]], name: str, mode: str, k: int) -> dict[str, float]:
+    """How ``mode`` agrees with the full search for row ``name`` at ``k``: the share of episodes with the same
+    x, y and yaw cells, the mean and largest |difference| of the truth's log-probabilities, the candidates' ratio."""
+    a, f = rows[f"{name} {mode} k={k}"], rows[f"{name} full k={k}"]
+    dxy = np.abs(np.subtract(a["xy_logp"], f["xy_logp"]))
+    dyaw = np.abs(np.subtract(a["yaw_logp"], f["yaw_logp"]))
+    return {"same_xy_cell": float(np.mean([x == y for x, y in zip(a["xy_est"], f["xy_est"], strict=True)])),
+            "same_yaw_cell": float(np.mean(np.equal(a["yaw_est"], f["yaw_est"]))),
+            "xy_logp_diff_mean": float(dxy.mean()), "xy_logp_diff_max": float(dxy.max()),
+            "yaw_logp_diff_mean": float(dyaw.mean()), "yaw_logp_diff_max": float(dyaw.max()),
+            "candidates_vs_full": float(np.mean(a["cand"]) / np.mean(f["cand"]))}
 
 
 def test_contexts(r: dict[str, Any], data: Path) -> list[np.ndarray]:
@@ -104,7 +117,8 @@ def main() -> None:
     rows = replay(r, contexts, None, lambda k: _temperature(a.temperature, k), modes)
     rows |= {n: v for n, v in replay(r, contexts, table, lambda k: _temperature(a.map_temperature or a.temperature, k),
                                      modes).items() if n.startswith("MAP")}
-    out = {name: {m: float(np.mean(v)) for m, v in row.items()} | {"episodes": len(row["xy_mse"])}
+    out = {name: {m: float(np.mean(v)) for m, v in row.items() if not m.endswith("_est")}
+           | {"episodes": len(row["xy_mse"])}
            for name, row in sorted(rows.items(), key=lambda kv: (kv[0].split()[0], int(kv[0].split("k=")[1]),
                                                                   kv[0].split()[1]))}
     print(f"{r['model']} on {a.data}: {len(r['keys'])} recorded test episodes; prior {a.prior or 'the plugins'}; "
@@ -114,9 +128,21 @@ def main() -> None:
     for name, v in out.items():
         print(f"| {name} | {v['episodes']} | {v['xy_mse']:.4f} | {v['xy_logp']:.3f} | {v['yaw_logp']:.3f} | "
               f"{v['yaw_mse']:.3f} | {v['cand']:.0f} |")
+    agree = {}
+    if "full" in modes:
+        print("| row, mode, k | same x, y cell as full | same yaw cell | truth xy logp diff mean / max | "
+              "yaw mean / max | candidates / full |")
+        print("|---|---|---|---|---|---|")
+        for name in ("ML", "MAP"):
+            for k in sorted({int(n.split("k=")[1]) for n in rows}):
+                for mode in (m for m in modes if m != "full"):
+                    g = agree[f"{name} {mode} k={k}"] = agreement(rows, name, mode, k)
+                    print(f"| {name} {mode} k={k} | {g['same_xy_cell']:.0%} | {g['same_yaw_cell']:.0%} | "
+                          f"{g['xy_logp_diff_mean']:.4f} / {g['xy_logp_diff_max']:.3f} | {g['yaw_logp_diff_mean']:.4f} / "
+                          f"{g['yaw_logp_diff_max']:.3f} | {g['candidates_vs_full']:.3f} |")
     if a.out:
         a.out.parent.mkdir(parents=True, exist_ok=True)
-        a.out.write_text(json.dumps({"rows": out, "prior": table, "temperature": a.temperature,
+        a.out.write_text(json.dumps({"rows": out, "agreement": agree, "prior": table, "temperature": a.temperature,
                                      "map_temperature": a.map_temperature,
                                      "recordings": [str(p) for p in a.recording]}, indent=1) + "\n")
 

@@ -7,6 +7,9 @@ import hashlib
 import json
 import os
 import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -102,6 +105,20 @@ def test_the_device_is_the_workers_one(bench_data: Path, tmp_path: Path, cluster
     assert not (tmp_path / "uniform").exists()
 
 
+def test_a_workers_refusal_is_one_line_without_the_workers_log(bench_data: Path, tmp_path: Path) -> None:
+    """On the command's own LocalCluster the workers write to its stderr: a user's error raised in a task would
+    add Dask's ERROR block and a traceback there."""
+    import torch
+
+    if torch.cuda.is_available():
+        pytest.skip("needs a machine without CUDA")
+    r = subprocess.run([sys.executable, "-m", "benchmark.cli", "run", "--model", "uniform", "--data", str(bench_data),
+                        "--out", str(tmp_path), "--device", "cuda", "--backend", "dask"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "no CUDA device is available here" in r.stderr, r.stderr
+    assert "Compute Failed" not in r.stderr and "Traceback" not in r.stderr, r.stderr
+
+
 def test_a_worker_killed_mid_run_loses_nothing_and_counts_nothing_twice(bench_data: Path, tmp_path: Path,
                                                                         cluster: Any) -> None:
     from distributed import Client
@@ -153,7 +170,6 @@ def test_the_hosts_of_a_run_whose_process_was_killed_are_closed_once_idle(bench_
     """A SIGKILLed calling process cannot release its hosts; the workers close them once no task uses them."""
     import subprocess
     import sys
-    import time
 
     from distributed import Client
 
@@ -186,7 +202,6 @@ def test_a_task_at_work_keeps_its_runs_idle_hosts_and_their_end_closes_them(benc
                                                                             monkeypatch: pytest.MonkeyPatch) -> None:
     """On one worker (here, this process): while an x, y task of a run computes for longer than HOST_IDLE_S, the
     run's idle yaw host stays (the run is alive); once no task has used them for HOST_IDLE_S, both close."""
-    import time
 
     from benchmark import dask_backend
     from benchmark.hosts import PluginSpec, Role

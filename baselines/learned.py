@@ -257,11 +257,14 @@ class _MAP(_Generative):
             prior_at(self.config["prior"], 1)
         except ValueError as e:
             raise LocalizerError(f"{self.name}: config key 'prior': {e}") from None
+        self._priors: dict[int, Any] = {}   # per context size, read once
 
     def log_likelihood(self, state: Any, batch: EpisodeBatch, poses: np.ndarray) -> np.ndarray:
         from .pose_prior import prior_at
 
-        prior = prior_at(self.config["prior"], batch.k)
+        prior = self._priors.get(batch.k)
+        if prior is None:
+            prior = self._priors[batch.k] = prior_at(self.config["prior"], batch.k)
         return super().log_likelihood(state, batch, poses) + prior.log_prob(batch.context_poses, poses)
 
 

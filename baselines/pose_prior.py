@@ -96,15 +96,18 @@ KAPPAS = np.geomspace(0.05, 30.0, 40)
 FLOORS = np.geomspace(1e-4, 0.9, 40)
 
 
-def fit_prior(context: np.ndarray, truth: np.ndarray) -> tuple[PosePrior, dict[str, float]]:
-    """The prior that maximizes the mean log-probability of the true cells of episodes with context poses
-    ``context`` (N, k, 5) and targets ``truth`` (N, 5), over the grids :data:`SIGMAS`, :data:`KAPPAS` and
-    :data:`FLOORS` (x, y and yaw fitted apart: they are separate factors); also the fitted objective."""
-    xy, yaw = truth[:, None, :2], truth[:, None, 3]
-    best_xy = max((float(np.mean(PosePrior(s, 1.0, f, 0.5).log_xy(context, xy))), s, f)
-                   for s in SIGMAS for f in FLOORS)
-    best_yaw = max((float(np.mean(PosePrior(1.0, kap, 0.5, f).log_yaw(context, yaw))), kap, f)
-                    for kap in KAPPAS for f in FLOORS)
-    prior = PosePrior(sigma_xy=float(best_xy[1]), kappa_yaw=float(best_yaw[1]), floor_xy=float(best_xy[2]),
-                      floor_yaw=float(best_yaw[2]))
-    return prior, {"xy_logp": best_xy[0], "yaw_logp": best_yaw[0]}
+def fit_prior(groups: list[tuple[np.ndarray, np.ndarray]]) -> tuple[PosePrior, dict[str, float]]:
+    """The prior that maximizes the mean over ``groups`` of each group's mean log-probability of its episodes'
+    true cells: a group is context poses (N, k, 5) and targets (N, 5), e.g. one context size. The grids are
+    :data:`SIGMAS`, :data:`KAPPAS` and :data:`FLOORS`; x, y and yaw are fitted apart (they are separate factors).
+    Also returns the fitted objective."""
+    def mean_xy(s: float, f: float) -> float:
+        return float(np.mean([np.mean(PosePrior(s, 1.0, f, 0.5).log_xy(c, t[:, None, :2])) for c, t in groups]))
+
+    def mean_yaw(kap: float, f: float) -> float:
+        return float(np.mean([np.mean(PosePrior(1.0, kap, 0.5, f).log_yaw(c, t[:, None, 3])) for c, t in groups]))
+
+    bx = max((mean_xy(s, f), s, f) for s in SIGMAS for f in FLOORS)
+    by = max((mean_yaw(k, f), k, f) for k in KAPPAS for f in FLOORS)
+    prior = PosePrior(sigma_xy=float(bx[1]), kappa_yaw=float(by[1]), floor_xy=float(bx[2]), floor_yaw=float(by[2]))
+    return prior, {"xy_logp": bx[0], "yaw_logp": by[0]}

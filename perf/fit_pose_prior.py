@@ -43,11 +43,11 @@ def main() -> None:
     for k in ks:
         poses = src.poses([s for s in specs if s.k == k])
         ctx, truth = poses[:, :-1], poses[:, -1]
-        prior, obj = fit_prior(ctx, truth)
+        prior, obj = fit_prior([(ctx, truth)])
         per_k[str(k)] = {"prior": asdict(prior), "fitted": obj, "episodes": len(truth)}
         ctx_all.append(ctx)
         truth_all.append(truth)
-    prior, obj = fit_prior_all(ctx_all, truth_all)
+    prior, obj = fit_prior(list(zip(ctx_all, truth_all, strict=True)))
     d = ContextPrior.default_config
     default = PosePrior(d["sigma_xy"], d["kappa_yaw"], d["floor"], d["floor"])
     scored = {str(k): {"per_k": per_k[str(k)]["fitted"], "shared": _score(prior, c, t),
@@ -61,24 +61,6 @@ def main() -> None:
     a.out.parent.mkdir(parents=True, exist_ok=True)
     a.out.write_text(json.dumps(out, indent=1) + "\n")
     print(json.dumps({"prior": out["prior"], "scored": scored}, indent=1))
-
-
-def fit_prior_all(ctx: list[np.ndarray], truth: list[np.ndarray]) -> tuple[PosePrior, dict[str, float]]:
-    """One prior for every context size: the fit of the mean over sizes of each size's mean log-probability."""
-    from baselines import pose_prior as pp
-
-    def mean_xy(s: float, f: float) -> float:
-        return float(np.mean([np.mean(PosePrior(s, 1.0, f, 0.5).log_xy(c, t[:, None, :2]))
-                              for c, t in zip(ctx, truth, strict=True)]))
-
-    def mean_yaw(kap: float, f: float) -> float:
-        return float(np.mean([np.mean(PosePrior(1.0, kap, 0.5, f).log_yaw(c, t[:, None, 3]))
-                              for c, t in zip(ctx, truth, strict=True)]))
-
-    bx = max((mean_xy(s, f), s, f) for s in pp.SIGMAS for f in pp.FLOORS)
-    by = max((mean_yaw(k, f), k, f) for k in pp.KAPPAS for f in pp.FLOORS)
-    return (PosePrior(float(bx[1]), float(by[1]), float(bx[2]), float(by[2])),
-            {"xy_logp": bx[0], "yaw_logp": by[0]})
 
 
 def _score(p: PosePrior, ctx: np.ndarray, truth: np.ndarray) -> dict[str, float]:

@@ -78,8 +78,8 @@ def _commit() -> str | None:
     return out.stdout.strip() or None
 
 
-def _losses(run: Path) -> dict[str, Any]:
-    rows = read_log(run)
+def _losses(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """The card's losses from the run's log records."""
     if not rows:
         return {}
     tail = rows[-LAST_ROWS:]
@@ -120,7 +120,8 @@ def bundle(run: Path, folder: Path | str, dataset_command: str | None = None, no
     cfg = blob["config"]
     name = f"{cfg['model']}-{cfg['preset']}"
     cal = _calibration(calibration, src, cfg["model"]) if calibration is not None else None
-    _check_finite(run, blob)
+    rows = read_log(run)
+    _check_finite(run, rows, blob)
     _check_target(folder, name, force)
     weights = {k: (v.half() if v.is_floating_point() else v) for k, v in blob["model"].items()}
     out = folder / f"{name}.pt"
@@ -129,14 +130,13 @@ def bundle(run: Path, folder: Path | str, dataset_command: str | None = None, no
         extra["temperature"] = cal["temperature"]
     try:
         checkpoint.save(out, weights, cfg, blob["iteration"], extra=extra)
-        _write_card(folder / f"{name}.json", _card(cfg, blob, out, run, src, dataset_command, note, cal))
+        _write_card(folder / f"{name}.json", _card(cfg, blob, out, rows, src, dataset_command, note, cal))
     except OSError as e:
         raise BundleError(f"--out {folder}: cannot write the bundle ({e.strerror or e})") from None
     return out
 
 
-def _check_finite(run: Path, blob: dict[str, Any]) -> None:
-    rows = read_log(run)
+def _check_finite(run: Path, rows: list[dict[str, Any]], blob: dict[str, Any]) -> None:
     last = rows[-1].get("loss") if rows else None
     if not isinstance(last, int | float) or not math.isfinite(last):
         raise BundleError(f"{run}: its last logged loss is {last!r}, not a finite number; a diverged or unlogged "
@@ -157,8 +157,8 @@ def _check_target(folder: Path, name: str, force: bool) -> None:
             raise BundleError(f"--out {folder} already holds {p.name}; pass --force to replace that bundle")
 
 
-def _card(cfg: dict[str, Any], blob: dict[str, Any], out: Path, run: Path, src: Path, dataset_command: str | None,
-          note: str | None, cal: dict[str, Any] | None) -> dict[str, Any]:
+def _card(cfg: dict[str, Any], blob: dict[str, Any], out: Path, rows: list[dict[str, Any]], src: Path,
+          dataset_command: str | None, note: str | None, cal: dict[str, Any] | None) -> dict[str, Any]:
     manifest = Path(cfg["data"]) / "manifest.json"
     scenes = None
     try:
@@ -172,7 +172,7 @@ def _card(cfg: dict[str, Any], blob: dict[str, Any], out: Path, run: Path, src: 
             "commit": _commit(), "training_command": training_command(cfg, blob["iteration"]),
             "machine": {"platform": platform.platform(), "cpu": cpu_model(), "cores": os.cpu_count(),
                         "device": cfg.get("device"), "threads": cfg.get("threads"), "torch": torch.__version__},
-            **_losses(run), "note": note}
+            **_losses(rows), "note": note}
     if cal is not None:
         card["calibration"] = {**{k: v for k, v in cal.items() if k not in ("per_k", "checkpoint")},
                                "per_k": {k: {a: v[a] for a in ("at_1", "at_fit")} for k, v in cal["per_k"].items()}}

@@ -38,7 +38,7 @@ def test_the_fit_recovers_the_kernel_the_targets_were_drawn_from() -> None:
     truth = np.zeros((n, 5))
     truth[:, :2] = pick[:, :2] + rng.normal(0, sigma, (n, 2))
     truth[:, 3] = (pick[:, 3] + np.degrees(rng.vonmises(0.0, kappa, n)) + 180) % 360 - 180
-    prior, obj = fit_prior(ctx, truth)
+    prior, obj = fit_prior([(ctx, truth)])
     assert (prior.sigma_xy, prior.kappa_yaw) == (sigma, kappa)
     assert obj["xy_logp"] > PosePrior(sigma * 3, kappa, prior.floor_xy, 0.5).log_xy(ctx, truth[:, None, :2]).mean()
 

@@ -25,8 +25,13 @@ import numpy as np
 from benchmark.api import DiscriminativeLocalizer, GenerativeLocalizer, LocalizerError, check_positive
 from benchmark.belief import COMPONENTS, PoseBelief
 from benchmark.episodes import EpisodeBatch
+from mcloc.precision import resolve
+from walker.labels import to_model_vector
 
-from .gqn.presets import SHIPPED
+from .gqn.presets import SHIPPED, preset
+from .gqn.shipped import bundled_checkpoint
+from .per_k import at_k
+from .pose_prior import prior_at
 
 # Candidates per forward pass (the generative plugins' ``rows`` config), chosen per machine unless set.
 # fp32 on a CPU: 128 (perf/gqn_rows.py, AMD EPYC, one thread: 1.38-1.55x the candidates/s of 1024 for the
@@ -70,8 +75,6 @@ class _Learned:
                 f"`--checkpoint runs/{cls.network}/last.pt`")
 
     def default_checkpoint(self) -> Path | None:
-        from .gqn.shipped import bundled_checkpoint
-
         return bundled_checkpoint(self.network, self.config["preset"])
 
     def checkpoint_fingerprint(self) -> str | None:
@@ -80,10 +83,7 @@ class _Learned:
     def _setup(self) -> None:
         import torch
 
-        from mcloc.precision import resolve
-
-        from .gqn.models import build, set_precision
-        from .gqn.presets import preset
+        from .gqn.models import build, set_precision  # imports torch: not at start-up (tests/test_startup.py)
 
         try:
             self.sizes = preset(self.config["preset"])
@@ -103,7 +103,7 @@ class _Learned:
         self.trained_on: dict[str, Any] | None = None
 
     def load_checkpoint(self, path: Path) -> None:
-        from .gqn.checkpoint import CheckpointError, load
+        from .gqn.checkpoint import CheckpointError, load  # imports torch: not at start-up (tests/test_startup.py)
 
         try:
             blob = load(path, self.network, self.sizes.to_dict())
@@ -115,7 +115,7 @@ class _Learned:
         self.extra: dict[str, Any] = blob["extra"]
 
     def _autocast(self) -> Any:
-        from .gqn.models import autocast
+        from .gqn.models import autocast  # imports torch: not at start-up (tests/test_startup.py)
 
         return autocast(self.device, self.config["precision"])
 
@@ -156,8 +156,6 @@ class _Generative(_Learned, GenerativeLocalizer):
             self.temperature = self.extra.get("temperature", 1.0)
 
     def _temperature(self, k: int) -> float:
-        from .per_k import at_k
-
         t = self.temperature
         return float(t) if not isinstance(t, dict) else at_k(t, k)
 
@@ -171,8 +169,6 @@ class _Generative(_Learned, GenerativeLocalizer):
 
     def log_likelihood(self, state: Any, batch: EpisodeBatch, poses: np.ndarray) -> np.ndarray:
         import torch
-
-        from walker.labels import to_model_vector
 
         b, m = poses.shape[:2]
         v = self._tensor(to_model_vector(np.asarray(poses, dtype=np.float64)))      # (B, M, 7)
@@ -251,7 +247,6 @@ class _MAP(_Generative):
 
     def __init__(self, config: dict[str, Any] | None = None, device: str = "cpu"):
         super().__init__(config, device)
-        from .pose_prior import prior_at
 
         try:
             prior_at(self.config["prior"], 1)
@@ -260,8 +255,6 @@ class _MAP(_Generative):
         self._priors: dict[int, Any] = {}   # per context size, read once
 
     def log_likelihood(self, state: Any, batch: EpisodeBatch, poses: np.ndarray) -> np.ndarray:
-        from .pose_prior import prior_at
-
         prior = self._priors.get(batch.k)
         if prior is None:
             prior = self._priors[batch.k] = prior_at(self.config["prior"], batch.k)

@@ -24,6 +24,8 @@ import numpy as np
 
 from benchmark.grids import YAW, X, Y
 
+from .per_k import at_k
+
 XY_CELL = X.width * Y.width           # area of one x, y cell (normalized units squared)
 YAW_CELL = np.radians(YAW.width)      # width of one yaw cell (radians)
 
@@ -80,8 +82,6 @@ FIELDS = ("sigma_xy", "kappa_yaw", "floor_xy", "floor_yaw")
 def prior_at(table: dict[str, dict[str, float]], k: int) -> PosePrior:
     """The prior for ``k`` context images from a table fitted per context size ({"5": {field: value}, ...}):
     each field by :func:`baselines.per_k.at_k`. Raises ValueError for a malformed table."""
-    from .per_k import at_k
-
     if not isinstance(table, dict) or not table or not all(
             isinstance(kk, str) and kk.isdigit() and isinstance(v, dict) and set(v) == set(FIELDS)
             for kk, v in table.items()):

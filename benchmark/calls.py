@@ -14,10 +14,20 @@ from typing import Any
 
 from mcloc.signals import stops_handled
 
-from .api import DEFAULT_MAX_CANDIDATES, GenerativeLocalizer, Localizer, LocalizerError
+from .api import GenerativeLocalizer, Localizer, LocalizerError
 from .belief import BeliefError, PoseBelief
 from .episodes import EpisodeBatch
-from .search import DEFAULT_MODE, Conditioning, SearchInput, SearchScores, SearchStats, search_scores, search_xy, search_yaw
+from .search import (
+    DEFAULT_MODE,
+    Conditioning,
+    SearchInput,
+    SearchPlan,
+    SearchScores,
+    SearchStats,
+    one_search,
+    plan_of,
+    search_scores,
+)
 
 
 def _what(e: BaseException) -> str:
@@ -57,22 +67,16 @@ class CallTimeout(BaseException):
 
 
 class Caller:
-    """Calls one localizer on batches (a generative one through the grid search) and times the calls.
-    ``call_timeout``: seconds each batch's output may take (one ``localize`` call, or one batch's grid search);
-    past it the call is stopped (SIGALRM, in the main thread) and becomes the plugin's error."""
+    """Calls one localizer on batches (a generative one through the grid search its :class:`SearchPlan` names)
+    and times the calls. The plan's ``call_timeout``: seconds each batch's output may take (one ``localize``
+    call, or one batch's grid search); past it the call is stopped (SIGALRM, in the main thread) and becomes the
+    plugin's error."""
 
-    def __init__(self, loc: Localizer, search: str = DEFAULT_MODE, chunk: int | None = None,
-                 call_timeout: float | None = None):
-        self.loc, self.search, self._chunk = loc, search, chunk
-        self.call_timeout = call_timeout
+    def __init__(self, loc: Localizer, plan: SearchPlan | str = DEFAULT_MODE):
+        self.loc, self.plan = loc, plan_of(plan)
+        self.call_timeout = self.plan.call_timeout
         self.model_seconds = 0.0
         self.stats = SearchStats()
-
-    def chunk(self, batch_size: int) -> int:
-        """Candidates per episode per call: ``chunk`` if given, else what the plugin's ``max_candidates`` allows."""
-        if self._chunk is not None:
-            return self._chunk
-        return max(1, int(getattr(self.loc, "max_candidates", DEFAULT_MAX_CANDIDATES)) // max(batch_size, 1))
 
     def _call(self, batch: EpisodeBatch, conditioning: Conditioning | None) -> PoseBelief | SearchScores:
         if isinstance(self.loc, GenerativeLocalizer):
@@ -80,8 +84,7 @@ class Caller:
                 raise ValueError("a generative localizer needs the search's conditioning")
             before = self.stats.seconds
             try:
-                return search_scores(self.loc, batch, conditioning, mode=self.search, chunk=self.chunk(batch.size),
-                                     stats=self.stats)
+                return search_scores(self.loc, batch, conditioning, self.plan, self.stats)
             finally:
                 self.model_seconds += self.stats.seconds - before
         t = time.perf_counter()
@@ -117,14 +120,12 @@ class Caller:
 
     def one_search(self, which: str, batch: EpisodeBatch, inp: SearchInput) -> tuple[Any, ...]:
         """One search (``which``: ``"xy"`` or ``"yaw"``) of a generative localizer for ``batch``, with that
-        search's conditioning alone: what :func:`benchmark.search.search_xy` / ``search_yaw`` return. Failures
+        search's conditioning alone: what :func:`benchmark.search.one_search` returns. Failures
         become errors naming the plugin and the episode, as in :meth:`output`."""
         def run(b: EpisodeBatch, i: SearchInput) -> tuple[Any, ...]:
             before = self.stats.seconds
             try:
-                if which == "xy":
-                    return search_xy(self.loc, b, i, self.search, self.chunk(b.size), 16, self.stats)  # type: ignore[arg-type]
-                return search_yaw(self.loc, b, i, self.search, self.chunk(b.size), self.stats)  # type: ignore[arg-type]
+                return one_search(which, self.loc, b, i, self.plan, self.stats)  # type: ignore[arg-type]
             finally:
                 self.model_seconds += self.stats.seconds - before
 

@@ -20,7 +20,7 @@ from .api import KINDS, GenerativeLocalizer, Localizer, LocalizerError, check_na
 from .belief import PoseBelief
 from .calls import Caller, validate
 from .episodes import EpisodeBatch, episode_key
-from .search import conditioning_of, search_xy, search_yaw
+from .search import SearchPlan, conditioning_of, one_search
 
 RTOL = 1e-3
 ATOL = 1e-3
@@ -80,7 +80,7 @@ class Context:
     def beliefs(self, batch: EpisodeBatch, truth: np.ndarray, obj: Localizer | None = None,
                 search: str = "coarse") -> PoseBelief:
         cond = conditioning_of(truth)
-        caller = Caller(obj or self.obj, search=search, chunk=CHECK_CHUNK)
+        caller = Caller(obj or self.obj, SearchPlan(search, chunk=CHECK_CHUNK))
         out = caller.output(batch, cond, lambda i: conditioning_of(truth[i:i + 1]))
         return validate(self.label, out, batch.keys)
 
@@ -146,24 +146,20 @@ def _full_search(c: Context) -> None:
 def _search_isolation(c: Context) -> None:
     """A search's scores do not depend on whether the other search ran before it (on the same instance)."""
     cond = conditioning_of(c.truth)
-    for first, second in ((search_xy, search_yaw), (search_yaw, search_xy)):
+    for first, second in (("xy", "yaw"), ("yaw", "xy")):
         alone = _one_search(second, c.fresh(), c.batch, cond)
         obj = c.fresh()
         _one_search(first, obj, c.batch, cond)
         after = _one_search(second, obj, c.batch, cond)
-        which = "yaw" if second is search_yaw else "x, y"
+        which = "yaw" if second == "yaw" else "x, y"
         for a, b in zip(alone, after, strict=True):
             if (a is None) != (b is None) or (a is not None and not np.allclose(a, b, rtol=RTOL, atol=ATOL)):
                 raise LocalizerError(f"{c.label}: the {which} search's scores change when the other search ran "
                                      "before it: state crosses searches (keep each search's state in encode's result)")
 
 
-def _one_search(fn: Callable[..., Any], obj: Localizer, batch: EpisodeBatch, cond: Any) -> tuple[Any, ...]:
-    from .search import SearchStats
-
-    which = "yaw" if fn is search_yaw else "xy"
-    args = (obj, batch, cond(which), "coarse", CHECK_CHUNK) + ((16,) if fn is search_xy else ()) + (SearchStats(),)
-    return fn(*args)
+def _one_search(which: str, obj: Localizer, batch: EpisodeBatch, cond: Any) -> tuple[Any, ...]:
+    return one_search(which, obj, batch, cond(which), SearchPlan("coarse", chunk=CHECK_CHUNK))  # type: ignore[arg-type]
 
 
 def _chunking(c: Context) -> None:

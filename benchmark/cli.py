@@ -19,12 +19,21 @@ from __future__ import annotations
 import json
 import sys
 from pathlib import Path
+from typing import Any
 
 import click
 
 from mcloc.errors import McLocError
+from mcloc.files import claim_output, loads_bounded, read_json, write_text_atomic
 from mcloc.progress import LazyBar
 from mcloc.signals import stop_words
+
+from .checker import check_localizer
+from .config import SEARCH_CHOICES, BenchConfig, option_fields
+from .harness import run
+from .registry import registered, resolve
+from .report import merge_tables
+from .search import SearchPlan
 
 
 def _fail(msg: str) -> None:
@@ -44,8 +53,6 @@ def _config(s: str | None) -> dict:
         return {}
     def no_constant(c: str) -> None:
         raise ValueError(f"{c} is not a number JSON allows")
-
-    from mcloc.files import loads_bounded, read_json
 
     try:
         if s.startswith("@"):
@@ -73,52 +80,50 @@ def main() -> None:
     pass
 
 
+def _run_options(f: Any) -> Any:
+    """One click option per :class:`~benchmark.config.BenchConfig` (and nested search plan) field that carries
+    option metadata: its flag is the field's name with dashes unless the metadata names one, its default the
+    field's, so the options cannot drift from the config."""
+    for fld, owner, meta in reversed(option_fields()):
+        flag = meta["flag"] or "--" + fld.name.replace("_", "-")
+        name = f"{owner}_{fld.name}"
+        help_ = meta["help"]
+        choices = (SEARCH_CHOICES if owner == "search" else BenchConfig.CHOICES).get(fld.name)
+        if fld.name == "model":
+            f = click.option(flag, name, required=True, help=help_)(f)
+        elif fld.type in ("bool",):  # a True default switched off by a --no-... flag
+            f = click.option(flag, name, is_flag=True, help=help_)(f)
+        elif fld.name == "contexts":
+            f = click.option(flag, name, default=",".join(map(str, fld.default)), show_default=True, help=help_)(f)
+        elif fld.name == "config":
+            f = click.option(flag, name, default=None, help=help_)(f)
+        elif fld.type.startswith("Path"):
+            show = fld.default is not None
+            f = click.option(flag, name, type=click.Path(path_type=Path), default=fld.default, show_default=show,
+                             help=help_)(f)
+        elif choices is not None:
+            f = click.option(flag, name, type=click.Choice(list(choices)), default=fld.default, show_default=True,
+                             help=help_)(f)
+        else:
+            kind = {"int | None": int, "float | None": float, "str | None": str, "int": int, "str": str}[fld.type]
+            f = click.option(flag, name, type=kind, default=fld.default, show_default=fld.default is not None,
+                             help=help_)(f)
+    return f
+
+
 @main.command("run")
-@click.option("--model", required=True, help="registered name, package.module:Class or path/to/file.py:Class")
-@click.option("--data", type=click.Path(path_type=Path), default=Path("data"), show_default=True,
-              help="dataset folder (mcloc-gen output)")
-@click.option("--contexts", default="5,10,20", show_default=True, help="context sizes k")
-@click.option("--episodes", type=int, default=None, help="first N test scenes per context size [default: all]")
-@click.option("--device", default="cpu", show_default=True, help="cpu or cuda[:N]")
-@click.option("--checkpoint", type=click.Path(path_type=Path), default=None,
-              help="trained weights [default: the checkpoint the model ships, if any]")
-@click.option("--config", "config", default=None, help="JSON object (or @file.json) merged over the model's defaults")
-@click.option("--out", type=click.Path(path_type=Path), default=Path("results"), show_default=True)
-@click.option("--batch-size", type=int, default=None,
-              help="episodes per localizer call [default: 16; for a generative model 1 on the CPU, 4 on a GPU]")
-@click.option("--search", type=click.Choice(["refined", "full", "coarse"]), default="refined", show_default=True,
-              help="grid search for generative models: refined gives the full search's maps within a measured "
-                   "bound, scoring where the likelihood is too rough to interpolate: a seventh of the full search "
-                   "on a smooth one, most of it on a rough one (docs/benchmark.md)")
-@click.option("--workers", type=int, default=None,
-              help="x, y search processes for a generative model, one thread each, beside one yaw search process "
-                   "[default: one per core; 1 with --device cuda]")
-@click.option("--seed", type=int, default=0, show_default=True, help="protocol seed (keep 0 to compare with others)")
-@click.option("--figures", type=int, default=4, show_default=True, help="Figure-4 plots for the first N episodes")
-@click.option("--no-cache", is_flag=True, help="decode frames every time instead of using the downscaled cache")
-@click.option("--call-timeout", type=float, default=None,
-              help="seconds one batch's plugin output may take; past it the run stops with the plugin's error "
-                   "(rerun to resume) [default: no limit]")
-@click.option("--backend", type=click.Choice(["local", "dask"]), default="local", show_default=True,
-              help="dask: spread the batches over a Dask cluster's workers")
-@click.option("--scheduler", default=None,
-              help="Dask scheduler address for --backend dask [default: a LocalCluster on this machine]")
+@_run_options
 @click.option("--quiet", is_flag=True)
-def run_cmd(model: str, data: Path, contexts: str, episodes: int | None, device: str, checkpoint: Path | None,
-            config: str | None, out: Path, batch_size: int | None, search: str, workers: int | None, seed: int,
-            figures: int, no_cache: bool, call_timeout: float | None, backend: str, scheduler: str | None,
-            quiet: bool) -> None:
+def run_cmd(quiet: bool, **options: Any) -> None:
     """Score a localizer on the test split at each context size (the default command)."""
-
-    from .harness import run
-
+    run_opts = {k[4:]: v for k, v in options.items() if k.startswith("run_")}
+    search = SearchPlan(**{k[7:]: v for k, v in options.items() if k.startswith("search_")})
+    run_opts["use_cache"] = not run_opts["use_cache"]  # the option is --no-cache
+    run_opts["contexts"] = _contexts(run_opts["contexts"])
+    run_opts["config"] = _config(run_opts["config"])
     progress = LazyBar("episode", quiet)
-
     try:
-        path = run(model, data, out=out, contexts=_contexts(contexts), episodes=episodes, device=device,
-                   checkpoint=checkpoint, config=_config(config), batch_size=batch_size, search=search, seed=seed,
-                   figures=figures, use_cache=not no_cache, progress=progress, call_timeout=call_timeout,
-                   workers=workers, backend=backend, scheduler=scheduler)
+        path = run(BenchConfig(**run_opts, search=search), progress)
     except McLocError as e:
         progress.close()
         _fail(str(e))
@@ -135,8 +140,6 @@ def run_cmd(model: str, data: Path, contexts: str, episodes: int | None, device:
 @main.command("ls")
 def ls_cmd() -> None:
     """List registered localizers (entry-point group mcloc.localizers)."""
-    from .registry import registered, resolve
-
     for name, targets in registered().items():
         if len(targets) > 1:
             click.echo(f"{name:16s} {'(conflict)':15s} {' | '.join(targets)}  registered by more than one package")
@@ -155,9 +158,6 @@ def ls_cmd() -> None:
 @click.option("--quick", is_flag=True, help="only the cheap checks (one small coarse-search batch), for big models")
 def validate_cmd(model: str, config: str | None, device: str, quick: bool) -> None:
     """Run the conformance checks (benchmark.check_localizer) on a localizer."""
-    from .checker import check_localizer
-    from .registry import resolve
-
     try:
         rep = check_localizer(resolve(model), config=_config(config), device=device, quick=quick)
     except McLocError as e:
@@ -174,10 +174,6 @@ def validate_cmd(model: str, config: str | None, device: str, quick: bool) -> No
               "or search modes (each row says how it differs)")
 def table_cmd(results: tuple[Path, ...], out: Path | None, allow_mixed: bool) -> None:
     """Merge results.json files into the paper's Table 1 layout (rows models, columns context sizes)."""
-    from mcloc.files import write_text_atomic
-
-    from .report import merge_tables
-
     seen = [p.resolve() for p in results]
     twice = next((p for p, r in zip(results, seen, strict=True) if seen.count(r) > 1), None)
     if twice is not None:
@@ -198,8 +194,6 @@ def table_cmd(results: tuple[Path, ...], out: Path | None, allow_mixed: bool) ->
 
 def _check_table_out(out: Path, inputs: tuple[Path, ...]) -> None:
     """The output rule (:func:`mcloc.files.claim_output`) for the table: a new file, or a table written before."""
-    from mcloc.files import claim_output
-
     if out.resolve() in {p.resolve() for p in inputs}:
         _fail(f"--out {out} is one of the results files being merged; write the table elsewhere")
     if not out.parent.is_dir():

@@ -30,11 +30,14 @@ from mcloc.errors import McLocError
 from mcloc.signals import stops_handled
 
 from .api import LocalizerError
-from .hosts import Host, PluginSpec, Result, Role, search_scores_of
+from .episodes import EpisodeSource
+from .hosts import Host, Result, Role
 from .messages import Received
 from .pipeline import Job, Scorer
+from .plugins import BenchError, PluginSpec, default_workers
+from .registry import absolute
 from .results import ModelInfo
-from .search import SearchInput, masked
+from .search import SearchInput, SearchPlan, masked, search_scores_of
 
 # a run of which no task has used this worker's hosts for this long has its hosts here closed: a run ends by
 # releasing its hosts, so an idle one's calling process is gone (killed, or its machine lost) or stalled; a later
@@ -50,8 +53,6 @@ _ended: set[str] = set()  # the runs whose hosts this worker has closed
 
 def _source(root: str, image_size: int, use_cache: bool, fingerprint: str) -> Any:
     """This worker's view of the dataset, opened (and its shards checked) once per process."""
-    from .episodes import EpisodeSource
-
     key = (root, image_size, use_cache)
     with _lock:
         src = _sources.get(key)
@@ -165,9 +166,7 @@ def describe_task(spec: PluginSpec) -> ModelInfo | McLocError:
     caller's terminal when the cluster is local."""
     import socket
 
-    from .harness import BenchError
-
-    host = Host(spec, Role("describe", "full"))
+    host = Host(spec, Role("describe"))
     try:
         info = host.ready()
         assert info is not None  # a describe host's ready carries it
@@ -183,8 +182,6 @@ def describe_on_cluster(client: Any, model: str, config: dict[str, Any] | None, 
     """What the run records of the plugin, built once on one of ``client``'s workers, and the spec every worker's
     hosts build it from: its config as resolved there. A ``checkpoint`` is taken to be at the same path on every
     machine, as the dataset is, and so is a plugin file: paths relative to this process's folder."""
-    from .registry import absolute
-
     target = absolute(model)
     ck = None if checkpoint is None else str(Path(checkpoint).resolve())
     info = client.submit(describe_task, PluginSpec(target, dict(config or {}), device, ck), pure=False).result()
@@ -199,9 +196,7 @@ def describe_on_cluster(client: Any, model: str, config: dict[str, Any] | None, 
 def connect(scheduler: str | None, workers: int | None) -> Any:
     """A client of the cluster at ``scheduler``, or of a new LocalCluster (``workers`` processes, one thread
     each; default one per core)."""
-    from distributed import Client, LocalCluster
-
-    from .harness import BenchError, default_workers
+    from distributed import Client, LocalCluster  # distributed takes about a second to import: only for Dask runs
 
     if scheduler is None:
         # SIGINT ignored is inherited through exec, and the workers' Python then installs no KeyboardInterrupt:
@@ -223,14 +218,14 @@ def close(client: Any) -> None:
         cluster.close()
 
 
-def execute_dask(job: Job, spec: PluginSpec, search: str, chunk: int | None, call_timeout: float | None,
-                 client: Any, progress: Callable[[int, int], None] | None = None,
-                 in_flight: int | None = None) -> Path:
-    """Run ``job`` on the cluster behind ``client``; the results' path."""
+def execute_dask(job: Job, spec: PluginSpec, plan: SearchPlan, client: Any,
+                 progress: Callable[[int, int], None] | None = None, in_flight: int | None = None) -> Path:
+    """Run ``job`` on the cluster behind ``client`` (one thread per host, as the Dask workers have); the results'
+    path."""
     from distributed import as_completed
 
     works = ("xy", "yaw") if job.generative else ("localize",)
-    roles = {w: Role(w, search, chunk, call_timeout, 1) for w in works}
+    roles = {w: Role(w, replace(plan, threads=1)) for w in works}
     src = job.src
     data = (str(src.root.resolve()), src.image_size, src.use_cache, src.fingerprint)
     n_parts, total = len(job.parts), len(job.specs)
@@ -280,7 +275,7 @@ def execute_dask(job: Job, spec: PluginSpec, search: str, chunk: int | None, cal
             if len(parts) < len(works):
                 continue
             del got[r.n]
-            out = search_scores_of(search, parts["xy"], parts["yaw"]) if job.generative else parts["localize"]
+            out = search_scores_of(plan.mode, parts["xy"], parts["yaw"]) if job.generative else parts["localize"]
             scorer.score(Received(r.n, out))
             done += len(job.parts[r.n])
             if progress:

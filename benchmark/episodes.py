@@ -16,8 +16,11 @@ from typing import Any
 
 import numpy as np
 
+from mcloc.downscale import to_float
 from mcloc.errors import McLocError
-from walker.labels import EPISODE_POSITION_SCALE, episode_frame
+from walker.checks import dataset_fingerprint, split_cache, verify_split
+from walker.labels import EPISODE_POSITION_SCALE, episode_frame, to_model_vector
+from walker.reader import WalkDataset
 
 PROTOCOL = "mcloc-loc-v2"
 
@@ -100,8 +103,6 @@ class EpisodeBatch:
 
     def context_poses7(self) -> np.ndarray:
         """Context poses as the models' 7-vector (x, y, z, sin yaw, cos yaw, sin pitch, cos pitch)."""
-        from walker.labels import to_model_vector
-
         return to_model_vector(self.context_poses.astype(np.float32))
 
     def subset(self, idx: list[int]) -> EpisodeBatch:
@@ -122,9 +123,6 @@ class EpisodeSource:
 
     def __init__(self, root: Path | str, image_size: int = DEFAULT_IMAGE_SIZE, split: str = "test",
                  use_cache: bool = True):
-        from walker.checks import dataset_fingerprint, verify_split
-        from walker.reader import WalkDataset
-
         self.root = Path(root)
         self.data = WalkDataset(root)
         self.split = split
@@ -154,9 +152,6 @@ class EpisodeSource:
                 out: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
         """float32 images (B, n - 1, 3, S, S) and (B, 3, S, S) of ``frames`` (B, n) of ``scenes`` (B,): all but
         the last frame of each row, and the last (written into ``out`` where given)."""
-        from mcloc.downscale import to_float
-        from walker.checks import split_cache
-
         ctx_out, tgt_out = out if out is not None else (None, None)
         size, full = self.image_size, self.data.config.size
         if self.use_cache and full % size == 0:
@@ -164,7 +159,7 @@ class EpisodeSource:
                 self._cache = split_cache(self.data, self.fingerprint, self.split, size)
             sums = np.asarray(self._cache[scenes[:, None], frames])
             return to_float(sums[:, :-1], full // size, ctx_out), to_float(sums[:, -1], full // size, tgt_out)
-        from walker.torch_data import downscale  # imports torch: only off the cached path
+        from walker.torch_data import downscale  # imports torch: only off the cached path (tests/test_startup.py)
 
         imgs = np.stack([downscale(self.data.scene(self.split, int(s), frames=f).images, size).numpy()
                          for s, f in zip(scenes, frames, strict=True)])

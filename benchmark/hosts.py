@@ -26,35 +26,26 @@ from typing import Any
 
 import numpy as np
 
+from mcloc.signals import ignore_stops
+
 from .api import LocalizerError
+from .calls import Caller
 from .episodes import EpisodeBatch, owned_read_only
+from .plugins import PluginSpec, build, describe
 from .results import ModelInfo
-from .search import SearchInput
+from .search import SearchInput, SearchPlan, search_scores_of
 
 WORKS = ("xy", "yaw", "localize", "describe")  # describe: build the plugin, say what it is, end
 THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
 
 
 @dataclass(frozen=True)
-class PluginSpec:
-    """How a host builds its instance: what ``make_localizer`` takes, the config as the run records it."""
-
-    model: str
-    config: dict[str, Any]
-    device: str
-    checkpoint: str | None
-
-
-@dataclass(frozen=True)
 class Role:
-    """What a host does: ``work`` (a search kind, ``"xy"`` or ``"yaw"``, ``"localize"``, or ``"describe"``), with the run's
-    search mode, candidates per call (None: the plugin's limit), call timeout and thread count."""
+    """What a host does: ``work`` (a search kind, ``"xy"`` or ``"yaw"``, ``"localize"``, or ``"describe"``), with the
+    run's :class:`~benchmark.search.SearchPlan` (its mode, chunk, call timeout and the host's thread count)."""
 
     work: str
-    search: str
-    chunk: int | None = None
-    call_timeout: float | None = None
-    threads: int = 1
+    plan: SearchPlan = SearchPlan()
 
 
 @dataclass
@@ -80,7 +71,7 @@ class Host:
         self.spec, self.role = spec, role
         r_task, w_task = os.pipe()
         r_res, w_res = os.pipe()
-        env = dict(os.environ, **{v: str(role.threads) for v in THREAD_VARS})
+        env = dict(os.environ, **{v: str(role.plan.threads) for v in THREAD_VARS})
         env["PYTHONPATH"] = os.pathsep.join(p for p in sys.path if p)  # resolves plugins as this process does
         self.proc = subprocess.Popen([sys.executable, "-m", "benchmark.hosts", str(r_task), str(w_res)],
                                      pass_fds=(r_task, w_res), env=env, stdin=subprocess.DEVNULL)
@@ -117,7 +108,7 @@ class Host:
 
     def ready(self) -> ModelInfo | None:
         """Wait until the host has built its plugin (raising the error if it could not); for a ``describe`` host,
-        what the run records of that instance (:func:`benchmark.harness.describe`)."""
+        what the run records of that instance (:func:`benchmark.plugins.describe`)."""
         msg = self._recv_raw()
         if isinstance(msg, tuple) and len(msg) == 2 and msg[0] == "ready" and isinstance(msg[1], ModelInfo | None):
             return msg[1]
@@ -188,12 +179,9 @@ def _batch(arrays: tuple[np.ndarray, ...], keys: tuple[str, ...]) -> EpisodeBatc
 
 
 def _serve(rx: Connection, tx: Connection) -> None:
-    from .calls import Caller
-    from .harness import describe, make_localizer
-
     spec, role = rx.recv()
     try:
-        loc = make_localizer(spec.model, spec.config, spec.device, spec.checkpoint)
+        loc = build(spec)
         info = describe(spec.model, loc) if role.work == "describe" else None  # hashes the checkpoint: only here
     except BaseException as e:  # noqa: BLE001 - handed to the parent, which raises it
         tx.send(("failed", _picklable(e)))
@@ -201,7 +189,7 @@ def _serve(rx: Connection, tx: Connection) -> None:
     tx.send(("ready", info))
     if info is not None:
         return
-    caller = Caller(loc, role.search, role.chunk, role.call_timeout)
+    caller = Caller(loc, role.plan)
     tasks: Queue = Queue()
 
     def reader() -> None:
@@ -254,8 +242,6 @@ def _picklable(e: BaseException) -> BaseException:
 
 
 def main(argv: list[str]) -> None:
-    from mcloc.signals import ignore_stops
-
     # a stop sent to the whole process group (Ctrl-C, Slurm's SIGTERM): the run's own process handles it (keeping
     # what was scored) and then stops the hosts, so a host does not die mid-call with a traceback of its own
     ignore_stops()
@@ -268,24 +254,15 @@ def main(argv: list[str]) -> None:
         rx.close()
 
 
-def search_scores_of(search: str, xy: tuple[Any, ...], yaw: tuple[Any, ...]) -> Any:
-    """A batch's :class:`~benchmark.search.SearchScores` from what its x, y and yaw searches returned."""
-    from .search import SearchScores
-
-    return SearchScores(search, xy[0], yaw[0], xy[1], xy[2], yaw[1], yaw[2])
-
-
 class SearchHosts:
     """A generative run's hosts: ``n_xy`` x, y search hosts (batch n on host n mod ``n_xy``) and one yaw search
     host. :meth:`submit` gives a batch and its two conditionings; :meth:`collect` returns the batches whose
     two searches are both done, as :class:`SearchScores`."""
 
-    def __init__(self, spec: PluginSpec, search: str, chunk: int | None, call_timeout: float | None, n_xy: int,
-                 threads: int = 1):
-        roles = [Role("xy", search, chunk, call_timeout, threads) for _ in range(n_xy)]
-        self.hosts = start_hosts(spec, [*roles, Role("yaw", search, chunk, call_timeout, threads)])
+    def __init__(self, spec: PluginSpec, plan: SearchPlan, n_xy: int):
+        self.hosts = start_hosts(spec, [*(Role("xy", plan) for _ in range(n_xy)), Role("yaw", plan)])
         self.xy, self.yaw = self.hosts[:n_xy], self.hosts[n_xy]
-        self.search = search
+        self.mode = plan.mode
         self.parts: dict[int, dict[str, Any]] = {}
         self.timing = {"model_s": 0.0, "candidates": 0, "search_s": 0.0, "processes": len(self.hosts)}
 
@@ -312,7 +289,7 @@ class SearchHosts:
             got[r.work] = r.out
             if len(got) == 2:
                 del self.parts[r.n]
-                done.append((r.n, search_scores_of(self.search, got["xy"], got["yaw"])))
+                done.append((r.n, search_scores_of(self.mode, got["xy"], got["yaw"])))
         return done
 
     def close(self) -> None:

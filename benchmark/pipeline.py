@@ -31,16 +31,18 @@ from typing import Any
 import numpy as np
 
 from mcloc.memory import keep_freed_memory, release_free_memory
+from mcloc.signals import ignore_stops
 
 from . import messages as m
 from .api import LocalizerError
-from .belief import PoseBelief
+from .belief import SHAPES, PoseBelief
 from .calls import Caller, validate
 from .episodes import POSITION_SCALE, EpisodeBatch, EpisodeSource, EpisodeSpec, owned_read_only
-from .hosts import PluginSpec, SearchHosts
+from .hosts import SearchHosts
 from .metrics import aggregate, score_batch
+from .plugins import PluginSpec
 from .results import PartialLog, RunHeader
-from .search import SearchInput, SearchScores, masked
+from .search import SearchInput, SearchPlan, SearchScores, masked
 
 AHEAD = 2      # batches loaded ahead of the plugin
 _ALIGN = 64
@@ -153,8 +155,6 @@ def _batch_bytes(job: Job) -> int:
 
 def _output_bytes(job: Job) -> int:
     """Room for one output: every map of a batch in float64, twice over (a plugin may add its own fields)."""
-    from .belief import SHAPES
-
     b = max((len(p) for p in job.parts), default=1)
     cells = sum(int(np.prod(s)) for s in SHAPES.values())   # xy 100 x 100, z, yaw, pitch
     return 2 * b * 8 * cells + SLACK_BYTES
@@ -162,15 +162,12 @@ def _output_bytes(job: Job) -> int:
 
 @dataclass(frozen=True)
 class HostPlan:
-    """A generative run's search hosts (:mod:`benchmark.hosts`): how to build the plugin, ``n_xy`` x, y search
-    processes beside the yaw search's, each with ``threads`` threads."""
+    """A generative run's search hosts (:mod:`benchmark.hosts`): how to build the plugin, its search plan, and
+    ``n_xy`` x, y search processes beside the yaw search's (each with the plan's threads)."""
 
     spec: PluginSpec
-    search: str
-    chunk: int | None
-    call_timeout: float | None
+    plan: SearchPlan
     n_xy: int
-    threads: int = 1
 
 
 def execute(caller: Caller | HostPlan, job: Job, progress: Callable[[int, int], None] | None = None) -> Path:
@@ -196,8 +193,7 @@ def execute(caller: Caller | HostPlan, job: Job, progress: Callable[[int, int], 
                 progress(min(done, total), total)
 
         if isinstance(caller, HostPlan):
-            pool = SearchHosts(caller.spec, caller.search, caller.chunk, caller.call_timeout, caller.n_xy,
-                               caller.threads)
+            pool = SearchHosts(caller.spec, caller.plan, caller.n_xy)
             timing = _hosted(side, pool, n_parts, caller.spec.model, sent)
         else:
             for n in range(n_parts):
@@ -358,8 +354,6 @@ def _worker_main(handoff: list[Any]) -> None:
     conn, job, batches, outputs, theirs = handoff
     handoff.clear()
     if theirs is not None:
-        from mcloc.signals import ignore_stops
-
         theirs.close()  # the forked copy of the plugin side's end: so that its death reads as EOF here
         one_blas_thread()
         # a stop sent to the whole process group (Ctrl-C, Slurm's SIGTERM): the plugin's side handles it and

@@ -7,7 +7,7 @@ Each search gets only its own conditioning (the truth with the searched componen
 own ``encode`` call, so nothing of one search's conditioning reaches the other.
 
 ``mode="full"`` scores all 10,000 + 360 candidates. ``mode="coarse"`` scores the centres of 4 x 4-cell blocks (625)
-and of 10-degree yaw blocks (36), then scores every cell of the ``refine`` best x, y blocks (16 cells each) and of
+and of 10-degree yaw blocks (36), then scores every cell of the :data:`COARSE_REFINE` best x, y blocks (16 cells each) and of
 the 4 best yaw blocks; cells not refined take their block's score. ``mode="refined"`` (the default) scores one cell
 per block (every fourth x, y cell along each axis, every tenth yaw cell), interpolates them linearly to every cell
 (extrapolating linearly at the x, y grid's edges), then scores whole blocks in rounds: first the most probable, a
@@ -16,8 +16,9 @@ lattice, every second cell (:data:`REFINE_HALF`), the interpolation then startin
 probable blocks until the estimated error of each episode's normalizer is at most :data:`REFINE_NATS`, and every
 block next to a scored one whose interpolation errors are large (:data:`REFINE_CELL_NATS`,
 :data:`REFINE_FLOOD_NATS`), so that rough regions are scored to their end, and every block bordering cells the
-plugin rules out (-inf); each episode's candidates depend on its own scores alone. Candidates go to the plugin
-``chunk`` per episode at a time. The harness feeds the candidates (:func:`search_scores`) in the plugin's thread,
+plugin rules out (-inf); each episode's candidates depend on its own scores alone. A :class:`SearchPlan` names
+the mode and how many candidates go to the plugin per episode at a time (its ``chunk``); :data:`SEARCHES` maps
+each mode to its two searches. The harness feeds the candidates (:func:`search_scores`) in the plugin's thread,
 built chunk by chunk from the conditioning, and assembles the maps (:meth:`SearchScores.belief`) in its worker
 process.
 """
@@ -31,15 +32,56 @@ from typing import Any
 
 import numpy as np
 
-from .api import GenerativeLocalizer
+from .api import DEFAULT_MAX_CANDIDATES, GenerativeLocalizer
 from .belief import BeliefError, PoseBelief
 from .episodes import EpisodeBatch
 from .grids import YAW, X, Y
 
 XY_BLOCK = 4
 YAW_BLOCK = 10
-MODES = ("refined", "full", "coarse")
 DEFAULT_MODE = "refined"
+COARSE_REFINE = 16  # x, y blocks the coarse search scores cell by cell
+MAX_CALL_TIMEOUT = 7 * 24 * 3600  # seconds: longer limits overflow the wait's timer and mean no limit at all
+
+
+@dataclass(frozen=True)
+class SearchPlan:
+    """How a generative run searches, passed whole from the CLI to the search: ``mode`` (one of :data:`MODES`),
+    candidates per episode per ``log_likelihood`` call (``chunk``; None: what the plugin's ``max_candidates``
+    allows), seconds one batch's search may take (``call_timeout``; None: no limit) and BLAS/OpenMP threads per
+    search process (``threads``)."""
+
+    mode: str = DEFAULT_MODE
+    chunk: int | None = None
+    call_timeout: float | None = None
+    threads: int = 1
+
+    def problem(self) -> str | None:
+        """What is wrong with the plan, as the CLI's options name it (None: nothing)."""
+        if self.mode not in MODES:
+            return f"--search must be one of {', '.join(MODES)}, got {self.mode!r}"
+        if self.chunk is not None and self.chunk < 1:
+            return f"the search's chunk must be >= 1, got {self.chunk}"
+        if self.call_timeout is not None and not (0 < self.call_timeout <= MAX_CALL_TIMEOUT):
+            return (f"--call-timeout must be a positive number of seconds, at most {MAX_CALL_TIMEOUT} (a week), "
+                    f"got {self.call_timeout}")
+        if self.threads < 1:
+            return f"the search's threads must be >= 1, got {self.threads}"
+        return None
+
+    def chunk_for(self, model: GenerativeLocalizer, batch_size: int) -> int:
+        """Candidates per episode per call: ``chunk`` if given, else what the plugin's ``max_candidates`` allows."""
+        if self.chunk is not None:
+            return self.chunk
+        return max(1, int(getattr(model, "max_candidates", DEFAULT_MAX_CANDIDATES)) // max(batch_size, 1))
+
+
+def plan_of(plan: SearchPlan | str) -> SearchPlan:
+    """``plan``, or the plan of a bare mode name; an unknown mode is a ValueError."""
+    plan = SearchPlan(plan) if isinstance(plan, str) else plan
+    if (why := plan.problem()) is not None:
+        raise ValueError(why)
+    return plan
 
 
 class SearchStats:
@@ -116,7 +158,7 @@ class SearchScores:
     def belief(self) -> PoseBelief:
         """The normalized x, y and yaw maps (cells not refined take their block's score)."""
         b = self.xy.shape[0]
-        if self.mode in ("full", "refined"):
+        if self.xy_cells is None:  # every cell scored or interpolated (full, refined)
             xy, yaw = self.xy.reshape(b, X.n, Y.n), self.yaw
         else:
             nb = X.n // XY_BLOCK
@@ -139,24 +181,27 @@ Conditioning = Callable[[str], SearchInput]
 """``conditioning("xy")`` / ``conditioning("yaw")``: the :class:`SearchInput` of that search alone."""
 
 
-def search_xy(model: GenerativeLocalizer, batch: EpisodeBatch, inp: SearchInput, mode: str, chunk: int,
-               refine: int, stats: SearchStats) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
-    """x, y scores: full (B, 10000); coarse: block scores (B, 625), refined flat cells and their scores."""
-    cond = inp.cond
-    state = _encode(model, batch, stats)
-    if mode == "full":
-        gx, gy = np.meshgrid(X.centres, Y.centres, indexing="ij")
-        return _score(model, state, batch, chunk, stats, cond, x=gx.ravel(), y=gy.ravel()), None, None
+def _xy_full(model: GenerativeLocalizer, state: Any, batch: EpisodeBatch, cond: np.ndarray, chunk: int,
+             stats: SearchStats) -> tuple[np.ndarray, None, None]:
+    gx, gy = np.meshgrid(X.centres, Y.centres, indexing="ij")
+    return _score(model, state, batch, chunk, stats, cond, x=gx.ravel(), y=gy.ravel()), None, None
+
+
+def _xy_refined(model: GenerativeLocalizer, state: Any, batch: EpisodeBatch, cond: np.ndarray, chunk: int,
+                stats: SearchStats) -> tuple[np.ndarray, None, None]:
+    def cells(flat: np.ndarray) -> np.ndarray:
+        i, j = np.divmod(flat, Y.n)
+        return _score(model, state, batch, chunk, stats, cond, x=X.centres[i], y=Y.centres[j])
+    return _refine(cells, _Layout.of(X.n, XY_BLOCK, True), batch.size, REFINE_FIRST["xy"]), None, None
+
+
+def _xy_coarse(model: GenerativeLocalizer, state: Any, batch: EpisodeBatch, cond: np.ndarray, chunk: int,
+               stats: SearchStats) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     b, nb = batch.size, X.n // XY_BLOCK
-    if mode == "refined":
-        def cells(flat: np.ndarray) -> np.ndarray:
-            i, j = np.divmod(flat, Y.n)
-            return _score(model, state, batch, chunk, stats, cond, x=X.centres[i], y=Y.centres[j])
-        return _refine(cells, _Layout.of(X.n, XY_BLOCK, True), b, REFINE_FIRST["xy"]), None, None
     bc = X.lo + (np.arange(nb) + 0.5) * XY_BLOCK * X.width
     gx, gy = np.meshgrid(bc, bc, indexing="ij")
     coarse = _score(model, state, batch, chunk, stats, cond, x=gx.ravel(), y=gy.ravel())
-    best = np.argsort(-coarse, axis=1, kind="stable")[:, :refine]  # (B, refine) block indices
+    best = np.argsort(-coarse, axis=1, kind="stable")[:, :COARSE_REFINE]  # (B, refine) block indices
     bi, bj = np.divmod(best, nb)
     da, dc = np.repeat(np.arange(XY_BLOCK), XY_BLOCK), np.tile(np.arange(XY_BLOCK), XY_BLOCK)
     ci = (bi[:, :, None] * XY_BLOCK + da).reshape(b, -1)  # every cell of each refined block
@@ -165,17 +210,20 @@ def search_xy(model: GenerativeLocalizer, batch: EpisodeBatch, inp: SearchInput,
     return coarse, ci * Y.n + cj, fine
 
 
-def search_yaw(model: GenerativeLocalizer, batch: EpisodeBatch, inp: SearchInput, mode: str, chunk: int,
-                stats: SearchStats) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
-    """yaw scores: full (B, 360); coarse: block scores (B, 36), refined cells and their scores."""
-    cond = inp.cond
-    state = _encode(model, batch, stats)
-    if mode == "full":
-        return _score(model, state, batch, chunk, stats, cond, yaw=YAW.centres), None, None
-    if mode == "refined":
-        def cells(flat: np.ndarray) -> np.ndarray:
-            return _score(model, state, batch, chunk, stats, cond, yaw=YAW.centres[flat])
-        return _refine(cells, _Layout.of(YAW.n, YAW_BLOCK, False), batch.size, REFINE_FIRST["yaw"]), None, None
+def _yaw_full(model: GenerativeLocalizer, state: Any, batch: EpisodeBatch, cond: np.ndarray, chunk: int,
+              stats: SearchStats) -> tuple[np.ndarray, None, None]:
+    return _score(model, state, batch, chunk, stats, cond, yaw=YAW.centres), None, None
+
+
+def _yaw_refined(model: GenerativeLocalizer, state: Any, batch: EpisodeBatch, cond: np.ndarray, chunk: int,
+                 stats: SearchStats) -> tuple[np.ndarray, None, None]:
+    def cells(flat: np.ndarray) -> np.ndarray:
+        return _score(model, state, batch, chunk, stats, cond, yaw=YAW.centres[flat])
+    return _refine(cells, _Layout.of(YAW.n, YAW_BLOCK, False), batch.size, REFINE_FIRST["yaw"]), None, None
+
+
+def _yaw_coarse(model: GenerativeLocalizer, state: Any, batch: EpisodeBatch, cond: np.ndarray, chunk: int,
+                stats: SearchStats) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     ny = YAW.n // YAW_BLOCK
     ybc = YAW.lo + (np.arange(ny) + 0.5) * YAW_BLOCK * YAW.width
     ycoarse = _score(model, state, batch, chunk, stats, cond, yaw=ybc)
@@ -184,16 +232,43 @@ def search_yaw(model: GenerativeLocalizer, batch: EpisodeBatch, inp: SearchInput
     return ycoarse, yi, _score(model, state, batch, chunk, stats, cond, yaw=YAW.centres[yi])
 
 
-def search_scores(model: GenerativeLocalizer, batch: EpisodeBatch, conditioning: Conditioning, mode: str = "full",
-                  chunk: int = 2048, refine: int = 16, stats: SearchStats | None = None) -> SearchScores:
+Scores = tuple[np.ndarray, np.ndarray | None, np.ndarray | None]
+"""One search's output: every cell's score (full, refined), or block scores with the cells refined and theirs
+(coarse)."""
+
+SEARCHES: dict[str, dict[str, Callable[..., Scores]]] = {
+    "refined": {"xy": _xy_refined, "yaw": _yaw_refined},
+    "full": {"xy": _xy_full, "yaw": _yaw_full},
+    "coarse": {"xy": _xy_coarse, "yaw": _yaw_coarse},
+}
+"""Each search mode's x, y and yaw searches (:data:`DEFAULT_MODE` first)."""
+MODES = tuple(SEARCHES)
+
+
+def one_search(which: str, model: GenerativeLocalizer, batch: EpisodeBatch, inp: SearchInput,
+               plan: SearchPlan | str = DEFAULT_MODE, stats: SearchStats | None = None) -> Scores:
+    """One search (``which``: ``"xy"`` or ``"yaw"``) for a batch, with its own ``encode`` call and its own
+    conditioning alone: full: every cell's score, x, y (B, 10000) or yaw (B, 360); coarse: block scores
+    ((B, 625) or (B, 36)), the flat cells refined and their scores."""
+    plan = plan_of(plan)
+    stats = stats if stats is not None else SearchStats()
+    state = _encode(model, batch, stats)
+    return SEARCHES[plan.mode][which](model, state, batch, inp.cond, plan.chunk_for(model, batch.size), stats)
+
+
+def search_scores_of(mode: str, xy: Scores, yaw: Scores) -> SearchScores:
+    """A batch's :class:`SearchScores` from what its x, y and yaw searches (:func:`one_search`) returned."""
+    return SearchScores(mode, xy[0], yaw[0], xy[1], xy[2], yaw[1], yaw[2])
+
+
+def search_scores(model: GenerativeLocalizer, batch: EpisodeBatch, conditioning: Conditioning,
+                  plan: SearchPlan | str = DEFAULT_MODE, stats: SearchStats | None = None) -> SearchScores:
     """Feed the search's candidates to ``model`` for a batch of episodes: the x, y search, then the yaw search,
     each with its own ``encode`` call and only its own conditioning."""
-    if mode not in MODES:
-        raise ValueError(f"search mode must be one of {', '.join(MODES)}, got {mode!r}")
-    stats = stats or SearchStats()
-    xy, xy_cells, xy_fine = search_xy(model, batch, conditioning("xy"), mode, chunk, refine, stats)
-    yaw, yaw_cells, yaw_fine = search_yaw(model, batch, conditioning("yaw"), mode, chunk, stats)
-    return SearchScores(mode, xy, yaw, xy_cells, xy_fine, yaw_cells, yaw_fine)
+    plan = plan_of(plan)
+    stats = stats if stats is not None else SearchStats()
+    xy = one_search("xy", model, batch, conditioning("xy"), plan, stats)
+    return search_scores_of(plan.mode, xy, one_search("yaw", model, batch, conditioning("yaw"), plan, stats))
 
 
 def conditioning_of(truth: np.ndarray) -> Conditioning:
@@ -215,11 +290,11 @@ def masked(truth: np.ndarray, which: str) -> np.ndarray:
 SEARCHED = {"xy": (0, 1), "yaw": (3,)}
 
 
-def grid_search(model: GenerativeLocalizer, batch: EpisodeBatch, truth: np.ndarray, mode: str = "full",
-                chunk: int = 2048, refine: int = 16, stats: SearchStats | None = None) -> PoseBelief:
+def grid_search(model: GenerativeLocalizer, batch: EpisodeBatch, truth: np.ndarray,
+                plan: SearchPlan | str = DEFAULT_MODE, stats: SearchStats | None = None) -> PoseBelief:
     """The x, y and yaw maps of a generative localizer for a batch of episodes with true poses (B, 5), all in
     one thread (the harness keeps the truth out of the plugin's frames instead)."""
-    return search_scores(model, batch, conditioning_of(truth), mode, chunk, refine, stats).belief()
+    return search_scores(model, batch, conditioning_of(truth), plan, stats).belief()
 
 
 # --- the refined search ------------------------------------------------------------------------------------

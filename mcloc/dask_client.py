@@ -10,6 +10,8 @@ import sys
 from collections.abc import Callable
 from typing import Any
 
+BACKENDS = ("local", "dask")  # where mcloc-gen and mcloc-bench run their work: this machine, or a Dask cluster
+
 SCHEDULER_TIMEOUT_S = 10  # the client retries a refused port until then
 
 

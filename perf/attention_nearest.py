@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from baselines.gqn.figures import _model, layer_weights
+from baselines.gqn.figures import layer_weights, trained_network
 from benchmark.episodes import POSITION_SCALE, EpisodeSource
 from mcloc.precision import cpu_model
 from walker.labels import to_model_vector
@@ -51,7 +51,7 @@ def main() -> None:
     ap.add_argument("--out", type=Path, required=True)
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
-    net = _model(a.model, a.checkpoint)
+    net = trained_network(a.model, a.checkpoint)
     src = EpisodeSource(a.data)
     t0 = time.perf_counter()
     per_k = {}

@@ -32,7 +32,7 @@ import numpy as np
 
 from benchmark.api import GenerativeLocalizer
 from benchmark.episodes import EpisodeSource
-from benchmark.harness import make_localizer, run
+from benchmark.harness import BenchConfig, make_localizer, run
 from benchmark.pipeline import batch_plan
 from benchmark.search import conditioning_of, search_scores
 
@@ -73,8 +73,7 @@ def _replay(model: str, search: str, src: EpisodeSource, parts: list[list[Any]])
     rec, calls = _Recorder(loc), []
     for part in parts:
         rec.calls = []
-        search_scores(rec, src.batch(part), conditioning_of(src.poses(part)[:, -1]), mode=search,
-                      chunk=max(1, loc.max_candidates // len(part)))
+        search_scores(rec, src.batch(part), conditioning_of(src.poses(part)[:, -1]), search)
         calls.append(rec.calls)
     return calls
 
@@ -106,7 +105,7 @@ def _bare(model: str, src: EpisodeSource, parts: list[list[Any]], calls: list[li
 def _run(model: str, search: str, data: str, episodes: int | None) -> tuple[float, dict[str, Any]]:
     with tempfile.TemporaryDirectory() as d:
         t = time.perf_counter()
-        path = run(model, data, out=d, episodes=episodes, search=search, figures=0)
+        path = run(BenchConfig(model, data, out=d, episodes=episodes, figures=0, search=search))
         wall = time.perf_counter() - t
         return wall, json.loads(Path(path).read_text())["timing"]
 

@@ -17,7 +17,7 @@ from baselines.gqn import bundled, checkpoint
 from baselines.gqn.models import build
 from baselines.gqn.presets import SHIPPED
 from baselines.gqn.presets import preset as sizes_of
-from benchmark.harness import run
+from benchmark.harness import BenchConfig, run
 from benchmark.results import Results
 from walker.config import GenConfig
 from walker.generate import generate
@@ -42,7 +42,7 @@ def main() -> None:
     a = ap.parse_args()
     data = split(a.out)
     kw = {"contexts": (5, 10, 20), "figures": 0, "search": "coarse"}
-    rows = {"uniform": Results.load(run("uniform", data, a.out / "res" / "uniform", **kw)).per_context}
+    rows = {"uniform": Results.load(run(BenchConfig("uniform", data, a.out / "res" / "uniform", **kw))).per_context}
     for model in a.models:
         ck = bundled.bundled_checkpoint(model, SHIPPED[model])
         if ck is None:
@@ -52,7 +52,7 @@ def main() -> None:
         init = a.out / f"{model}-init.pt"
         checkpoint.save(init, build(model, sizes_of(SHIPPED[model])).state_dict(), checkpoint.load(ck)["config"], 0)
         for name, c in ((model, None), (f"{model}-init", init)):
-            rows[name] = Results.load(run(model, data, a.out / "res" / name, checkpoint=c, **kw)).per_context
+            rows[name] = Results.load(run(BenchConfig(model, data, a.out / "res" / name, checkpoint=c, **kw))).per_context
     for name, pc in rows.items():
         print(name, json.dumps({k: {m: round(pc[k][m]["value"], 3) for m in METRICS} for k in pc}), flush=True)
 

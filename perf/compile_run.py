@@ -19,7 +19,7 @@ from pathlib import Path
 
 
 def main() -> None:
-    from benchmark.harness import run
+    from benchmark.harness import BenchConfig, run
     from mcloc.precision import cpu_model
 
     ap = argparse.ArgumentParser()
@@ -39,8 +39,8 @@ def main() -> None:
             out, cache = Path(tempfile.mkdtemp()), tempfile.mkdtemp()
             os.environ["TORCHINDUCTOR_CACHE_DIR"] = cache  # the search processes inherit it
             t0 = time.perf_counter()
-            res = run(a.model, a.data, out=out, contexts=contexts, episodes=a.episodes, figures=0, search=a.search,
-                      config={"compile": compiled})
+            res = run(BenchConfig(a.model, a.data, out=out, contexts=contexts, episodes=a.episodes, figures=0,
+                                  config={"compile": compiled}, search=a.search))
             dt = time.perf_counter() - t0
             timing = json.loads(res.read_text())["timing"]
             shutil.rmtree(out)

@@ -27,16 +27,15 @@ def main() -> None:
     norm, raw, ext, under = [], [], [], 0
     for split in ("train", "test"):
         for i in range(ds.num_scenes(split)):
-            name, j = ds._locate(split, i)
-            h = ds._file(name)
-            biomes[h["biome"][j].decode()] += 1
-            lights[h["lighting"][j].decode()] += 1
-            p = h["poses"][j]
-            r = h["poses_raw"][j]
+            h = ds.scene_fields(split, i)
+            biomes[h["biome"].decode()] += 1
+            lights[h["lighting"].decode()] += 1
+            p = h["poses"]
+            r = h["poses_raw"]
             norm.append(p)
             raw.append(r)
             ext.append(np.ptp(r[:, :3], axis=0))
-            under += int(h["underwater"][j].sum())
+            under += int(h["underwater"].sum())
     norm, raw, ext = np.stack(norm), np.stack(raw), np.stack(ext)
     n_frames = norm.shape[0] * norm.shape[1]
     inside_xy = np.mean(np.all(np.abs(norm[..., :2]) <= 1, axis=-1))

@@ -23,7 +23,7 @@ import json
 from pathlib import Path
 
 import numpy as np
-from search_modes import _load, _Lookup, _temperature  # perf/ is the script's folder
+from search_modes import Lookup, load_recordings, temperature_of  # perf/ is the script's folder
 from tqdm import tqdm
 
 from benchmark.episodes import EpisodeBatch, EpisodeSpec
@@ -36,12 +36,12 @@ CONTEXTS = (5, 10, 20)
 
 def refined_costs(paths: list[Path], temperature: str | None) -> dict[int, list[int]]:
     """Candidates the refined search asks for, per recorded episode, by k (recorded order)."""
-    r = _load(paths)
+    r = load_recordings(paths)
     out: dict[int, list[int]] = {k: [] for k in CONTEXTS}
     for e, k in enumerate(r["k"]):
-        t = _temperature(temperature, int(k))
+        t = temperature_of(temperature, int(k))
         truth = np.array([r["truth"][e]])
-        loc = _Lookup([r["xy"][e] / t], [r["yaw"][e] / t], truth, r["xs"], r["yaws"])
+        loc = Lookup([r["xy"][e] / t], [r["yaw"][e] / t], truth, r["xs"], r["yaws"])
         img = np.zeros((1, 1, 3, 2, 2), np.float32)
         st = SearchStats()
         search_scores(loc, EpisodeBatch.of(img, np.zeros((1, 1, 5)), img[:, 0], [f"e{e}"]), conditioning_of(truth),

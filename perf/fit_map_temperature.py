@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 from map_offline import replay
-from search_modes import _load, _temperature
+from search_modes import load_recordings, temperature_of
 
 from baselines.gqn.calibrate import TEMPERATURES
 from baselines.learned import FITTED_PRIOR
@@ -30,7 +30,7 @@ def main() -> None:
     ap.add_argument("--ml-temperature", default="perf/results/search_modes/gen_att_small_match_calibration.json")
     ap.add_argument("--out", type=Path, required=True)
     a = ap.parse_args()
-    r = _load(a.recording)
+    r = load_recordings(a.recording)
     if str(r.get("split", "test")) != "validation":
         raise SystemExit("fit on a recording of validation episodes (perf/search_modes.py record --validation)")
     contexts = [c[:k] for c, k in zip(r["context"], r["k"], strict=True)]
@@ -49,7 +49,7 @@ def main() -> None:
         fitted[k] = float(TEMPERATURES[best])
         per_k[k] = {"at_fit": curve[best][k], "curve": [[float(t), c[k]["xy_logp"], c[k]["yaw_logp"]]
                                                         for t, c in zip(TEMPERATURES, curve, strict=True)]}
-    at_ml = objective(lambda k: _temperature(a.ml_temperature, k))
+    at_ml = objective(lambda k: temperature_of(a.ml_temperature, k))
     out = {"temperature": fitted, "per_k": per_k, "at_ml_temperature": at_ml, "ml_temperature": a.ml_temperature,
            "prior": FITTED_PRIOR, "recordings": [str(p) for p in a.recording], "search": "coarse"}
     a.out.parent.mkdir(parents=True, exist_ok=True)

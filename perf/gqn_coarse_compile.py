@@ -32,11 +32,11 @@ def main() -> None:
     for cfg in ({"compile": True}, {}):
         loc = make_localizer(a.model, config=cfg, checkpoint=a.checkpoint)
         t = time.perf_counter()
-        grid_search(loc, src.batch(parts[0]), src.poses(parts[0])[:, -1], mode="coarse")  # type: ignore[arg-type]
+        grid_search(loc, src.batch(parts[0]), src.poses(parts[0])[:, -1], "coarse")  # type: ignore[arg-type]
         first = time.perf_counter() - t
         t = time.perf_counter()
         for p in parts[1:]:
-            grid_search(loc, src.batch(p), src.poses(p)[:, -1], mode="coarse")  # type: ignore[arg-type]
+            grid_search(loc, src.batch(p), src.poses(p)[:, -1], "coarse")  # type: ignore[arg-type]
         n = sum(len(p) for p in parts[1:])
         name = "compiled" if cfg else "eager"
         print(f"{a.model} {name}: first batch {first:.1f} s, then {(time.perf_counter() - t) / n:.3f} s per episode "

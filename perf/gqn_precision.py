@@ -16,7 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmark.harness import run
+from benchmark.harness import BenchConfig, run
+from benchmark.search import MODES
 
 
 def main() -> None:
@@ -25,7 +26,7 @@ def main() -> None:
     ap.add_argument("--checkpoint", required=True)
     ap.add_argument("--data", default="data")
     ap.add_argument("--episodes", type=int, default=20)
-    ap.add_argument("--search", default="coarse", choices=["coarse", "full"])
+    ap.add_argument("--search", default="coarse", choices=MODES)
     ap.add_argument("--preset", default="small")
     ap.add_argument("--out", type=Path, default=None)
     a = ap.parse_args()
@@ -33,8 +34,8 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         for prec in ("bf16", "fp32"):
             t0 = time.perf_counter()
-            path = run(a.model, a.data, out=Path(tmp) / prec, episodes=a.episodes, checkpoint=a.checkpoint,
-                       config={"preset": a.preset, "precision": prec}, search=a.search, figures=0)
+            path = run(BenchConfig(a.model, a.data, out=Path(tmp) / prec, episodes=a.episodes, checkpoint=a.checkpoint,
+                                   config={"preset": a.preset, "precision": prec}, figures=0, search=a.search))
             secs[prec] = time.perf_counter() - t0
             res[prec] = json.loads(Path(path).read_text())["episodes"]
     b, f = res["bf16"], res["fp32"]

@@ -25,6 +25,8 @@ from typing import Any
 
 import numpy as np
 
+from mcloc.precision import CHOICES as PRECISIONS
+
 
 def best_time(fn, reps: int, warm: bool = True) -> float:
     """The fastest of ``reps`` timed calls of ``fn`` (after one untimed warm-up call unless ``warm`` is False)."""
@@ -129,7 +131,7 @@ def per_model(measure: Callable[..., None], presets: list[str], models: list[str
             yield preset, model, rec
 
 
-def _flops(fn) -> float:
+def flops(fn) -> float:
     from torch.utils.flop_counter import FlopCounterMode
 
     with FlopCounterMode(display=False) as fc:
@@ -166,7 +168,7 @@ def measure(model: str, preset: str, candidates: int, threads: int, precision: s
 
     rec = {"model": model, "preset": preset, "params": params, "precision": plug.config["precision"]}
     rec["train_iter_s"] = best_time(step, 3)
-    rec["train_gflop_per_iter"] = _flops(step) / 1e9
+    rec["train_gflop_per_iter"] = flops(step) / 1e9
     net.eval()
     batch, _ = synthetic_batch(2, 20)
     if model in GENERATIVE:
@@ -175,12 +177,12 @@ def measure(model: str, preset: str, candidates: int, threads: int, precision: s
         dt = best_time(lambda: plug.log_likelihood(state, batch, poses), 2)
         rec["candidates_per_s"] = 2 * candidates / dt
         few = poses[:, :64]
-        rec["gflop_per_candidate"] = _flops(lambda: plug.log_likelihood(state, batch, few)) / (2 * 64) / 1e9
+        rec["gflop_per_candidate"] = flops(lambda: plug.log_likelihood(state, batch, few)) / (2 * 64) / 1e9
     else:
         big, _ = synthetic_batch(50, 20)
         dt = best_time(lambda: plug.localize(big), 3)
         rec["episodes_per_s"] = 50 / dt
-        rec["gflop_per_episode"] = _flops(lambda: plug.localize(batch)) / 2 / 1e9
+        rec["gflop_per_episode"] = flops(lambda: plug.localize(batch)) / 2 / 1e9
     rec["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     q.put(rec)
 
@@ -191,7 +193,7 @@ def main() -> None:
     ap.add_argument("--models", nargs="+", default=["gen", "gen_att", "disc", "disc_att"])
     ap.add_argument("--candidates", type=int, default=1024)
     ap.add_argument("--threads", type=int, default=0)
-    ap.add_argument("--precision", choices=["auto", "bf16", "fp32"], default="auto")
+    ap.add_argument("--precision", choices=PRECISIONS, default="auto")
     ap.add_argument("--out", type=Path, default=None)
     a = ap.parse_args()
     from mcloc.precision import cpu_model, resolve

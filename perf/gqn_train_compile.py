@@ -12,13 +12,10 @@ from __future__ import annotations
 import argparse
 import json
 import multiprocessing as mp
-import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).parent))
-
-from gqn_speed import best_time, per_model, train_step  # noqa: E402
+from gqn_speed import best_time, per_model, train_step
 
 
 def measure(model: str, preset: str, threads: int, rounds: int, q: mp.Queue) -> None:

@@ -13,7 +13,7 @@ from __future__ import annotations
 import argparse
 import time
 
-from gqn_speed import _flops, candidate_poses, plugin, train_step
+from gqn_speed import candidate_poses, flops, plugin, train_step
 
 
 def main() -> None:
@@ -40,7 +40,7 @@ def main() -> None:
             gf, cand, it = {}, {True: [], False: []}, {True: [], False: []}
             for on in (True, False):
                 plug.net.draw.zero_start = on
-                gf[on] = _flops(lambda: plug.log_likelihood(state, batch, few)) / 64 / 1e9  # noqa: B023
+                gf[on] = flops(lambda: plug.log_likelihood(state, batch, few)) / 64 / 1e9  # noqa: B023
                 plug.log_likelihood(state, batch, poses)  # warm
                 net.draw.zero_start = on
                 step()

@@ -10,17 +10,13 @@ bootstrap CIs), for the beliefs of ``--model`` (default ``context_prior``; its o
 from __future__ import annotations
 
 import argparse
-import sys
 import time
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).parent))
-
-from benchmark.episodes import POSITION_SCALE, EpisodeSource  # noqa: E402
-from benchmark.harness import make_localizer  # noqa: E402
-from benchmark.metrics import aggregate, score_batch  # noqa: E402
-from benchmark.pipeline import batch_plan  # noqa: E402
-from benchmark.results import dumps  # noqa: E402
+from benchmark.episodes import POSITION_SCALE, EpisodeSource
+from benchmark.harness import make_localizer
+from benchmark.metrics import aggregate, score_batch
+from benchmark.pipeline import batch_plan
+from benchmark.results import dumps
 
 
 def parts(data: str, model: str) -> None:

@@ -20,10 +20,7 @@ import json
 import subprocess
 import sys
 import time
-from pathlib import Path
 from typing import Any
-
-sys.path.insert(0, str(Path(__file__).parent))
 
 
 def _train_step(model: str) -> Any:

@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from search_modes import _load, _Lookup, _temperature
+from search_modes import Lookup, load_recordings, temperature_of
 
 from baselines.learned import FITTED_PRIOR
 from baselines.pose_prior import PosePrior, prior_at
@@ -31,7 +31,7 @@ from benchmark.metrics import score_batch
 from benchmark.search import SearchStats, conditioning_of, search_scores
 
 
-class _WithPrior(_Lookup):
+class _WithPrior(Lookup):
     """The recorded scores plus the prior's log-probability of each candidate given the batch's context."""
 
     def __init__(self, prior: PosePrior, *a: Any) -> None:
@@ -55,7 +55,7 @@ def replay(r: dict[str, Any], contexts: list[np.ndarray], table: dict[str, Any] 
         img = np.zeros((1, k, 3, 2, 2), np.float32)
         batch = EpisodeBatch.of(img, ctx, img[:, 0], [str(key)])
         tables = ([r["xy"][e] / t], [r["yaw"][e] / t], truth, r["xs"], r["yaws"])
-        locs = [("ML", _Lookup(*tables))] + ([("MAP", _WithPrior(prior_at(table, k), *tables))] if table else [])
+        locs = [("ML", Lookup(*tables))] + ([("MAP", _WithPrior(prior_at(table, k), *tables))] if table else [])
         for name, loc in locs:
             for mode in modes:
                 st = SearchStats()
@@ -110,12 +110,12 @@ def main() -> None:
     ap.add_argument("--modes", default="full,coarse,refined")
     ap.add_argument("--out", type=Path, default=None)
     a = ap.parse_args()
-    r = _load(a.recording)
+    r = load_recordings(a.recording)
     table = json.loads(a.prior.read_text())["prior"] if a.prior else FITTED_PRIOR
     contexts = test_contexts(r, a.data)
     modes = a.modes.split(",")
-    rows = replay(r, contexts, None, lambda k: _temperature(a.temperature, k), modes)
-    rows |= {n: v for n, v in replay(r, contexts, table, lambda k: _temperature(a.map_temperature or a.temperature, k),
+    rows = replay(r, contexts, None, lambda k: temperature_of(a.temperature, k), modes)
+    rows |= {n: v for n, v in replay(r, contexts, table, lambda k: temperature_of(a.map_temperature or a.temperature, k),
                                      modes).items() if n.startswith("MAP")}
     out = {name: {m: float(np.mean(v)) for m, v in row.items() if not m.endswith("_est")}
            | {"episodes": len(row["xy_mse"])}

@@ -16,7 +16,7 @@ from typing import Any
 
 import benchmark.calls as calls
 from benchmark.episodes import EpisodeSource
-from benchmark.harness import make_localizer, run
+from benchmark.harness import BenchConfig, make_localizer, run
 from benchmark.pipeline import batch_plan
 
 
@@ -48,7 +48,7 @@ def main() -> None:
     for i in range(a.runs):
         seen[:] = [0, 0]
         with tempfile.TemporaryDirectory() as d:
-            run(a.model, a.data, out=d, figures=0)
+            run(BenchConfig(a.model, a.data, out=d, figures=0))
         print(f"| run {i + 1}, inside the plugin's calls | {seen[0]} | {seen[1]} |", flush=True)
     calls.Caller.output = inner  # type: ignore[method-assign]
     src, loc = EpisodeSource(a.data), make_localizer(a.model)

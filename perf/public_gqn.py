@@ -32,7 +32,7 @@ def theirs(repo: Path, chunk: int, bf16: bool) -> tuple[Callable[[], None], floa
     """One call scoring ``chunk`` candidates with the public generator, and its GFLOP per candidate."""
     sys.path.insert(0, str(repo))
     from gqn.generator import GeneratorNetwork  # type: ignore[import-not-found]
-    from gqn_speed import _flops
+    from gqn_speed import flops
 
     torch.manual_seed(0)
     gen = GeneratorNetwork(x_dim=3, v_dim=7, r_dim=64, z_dim=64, h_dim=128, L=8).eval()
@@ -48,7 +48,7 @@ def theirs(repo: Path, chunk: int, bf16: bool) -> tuple[Callable[[], None], floa
             (ll - kl.float().flatten(1).sum(1)).numpy()
 
     with torch.no_grad():  # the same network on 4 rows (no autocast: the count does not depend on it)
-        gflop = _flops(lambda: gen(x[:4], v[:4], r[:4])) / 4 / 1e9
+        gflop = flops(lambda: gen(x[:4], v[:4], r[:4])) / 4 / 1e9
     return call, gflop
 
 

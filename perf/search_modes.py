@@ -122,7 +122,7 @@ def _save(a: argparse.Namespace, out: dict[str, Any], xy_all: list[np.ndarray], 
     tmp.replace(a.out)
 
 
-class _Lookup(GenerativeLocalizer):
+class Lookup(GenerativeLocalizer):
     """Scores from the recording: row e of a batch from episode e's tables (``xy``, ``yaw``: lists)."""
 
     name = "lookup"
@@ -146,7 +146,7 @@ class _Lookup(GenerativeLocalizer):
         return out
 
 
-def _temperature(arg: str | None, k: int) -> float:
+def temperature_of(arg: str | None, k: int) -> float:
     """``--temperature``: a number, or the JSON of ``mcloc-train calibrate`` (its fit at ``k``); default 1."""
     if arg is None:
         return 1.0
@@ -158,7 +158,7 @@ def _temperature(arg: str | None, k: int) -> float:
         return temperature_at(json.loads(Path(arg).read_text())["temperature"], k)
 
 
-def _load(paths: list[Path]) -> dict[str, Any]:
+def load_recordings(paths: list[Path]) -> dict[str, Any]:
     """Several recordings of one model and dataset as one (an episode recorded twice is kept once)."""
     rs = [np.load(p) for p in dict.fromkeys(p.resolve() for p in paths)]
     if len({(str(r["model"]), str(r["data"])) for r in rs}) > 1:
@@ -180,16 +180,16 @@ def _load(paths: list[Path]) -> dict[str, Any]:
 
 
 def compare(a: argparse.Namespace) -> None:
-    r = _load(a.recording)
+    r = load_recordings(a.recording)
     n = len(r["keys"])
     rows: dict[str, dict[str, list[float]]] = {}
     ks = np.array(r["k"])
     groups = [g[i:i + a.batch] for k in (5, 10, 20) for g in [np.flatnonzero(ks == k)] for i in range(0, g.size, a.batch)]
     for g in groups:
         k = int(ks[g[0]])
-        t = _temperature(a.temperature, k)
+        t = temperature_of(a.temperature, k)
         truth = np.array([r["truth"][e] for e in g])
-        loc = _Lookup([r["xy"][e] / t for e in g], [r["yaw"][e] / t for e in g], truth, r["xs"], r["yaws"])
+        loc = Lookup([r["xy"][e] / t for e in g], [r["yaw"][e] / t for e in g], truth, r["xs"], r["yaws"])
         img = np.zeros((len(g), 1, 3, 2, 2), np.float32)
         batch = EpisodeBatch.of(img, np.zeros((len(g), 1, 5)), img[:, 0], [f"e{e}" for e in g])
         maps = {}

@@ -18,7 +18,8 @@ from pathlib import Path
 
 
 def main() -> None:
-    from benchmark.harness import run
+    from benchmark.harness import BenchConfig, run
+    from benchmark.search import SearchPlan
     from mcloc.precision import cpu_model
 
     ap = argparse.ArgumentParser()
@@ -38,8 +39,9 @@ def main() -> None:
         for name, (workers, threads) in configs.items():
             out = Path(tempfile.mkdtemp())
             t0 = time.perf_counter()
-            run(a.model, a.data, out=out, contexts=contexts, episodes=a.episodes, figures=0, workers=workers,
-                threads_per_worker=threads, config=json.loads(a.config) if a.config else None)
+            run(BenchConfig(a.model, a.data, out=out, contexts=contexts, episodes=a.episodes, figures=0,
+                            workers=workers, config=json.loads(a.config) if a.config else None,
+                            search=SearchPlan(threads=threads)))
             dt = time.perf_counter() - t0
             shutil.rmtree(out)
             rows[name].append(dt)

@@ -8,6 +8,10 @@ import threading
 from collections.abc import Iterator
 from typing import Any
 
+from mcloc.dask_client import connect_scheduler
+from worldgen import Renderer
+from worldgen.glplatform import select_platform
+
 from .config import GenConfig
 from .job import GenError
 from .scene import SceneRecord, make_scene
@@ -20,8 +24,6 @@ def _renderer(cfg: GenConfig) -> Any:
     if r is None or r.config != cfg.render:
         if r is not None:
             r.close()
-        from worldgen import Renderer
-
         r = _local.renderer = Renderer(cfg.render)
     return r
 
@@ -47,8 +49,6 @@ def run_local(cfg_dict: dict[str, Any], todo: list[int], workers: int) -> Iterat
     import multiprocessing as mp
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
-    from worldgen.glplatform import select_platform
-
     select_platform()  # probe once here; the workers inherit the choice through the environment
 
     # spawn, not fork: GL contexts and forked processes do not mix.
@@ -69,8 +69,6 @@ def run_local(cfg_dict: dict[str, Any], todo: list[int], workers: int) -> Iterat
 
 def run_dask(cfg_dict: dict[str, Any], todo: list[int], scheduler: str) -> Iterator[SceneRecord]:
     from distributed import as_completed
-
-    from mcloc.dask_client import connect_scheduler
 
     with connect_scheduler(scheduler, GenError, "mcloc-gen") as client:
         futs = [client.submit(scene_task, cfg_dict, i, pure=False) for i in todo]

@@ -19,12 +19,18 @@ from typing import Any
 
 import click
 
+from mcloc.dask_client import BACKENDS, check_scheduler_address
 from mcloc.errors import McLocError
+from mcloc.files import read_json
 from mcloc.progress import LazyBar
 from mcloc.signals import raise_stop, stop_words, stops_handled
 from worldgen.config import ConfigError
 
-from .config import GenConfig
+from .config import COMPRESSIONS, GenConfig
+from .generate import generate
+from .presets import PRESETS, merge
+from .preview import preview
+from .reader import WalkDataset
 
 
 def _fail(msg: str) -> None:
@@ -39,11 +45,7 @@ FLAGS = {"--scenes": ("scenes",), "--seed": ("seed",), "--size": ("size",), "--f
 
 def _config_layers(preset_name: str, config_json: Path | None, flags: dict[str, Any]) -> tuple[dict, dict[str, str]]:
     """The merged config (preset < file < flags) and, per top-level or nested key, where its value came from."""
-    from .presets import PRESETS, merge
-
     if config_json:
-        from mcloc.files import read_json
-
         try:
             file_layer = read_json(config_json, "--config")
         except McLocError as e:
@@ -83,7 +85,7 @@ def _explain(e: ConfigError, sources: dict[str, str]) -> str:
 @click.option("--scenes", type=int, default=None, help="number of sequences  [preset paper: 6000]")
 @click.option("--out", type=click.Path(path_type=Path), default=Path("data"), show_default=True,
               help="output folder (mcloc-bench and mcloc-train read data/ by default)")
-@click.option("--preset", "preset_name", type=click.Choice(["paper", "tiny"]), default="paper", show_default=True,
+@click.option("--preset", "preset_name", type=click.Choice(list(PRESETS)), default="paper", show_default=True,
               help="named base configuration (walker.presets); --config and flags override it")
 @click.option("--seed", type=int, default=None, help="master seed  [default: 0]")
 @click.option("--size", type=int, default=None, help="image size in pixels (square)  [paper: 128]")
@@ -92,10 +94,10 @@ def _explain(e: ConfigError, sources: dict[str, str]) -> str:
 @click.option("--test-fraction", type=float, default=None,
               help="fraction of scenes held out as the test split (the last ones)  [paper: 1/6]")
 @click.option("--shard-size", type=int, default=None, help="scenes per HDF5 shard  [default: 100]")
-@click.option("--compression", type=click.Choice(["gzip", "none"]), default=None, help="[default: gzip]")
+@click.option("--compression", type=click.Choice(COMPRESSIONS), default=None, help="[default: gzip]")
 @click.option("--config", "config_json", type=click.Path(exists=True, dir_okay=False, path_type=Path),
               help="JSON file of GenConfig fields (scenes, seed, size, world, render, physics, policy, prune)")
-@click.option("--backend", type=click.Choice(["local", "dask"]), default="local", show_default=True)
+@click.option("--backend", type=click.Choice(BACKENDS), default="local", show_default=True)
 @click.option("--scheduler", default=None, help="Dask scheduler address for --backend dask")
 @click.option("--quiet", is_flag=True, help="no progress bar")
 @click.pass_context
@@ -107,13 +109,10 @@ def main(ctx: click.Context, scenes: int | None, out: Path, preset_name: str, se
     Values merge in the order preset < --config file < flags; the manifest records the result."""
     if ctx.invoked_subcommand is not None:
         return
-    from .generate import generate
 
     if backend == "dask" and workers is not None:
         _fail("--workers has no effect with --backend dask (the cluster's workers do the work): drop it")
     if scheduler is not None:
-        from mcloc.dask_client import check_scheduler_address
-
         try:
             check_scheduler_address(scheduler, ConfigError)
         except ConfigError as e:
@@ -156,8 +155,6 @@ def main(ctx: click.Context, scenes: int | None, out: Path, preset_name: str, se
 @click.option("--out", type=click.Path(path_type=Path), default=Path("preview.png"), show_default=True)
 def preview_cmd(data: Path, split: str, scene: int, frames: int, out: Path) -> None:
     """Write a PNG of one sequence's frames beside a top-down map of its trajectory."""
-    from .preview import preview
-
     try:
         click.echo(preview(data, out, split=split, scene=scene, frames=frames))
     except McLocError as e:
@@ -172,7 +169,7 @@ def preview_cmd(data: Path, split: str, scene: int, frames: int, out: Path) -> N
 @click.option("--raw", is_flag=True, help="raw block coordinates instead of the normalized positions")
 def export_gqn_cmd(data: Path, out: Path, size: int, batch: int, raw: bool) -> None:
     """Export frames and cameras (x, y, z, yaw, pitch in radians) in the PyTorch GQN .pt.gz layout."""
-    from .export_gqn import export_gqn
+    from .export_gqn import export_gqn  # imports torch: not at start-up (tests/test_startup.py)
 
     if batch < 1 or size < 1:
         _fail("--batch and --size must be >= 1")
@@ -187,8 +184,6 @@ def export_gqn_cmd(data: Path, out: Path, size: int, batch: int, raw: bool) -> N
 @click.option("--data", required=True, type=click.Path(exists=True, file_okay=False, path_type=Path))
 def verify_cmd(data: Path) -> None:
     """Check every shard of a dataset against the manifest's checksums."""
-    from .reader import WalkDataset
-
     try:
         ds = WalkDataset(data, verify=True)
     except McLocError as e:

@@ -13,6 +13,8 @@ from typing import Any
 from worldgen.config import ConfigError, RenderConfig, WorldConfig, check, finite, from_dict, to_dict
 from worldgen.pose import EYE_HEIGHT, PITCH_RANGE
 
+COMPRESSIONS = ("gzip", "none")  # how frames are stored in a shard (h5py's gzip filter, or raw)
+
 
 @dataclasses.dataclass(frozen=True)
 class PhysicsConfig:
@@ -162,7 +164,8 @@ class GenConfig:
               f"shard_size must be a positive integer, got {self.shard_size!r}", "shard_size")
         finite("position_scale", self.position_scale)
         check(self.position_scale > 0, "position_scale must be > 0", "position_scale")
-        check(self.compression in ("gzip", "none"), f"compression must be 'gzip' or 'none', got {self.compression!r}",
+        check(self.compression in COMPRESSIONS,
+              f"compression must be one of {', '.join(COMPRESSIONS)}, got {self.compression!r}",
               "compression")
         check(isinstance(self.compression_level, int) and 0 <= self.compression_level <= 9,
               "compression_level must be in 0..9", "compression_level")

@@ -23,6 +23,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from mcloc.dask_client import BACKENDS
+
 from .backends import run_dask, run_local, scene_task
 from .config import GenConfig
 from .job import GenError, check_fits, check_out, config_diff, config_record, lock, same_config, scene_path
@@ -80,8 +82,8 @@ def generate(cfg: GenConfig, out: Path | str, workers: int | None = None, backen
     written is overwritten in either case.
     """
     out = Path(out)
-    if backend not in ("local", "dask"):
-        raise GenError(f"--backend must be 'local' or 'dask', got {backend!r}")
+    if backend not in BACKENDS:
+        raise GenError(f"--backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
     if backend == "dask" and not scheduler:
         raise GenError("--backend dask needs --scheduler ADDRESS (e.g. tcp://host:8786)")
     workers = (os.cpu_count() or 1) if workers is None else workers

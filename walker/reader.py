@@ -12,6 +12,8 @@ from typing import Any
 import h5py
 import numpy as np
 
+from worldgen import World
+
 from .config import GenConfig
 from .scene import decode_frame
 from .shards import ShardError, load_manifest, open_shard, sha256
@@ -92,6 +94,13 @@ class WalkDataset:
             self._small[name] = small
         return small
 
+    def scene_fields(self, split: str, i: int) -> dict[str, np.ndarray]:
+        """Every per-scene array of scene ``i`` of ``split`` but its images (poses, labels, seeds, rejection
+        counts...), by the shard's dataset names, as stored."""
+        name, j = self._locate(split, i)
+        h = self._file(name)
+        return {k: h[k][j] for k in sorted(h) if k != "images"}
+
     def _frame(self, h: h5py.File, j: int, f: int) -> np.ndarray:
         ds = h["images"]
         try:
@@ -133,8 +142,6 @@ class WalkDataset:
 
     def world(self, split: str, i: int) -> Any:
         """The scene's world, regenerated from its metadata (to re-render or check a frame)."""
-        from worldgen import World
-
         name, j = self._locate(split, i)
         return World(int(self._arrays(name)["world_seed"][j]), self.config.world)
 

@@ -14,6 +14,8 @@ from typing import Any, TypeVar
 from mcloc.errors import McLocError
 from mcloc.values import same_scalar_type
 
+from .lighting import PRESETS
+
 T = TypeVar("T")
 
 
@@ -97,7 +99,6 @@ class WorldConfig:
         check(self.cloud_height >= self.height, f"cloud_height must be >= height ({self.height}), got {self.cloud_height!r}")
         finite("cloud_cover", self.cloud_cover)
         check(0 <= self.cloud_cover <= 1, f"cloud_cover must be in [0, 1], got {self.cloud_cover!r}")
-        from .lighting import PRESETS
 
         check(self.lighting == "auto" or self.lighting in PRESETS,
                f"lighting must be 'auto' or one of {sorted(PRESETS)}, got {self.lighting!r}")

@@ -9,10 +9,10 @@ import sys
 
 import numpy as np
 
+from . import Renderer, World
+
 
 def main() -> int:
-    from . import Renderer, World
-
     world = World(0, {"lighting": "noon"})
     with Renderer({"size": 32, "view_distance": 24}) as r:
         img = r.render(world, world.eye_pose(0.5, 0.5, 0.0, 10.0))

@@ -69,7 +69,7 @@ class Renderer:
                 OpenGL.ERROR_CHECKING = os.environ.get("MCLOC_GL_DEBUG", "") == "1"
         import pyrender  # imported after the platform is chosen; provides the off-screen context
 
-        from . import gldraw
+        from . import gldraw  # imports OpenGL, which reads PYOPENGL_PLATFORM once: only after the choice above
 
         c = self.config
         self._r = pyrender.OffscreenRenderer(c.size, c.size)

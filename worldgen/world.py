@@ -18,6 +18,7 @@ from . import blocks as B
 from .config import WorldConfig, from_dict
 from .lighting import Lighting, choose_lighting
 from .noise import fbm, uniform2
+from .pose import EYE_HEIGHT, Pose
 from .terrain import BIOME_NAMES, Columns, generate_region
 
 CLOUD_CELL = 12       # blocks per cloud cell, as Minecraft's cloud texture
@@ -129,8 +130,6 @@ class World:
     def eye_pose(self, x: float, y: float, yaw: float = 0.0, pitch: float = 0.0) -> Any:
         """The eye pose of a player standing at (x, y): on the ground, or floating with its feet at the drawn
         surface of the sea where that is higher (the one definition of "standing here")."""
-        from .pose import EYE_HEIGHT, Pose
-
         feet = max(self.ground_height(x, y), self.config.sea_level - 1 + B.WATER_SURFACE)
         return Pose(x, y, feet + EYE_HEIGHT, yaw, pitch)
 

@@ -27,7 +27,10 @@ from benchmark.episodes import DEFAULT_CONTEXTS, POSITION_SCALE, EpisodeSource, 
 from benchmark.metrics import score_batch
 from benchmark.search import SearchScores, conditioning_of, search_scores
 from mcloc.errors import McLocError
+from mcloc.files import read_json
+from walker.shards import sha256
 
+from ..learned import Gen, GenAtt
 from ..per_k import at_k
 
 TEMPERATURES = 2.0 ** (np.arange(-8, 65) / 8)
@@ -117,10 +120,7 @@ def calibrate(checkpoint: Path, data: Path | None = None, episodes: int = 30,
               device: str = "cpu") -> dict[str, Any]:
     """Fit the temperature of the generative checkpoint ``checkpoint`` on its run's validation scenes of
     ``data`` (default: the dataset the run trained on); the JSON-ready result names what it used."""
-    from walker.shards import sha256
-
-    from ..learned import Gen, GenAtt
-    from . import checkpoint as ck
+    from . import checkpoint as ck  # imports torch: not at start-up (tests/test_startup.py)
 
     blob = ck.load(checkpoint)
     cfg = blob["config"]
@@ -150,8 +150,6 @@ def calibrate(checkpoint: Path, data: Path | None = None, episodes: int = 30,
 
 def is_calibration(path: Path) -> bool:
     """Whether ``path`` holds what :func:`calibrate` returns, as ``mcloc-train calibrate`` writes it."""
-    from mcloc.files import read_json
-
     try:
         d = read_json(path, "calibration")
     except McLocError:

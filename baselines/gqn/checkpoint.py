@@ -16,6 +16,9 @@ import torch
 
 from mcloc.errors import McLocError
 from mcloc.files import atomic_open, not_a_file, read_json
+from walker.shards import sha256
+
+from .presets import MODELS, Sizes
 
 FORMAT = "mcloc-gqn-checkpoint-v1"
 
@@ -101,8 +104,6 @@ def digest(blob: dict[str, Any]) -> str:
 def _check_card(path: Path) -> bool:
     """A bundled checkpoint (a provenance card ``NAME.json`` beside ``NAME.pt`` names it) must have the card's
     sha256; True when a card vouched for the file."""
-    from walker.shards import sha256
-
     card = path.with_suffix(".json")
     if not card.is_file():
         return False
@@ -129,8 +130,6 @@ def _unverified(path: Path) -> None:
 def complete_sizes(sizes: Any, model: str | None = None) -> Any:
     """Sizes with the defaults of keys added since a checkpoint was written (an older file lacks them), and,
     given ``model``, as that model reads them (:meth:`Sizes.for_model`)."""
-    from .presets import MODELS, Sizes
-
     try:
         s = Sizes.from_dict(sizes if isinstance(sizes, dict) else asdict(sizes))
     except (TypeError, ValueError):

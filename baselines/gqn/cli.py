@@ -9,8 +9,14 @@ from typing import Any
 
 import click
 
+from mcloc.devices import check_device
+from mcloc.errors import McLocError
+from mcloc.files import atomic_open, claim_figure, claim_output
+from mcloc.memory import keep_freed_memory
+from mcloc.precision import CHOICES as PRECISIONS
 from mcloc.signals import stop_words
 
+from .calibrate import calibrate, is_calibration
 from .config import CHOICES, TrainConfig
 from .presets import MODELS
 
@@ -51,17 +57,13 @@ def _train_options(f: Any) -> Any:
 def main(ctx: click.Context, resume: bool, no_progress: bool, compile_: bool, **options: Any) -> None:
     """Train MODEL (gen, gen_att, disc, disc_att) and write OUT/last.pt, OUT/log.jsonl and OUT/config.json;
     the commands below bundle a trained run and draw the paper's figures from checkpoints."""
-    from mcloc.errors import McLocError
-
     if ctx.invoked_subcommand is not None:
         return
     model = options["model"]
     if model is None:
         _fail("--model is required to train (one of " + ", ".join(MODELS) + "); see mcloc-train --help")
 
-    from mcloc.devices import check_device
-
-    from .train import train
+    from .train import train  # imports torch: not at start-up (tests/test_startup.py)
 
     try:
         check_device(options["device"])
@@ -108,9 +110,6 @@ def _checkpoints(models: tuple[str, ...], checkpoints: tuple[Path, ...], allowed
 
 def _run(fn: Any, *args: Any, png: Path | None = None, **kw: Any) -> None:
     """``fn(*args, **kw)``, its McLocError as one line; ``png``: the figure it writes, checked before any work."""
-    from mcloc.errors import McLocError
-    from mcloc.files import claim_figure
-
     try:
         if png is not None:
             claim_figure(png)
@@ -142,7 +141,7 @@ def _figure_options(models: tuple[str, ...], scenes: int) -> Any:
 def sample_cmd(models: tuple[str, ...], checkpoints: tuple[Path, ...], data: Path, out: Path, scenes: int,
                k: int) -> None:
     """The paper's Figure 3: views the generative models draw at held-out poses, beside the truth."""
-    from .figures import samples_figure
+    from .figures import samples_figure  # imports torch: not at start-up (tests/test_startup.py)
 
     _run(samples_figure, _checkpoints(models, checkpoints, ("gen", "gen_att")), data, out, png=out, scenes=scenes, k=k)
 
@@ -152,7 +151,7 @@ def sample_cmd(models: tuple[str, ...], checkpoints: tuple[Path, ...], data: Pat
 def attention_cmd(models: tuple[str, ...], checkpoints: tuple[Path, ...], data: Path, out: Path, scenes: int,
                   k: int) -> None:
     """The paper's Figure 5: attention summed over layers as red overlays on the context images."""
-    from .figures import attention_figure
+    from .figures import attention_figure  # imports torch: not at start-up (tests/test_startup.py)
 
     _run(attention_figure, _checkpoints(models, checkpoints, ("gen_att", "disc_att")), data, out, png=out, scenes=scenes, k=k)
 
@@ -162,7 +161,7 @@ def attention_cmd(models: tuple[str, ...], checkpoints: tuple[Path, ...], data: 
 @click.option("--out", required=True, type=click.Path(path_type=Path), help="PNG to write")
 def curves_cmd(runs: tuple[Path, ...], out: Path) -> None:
     """Training curves (loss, validation loss, KL per layer or NLL per map) of run folders."""
-    from .figures import curves_figure
+    from .figures import curves_figure  # imports torch: not at start-up (tests/test_startup.py)
 
     _run(curves_figure, list(runs), out, png=out)
 
@@ -179,7 +178,7 @@ def curves_cmd(runs: tuple[Path, ...], out: Path) -> None:
 def bundle_cmd(run: Path, dataset_command: str, note: str | None, out: Path, force: bool,
                calibration: Path | None) -> None:
     """Write RUN's weights (float16, weights only) and a provenance card as a bundled checkpoint."""
-    from .bundled import bundle
+    from .bundled import bundle  # imports torch: not at start-up (tests/test_startup.py)
 
     _run(bundle, run, out, dataset_command, note, calibration, force=force)
 
@@ -191,7 +190,7 @@ def bundle_cmd(run: Path, dataset_command: str, note: str | None, out: Path, for
 @click.option("--episodes", default=30, show_default=True, type=click.IntRange(1),
               help="validation episodes per context size")
 @click.option("--contexts", default="5,10,20", show_default=True, help="context sizes to fit a temperature for")
-@click.option("--precision", default="auto", show_default=True, type=click.Choice(["auto", "bf16", "fp32"]))
+@click.option("--precision", default="auto", show_default=True, type=click.Choice(PRECISIONS))
 @click.option("--threads", default=0, show_default=True, type=click.IntRange(0), help="PyTorch threads (0: its default)")
 @click.option("--out", required=True, type=click.Path(path_type=Path), help="JSON to write")
 def calibrate_cmd(checkpoint: Path, data: Path | None, episodes: int, contexts: str, precision: str, threads: int,
@@ -200,11 +199,6 @@ def calibrate_cmd(checkpoint: Path, data: Path | None, episodes: int, contexts: 
     (the coarse search; docs/models.md, section 3); `bundle --calibration OUT` ships it."""
     import json
 
-    from mcloc.errors import McLocError
-    from mcloc.files import atomic_open, claim_output
-
-    from .calibrate import is_calibration
-
     ks = parse_contexts(contexts)
     try:
         claim_output(out, is_calibration, "a calibration that mcloc-train calibrate wrote", suffix=".json")
@@ -212,10 +206,6 @@ def calibrate_cmd(checkpoint: Path, data: Path | None, episodes: int, contexts: 
             import torch
 
             torch.set_num_threads(threads)
-        from mcloc.memory import keep_freed_memory
-
-        from .calibrate import calibrate
-
         keep_freed_memory()  # the search's large temporaries stay mapped, as in the benchmark's processes
 
         result = calibrate(checkpoint, data, episodes, ks, precision)

@@ -18,6 +18,7 @@ from benchmark.belief import COMPONENTS, SHAPES
 
 from .data import Batch, TrainData
 from .presets import GENERATIVE
+from .train import losses
 
 TASKS = ("copy", "near")
 NEAR_STEPS = 3          # the near-copy target is 1..NEAR_STEPS frames from its source frame
@@ -73,8 +74,6 @@ def _holder(model: str, net: Any) -> Any:
 
 def evaluate(net: Any, model: str, batch: Batch, src: np.ndarray, sigma: float = 0.3) -> Evaluation:
     """What the diagnostic logs for one batch (no gradients; the generative NLL at posterior means)."""
-    from .train import losses
-
     k = batch.context_images.shape[1]
     holder = _holder(model, net)
     if holder is not None:

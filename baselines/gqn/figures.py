@@ -13,21 +13,20 @@ import numpy as np
 import torch
 
 from benchmark.episodes import EpisodeSource
+from benchmark.harness import make_localizer
 from mcloc.errors import McLocError
 from mcloc.files import save_figure
+from walker.labels import to_model_vector
 
+from . import checkpoint
 from .nets.attention import PATCH, STRIDE
 from .presets import SHIPPED
 from .runlog import RunLogError, read_log
 
 
-def _model(name: str, ck: Path | None) -> Any:
+def trained_network(name: str, ck: Path | None) -> Any:
     """The network of plugin ``name`` with the weights of ``ck`` (its preset from the checkpoint), or the
     bundled ones (at the plugin's default preset)."""
-    from benchmark.harness import make_localizer
-
-    from . import checkpoint
-
     preset = checkpoint.load(ck, name)["config"]["preset"] if ck is not None else SHIPPED[name]
     return make_localizer(name, {"precision": "fp32", "preset": preset}, "cpu", ck).net
 
@@ -65,8 +64,6 @@ def samples_figure(models: dict[str, Path | None], data: Path, out: Path, scenes
                    shown: int = 4, samples: int = 2, seed: int = 0) -> Path:
     """Figure 3: per test scene, ``shown`` of its k context images, the held-out target, and ``samples`` views
     each generative model draws from its prior at the target's pose (seeded)."""
-    from walker.labels import to_model_vector
-
     batch, poses, specs = _episodes(data, k, scenes)
     shown = min(shown, k)
     ci = torch.from_numpy(np.array(batch.context_images))
@@ -74,7 +71,7 @@ def samples_figure(models: dict[str, Path | None], data: Path, out: Path, scenes
     q7 = torch.from_numpy(to_model_vector(poses[:, -1].astype(np.float32)))
     drawn = {}
     for name, ck in models.items():
-        net = _model(name, ck)
+        net = trained_network(name, ck)
         g = torch.Generator().manual_seed(seed)
         with torch.no_grad():
             img = net.sample(ci, cp, q7.repeat_interleave(samples, 0), samples, noise=True, generator=g)
@@ -143,12 +140,10 @@ def attention_figure(models: dict[str, Path | None], data: Path, out: Path, scen
     """Figure 5: per scene and model, the target, the ``shown`` context images that receive the most attention
     (summed over layers) with it as a red overlay, and the x, y trajectory of context (dot size: attention) and
     target."""
-    from walker.labels import to_model_vector
-
     batch, poses, specs = _episodes(data, k, scenes)
     shown = min(shown, k)
     t7 = torch.from_numpy(to_model_vector(poses[:, -1].astype(np.float32)))
-    maps = {name: attention_maps(name, _model(name, ck), batch, t7) for name, ck in models.items()}
+    maps = {name: attention_maps(name, trained_network(name, ck), batch, t7) for name, ck in models.items()}
     rows = [(r, name) for r in range(len(specs)) for name in models]
     cols = shown + 2
     plt = _plt()

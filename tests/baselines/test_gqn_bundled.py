@@ -18,7 +18,7 @@ from baselines.gqn import bundled, checkpoint, shipped
 from baselines.gqn.presets import PRESETS, SHIPPED
 from baselines.gqn.train import TrainConfig, train
 from benchmark.episodes import EpisodeBatch
-from benchmark.harness import BenchError, run
+from benchmark.harness import BenchConfig, BenchError, run
 from benchmark.report import markdown_table
 from benchmark.results import Results
 from walker.checks import dataset_fingerprint
@@ -40,7 +40,7 @@ def disc_run(train_data: Path, tmp_path_factory: pytest.TempPathFactory) -> Path
 
 
 def _bench(data: Path, out: Path, checkpoint_path: Path | None = None) -> Results:
-    path = run("disc", data, out, contexts=(5,), config={"preset": "tiny"}, checkpoint=checkpoint_path, figures=0)
+    path = run(BenchConfig("disc", data, out, contexts=(5,), config={"preset": "tiny"}, checkpoint=checkpoint_path, figures=0))
     return Results.load(path)
 
 
@@ -216,8 +216,8 @@ def test_each_bundled_checkpoint_beats_uniform(model: str, paper_like_split: Pat
     assert card["sha256"] == sha256(ck)
     metric, contexts, margin = BEATS_UNIFORM[model]
     kw = {"contexts": contexts, "figures": 0, "search": "coarse"}
-    mine = Results.load(run(model, paper_like_split, tmp_path, **kw)).per_context
-    base = Results.load(run("uniform", paper_like_split, tmp_path, **kw)).per_context
+    mine = Results.load(run(BenchConfig(model, paper_like_split, tmp_path, **kw))).per_context
+    base = Results.load(run(BenchConfig("uniform", paper_like_split, tmp_path, **kw))).per_context
     ours = sum(mine[str(k)][metric]["value"] for k in contexts)
     theirs = sum(base[str(k)][metric]["value"] for k in contexts)
     assert ours - theirs > margin, f"{model}: {metric} {ours:.4g} (sum over k) against uniform's {theirs:.4g}"

@@ -16,7 +16,7 @@ import pytest
 from click.testing import CliRunner
 
 from benchmark.cli import main
-from benchmark.harness import run
+from benchmark.harness import BenchConfig, run
 from mcloc.files import folder_lock
 
 HERE = Path(__file__).parent
@@ -27,7 +27,7 @@ BENCH = [sys.executable, "-m", "benchmark.cli"]
 @pytest.fixture(scope="module")
 def scored(bench_data: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A finished uniform run (its results.json)."""
-    return run("uniform", bench_data, out=tmp_path_factory.mktemp("scored"), figures=0)
+    return run(BenchConfig("uniform", bench_data, out=tmp_path_factory.mktemp("scored"), figures=0))
 
 
 def _manifest_with(bench_data: Path, tmp: Path, edit: str) -> Path:
@@ -146,7 +146,7 @@ def test_table_out_never_replaces_a_file_it_did_not_make(name: str, bench_data: 
 
 def _partial_of(bench_data: Path, tmp_path: Path) -> tuple[list[str], Path]:
     """A finished run's partial log, as a run stopped after every episode would leave it (its lines, its path)."""
-    res = run("uniform", bench_data, out=tmp_path / "whole", figures=0)
+    res = run(BenchConfig("uniform", bench_data, out=tmp_path / "whole", figures=0))
     d = json.loads(res.read_text())
     part = tmp_path / "cut" / "uniform" / "partial.jsonl"
     part.parent.mkdir(parents=True)
@@ -252,7 +252,7 @@ def test_a_shard_changed_with_its_mtime_restored_is_refused(bench_data: Path, tm
 
     data = tmp_path / "data"
     shutil.copytree(bench_data, data)
-    run("uniform", data, out=tmp_path / "first", figures=0)   # a first check of the untouched split
+    run(BenchConfig("uniform", data, out=tmp_path / "first", figures=0))   # a first check of the untouched split
     shard = sorted(data.glob("test-*.h5"))[0]
     st = shard.stat()
     with h5py.File(shard, "r+") as h:
@@ -266,13 +266,13 @@ def test_a_shard_changed_with_its_mtime_restored_is_refused(bench_data: Path, tm
 def test_a_changed_frame_cache_is_rebuilt_not_scored(bench_data: Path, tmp_path: Path,
                                                      monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("MCLOC_CACHE", str(tmp_path / "cache"))
-    clean = json.loads(run("nearest_image", bench_data, out=tmp_path / "a", figures=0).read_text())["episodes"]
+    clean = json.loads(run(BenchConfig("nearest_image", bench_data, out=tmp_path / "a", figures=0)).read_text())["episodes"]
     (cache,) = (tmp_path / "cache").glob("*-test-32.npy")
     arr = np.load(cache, mmap_mode="r+")
     arr[...] = 0
     arr.flush()
     del arr
-    again = json.loads(run("nearest_image", bench_data, out=tmp_path / "b", figures=0).read_text())["episodes"]
+    again = json.loads(run(BenchConfig("nearest_image", bench_data, out=tmp_path / "b", figures=0)).read_text())["episodes"]
     assert again == clean
     assert np.load(cache).any()   # rebuilt from the verified shards
 

@@ -16,7 +16,7 @@ from typing import Any
 import pytest
 
 from benchmark.api import LocalizerError
-from benchmark.harness import BenchError, run
+from benchmark.harness import BenchConfig, BenchError, run
 
 PLUGINS = "tests.benchmark.plugins_for_tests"
 pytestmark = pytest.mark.slow  # a cluster and its workers' plugin hosts: about a minute in all
@@ -54,8 +54,9 @@ def _hosts_left(cluster: Any) -> list[int]:
 
 @pytest.mark.parametrize("model", ["context_prior", "nearest_view"])
 def test_a_dask_run_gives_the_local_runs_results(bench_data: Path, tmp_path: Path, cluster: Any, model: str) -> None:
-    local = run(model, bench_data, out=tmp_path / "local", figures=1)
-    dask = run(model, bench_data, out=tmp_path / "dask", figures=1, backend="dask", scheduler=cluster.scheduler_address)
+    local = run(BenchConfig(model, bench_data, out=tmp_path / "local", figures=1))
+    dask = run(BenchConfig(model, bench_data, out=tmp_path / "dask", figures=1, backend="dask",
+                           scheduler=cluster.scheduler_address))
     _same(local, dask)
     assert (dask.parent / "figures").is_dir() and (dask.parent / "table.md").is_file()
     assert _hosts_left(cluster) == [0, 0]  # no worker keeps the plugin loaded (memory, a GPU) after the run
@@ -72,7 +73,7 @@ def test_the_plugin_is_built_on_the_workers_never_in_the_calling_process(bench_d
 
     cfg = {"data": str(bench_data), "not_in_pid": os.getpid()}
     with pytest.raises(LocalizerError, match="which was to build none"):  # a local run builds one here
-        run(f"{PLUGINS}:NotInProcess", bench_data, out=tmp_path / "local", figures=0, config=cfg)
+        run(BenchConfig(f"{PLUGINS}:NotInProcess", bench_data, out=tmp_path / "local", figures=0, config=cfg))
     plugin = os.path.relpath(Path(__file__).with_name("plugins_for_tests.py"))
     weights = tmp_path / "weights" / "ck.bin"
     weights.parent.mkdir()
@@ -82,8 +83,9 @@ def test_the_plugin_is_built_on_the_workers_never_in_the_calling_process(bench_d
         folders = c.run(os.getcwd)
         c.run(os.chdir, str(tmp_path))  # the workers' folder is not this process's, as on another machine
         try:
-            res = json.loads(run(f"{plugin}:NotInProcess", bench_data, out=tmp_path / "dask", figures=0, config=cfg,
-                                 checkpoint=ck, backend="dask", scheduler=cluster.scheduler_address).read_text())
+            res = json.loads(run(BenchConfig(f"{plugin}:NotInProcess", bench_data, out=tmp_path / "dask", figures=0,
+                                             config=cfg, checkpoint=ck, backend="dask",
+                                             scheduler=cluster.scheduler_address)).read_text())
         finally:
             for worker, folder in folders.items():
                 c.run(os.chdir, folder, workers=[worker])
@@ -101,7 +103,7 @@ def test_the_device_is_the_workers_one(bench_data: Path, tmp_path: Path, cluster
     if torch.cuda.is_available():
         pytest.skip("needs a machine without CUDA, to see whose device is checked")
     with pytest.raises(BenchError, match=r"^on Dask worker .*: --device cuda: no CUDA device is available here"):
-        run("uniform", bench_data, out=tmp_path, device="cuda", backend="dask", scheduler=cluster.scheduler_address)
+        run(BenchConfig("uniform", bench_data, out=tmp_path, device="cuda", backend="dask", scheduler=cluster.scheduler_address))
     assert not (tmp_path / "uniform").exists()
 
 
@@ -124,7 +126,7 @@ def test_a_worker_killed_mid_run_loses_nothing_and_counts_nothing_twice(bench_da
     from distributed import Client
 
     cfg = {"delay": 0.05}
-    local = run(f"{PLUGINS}:SlowGenerative", bench_data, out=tmp_path / "local", figures=0, config=cfg, batch_size=1)
+    local = run(BenchConfig(f"{PLUGINS}:SlowGenerative", bench_data, out=tmp_path / "local", figures=0, config=cfg, batch_size=1))
     with Client(cluster.scheduler_address) as c:
         pids = list(c.run(os.getpid).values())
     killed: list[int] = []
@@ -134,8 +136,8 @@ def test_a_worker_killed_mid_run_loses_nothing_and_counts_nothing_twice(bench_da
             os.kill(pids[0], signal.SIGKILL)
             killed.append(pids[0])
 
-    dask = run(f"{PLUGINS}:SlowGenerative", bench_data, out=tmp_path / "dask", figures=0, config=cfg, batch_size=1,
-               backend="dask", scheduler=cluster.scheduler_address, progress=progress)
+    dask = run(BenchConfig(f"{PLUGINS}:SlowGenerative", bench_data, out=tmp_path / "dask", figures=0, config=cfg,
+                           batch_size=1, backend="dask", scheduler=cluster.scheduler_address), progress)
     assert killed
     _same(local, dask)
 
@@ -146,17 +148,17 @@ def test_an_interrupted_dask_run_resumes(bench_data: Path, tmp_path: Path, clust
     cfg = {"fail_if": str(marker)}
     kw: dict[str, Any] = {"figures": 0, "config": cfg, "batch_size": 1}
     with pytest.raises(LocalizerError, match="interrupted on purpose"):
-        run(f"{PLUGINS}:SlowGenerative", bench_data, out=tmp_path / "dask", backend="dask",
-            scheduler=cluster.scheduler_address, **kw)
+        run(BenchConfig(f"{PLUGINS}:SlowGenerative", bench_data, out=tmp_path / "dask", backend="dask",
+                        scheduler=cluster.scheduler_address, **kw))
     assert _hosts_left(cluster) == [0, 0]  # a failed run closes its hosts too
     partial = tmp_path / "dask" / "slow_generative" / "partial.jsonl"
     kept = partial.read_text().count('"key"')
     assert kept >= 2  # the batches in flight beside the failing k = 10 one were scored and kept
     marker.unlink()
-    dask = run(f"{PLUGINS}:SlowGenerative", bench_data, out=tmp_path / "dask", backend="dask",
-               scheduler=cluster.scheduler_address, **kw)
+    dask = run(BenchConfig(f"{PLUGINS}:SlowGenerative", bench_data, out=tmp_path / "dask", backend="dask",
+                           scheduler=cluster.scheduler_address, **kw))
     assert json.loads(dask.read_text())["timing"]["episodes_scored_now"] == 6 - kept
-    _same(run(f"{PLUGINS}:SlowGenerative", bench_data, out=tmp_path / "local", **kw), dask)
+    _same(run(BenchConfig(f"{PLUGINS}:SlowGenerative", bench_data, out=tmp_path / "local", **kw)), dask)
 
 
 def _set_idle(seconds: float) -> None:
@@ -204,12 +206,14 @@ def test_a_task_at_work_keeps_its_runs_idle_hosts_and_their_end_closes_them(benc
     run's idle yaw host stays (the run is alive); once no task has used them for HOST_IDLE_S, both close."""
 
     from benchmark import dask_backend
-    from benchmark.hosts import PluginSpec, Role
+    from benchmark.hosts import Role
+    from benchmark.plugins import PluginSpec
+    from benchmark.search import SearchPlan
 
     monkeypatch.setattr(dask_backend, "HOST_IDLE_S", 0.5)
     spec = PluginSpec(f"{PLUGINS}:SlowGenerative", {}, "cpu", None)
-    xy, xy_busy = dask_backend._host(spec, Role("xy", "coarse"), "run-1")
-    yaw, _ = dask_backend._host(spec, Role("yaw", "coarse"), "run-1")
+    xy, xy_busy = dask_backend._host(spec, Role("xy", SearchPlan("coarse")), "run-1")
+    yaw, _ = dask_backend._host(spec, Role("yaw", SearchPlan("coarse")), "run-1")
     try:
         with xy_busy:  # a task at work on the x, y host
             time.sleep(2.0)

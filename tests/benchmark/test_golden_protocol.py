@@ -19,7 +19,7 @@ import pytest
 
 from benchmark.episodes import POSITION_SCALE, PROTOCOL, EpisodeSource, episode_specs
 from benchmark.grids import GRIDS
-from benchmark.harness import run
+from benchmark.harness import BenchConfig, run
 
 HERE = Path(__file__).parent
 GOLDEN = HERE / "golden" / "protocol_mcloc-loc-v2.json"
@@ -42,7 +42,7 @@ def _current(bench_data: Path, tmp_path: Path) -> dict:
     metrics = {}
     for m in MODELS:
         spec, cfg = (f"{PLUGINS}:Oracle", {"data": str(bench_data)}) if m == "oracle" else (m, None)
-        res = json.loads(run(spec, bench_data, out=tmp_path, config=cfg, figures=0).read_text())
+        res = json.loads(run(BenchConfig(spec, bench_data, out=tmp_path, config=cfg, figures=0)).read_text())
         metrics[m] = {k: {name: v["value"] for name, v in agg.items() if isinstance(v, dict)}
                       for k, agg in res["per_context"].items()}
     return {

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from benchmark.api import LocalizerError
-from benchmark.harness import make_localizer, run
-from benchmark.search import grid_search
+from benchmark.harness import BenchConfig, make_localizer, run
+from benchmark.search import SearchPlan, grid_search
 
 PLUGINS = "tests.benchmark.plugins_for_tests"
 
@@ -28,19 +28,19 @@ def test_a_plugin_remembering_one_search_for_the_other_gains_nothing_in_run(benc
     src = EpisodeSource(bench_data)
     specs = src.specs((5,))
     truth = src.poses(specs)[:, -1]
-    stolen = grid_search(make_localizer(f"{PLUGINS}:TargetMemo"), src.batch(specs), truth, mode="coarse")
+    stolen = grid_search(make_localizer(f"{PLUGINS}:TargetMemo"), src.batch(specs), truth, "coarse")
     yaw_cells = stolen.yaw.argmax(1)
     assert np.array_equal(yaw_cells, [int(np.floor((t[3] + 180) % 360)) for t in truth])
     # in run, each kind of search has its own processes: the memory never meets the other search
-    res = run(f"{PLUGINS}:TargetMemo", bench_data, out=tmp_path, figures=0)
+    res = run(BenchConfig(f"{PLUGINS}:TargetMemo", bench_data, out=tmp_path, figures=0))
     eps = _episodes(res)
     assert eps and all(e["yaw_logp_true"] == pytest.approx(-np.log(360), abs=1e-12) for e in eps)
     assert all(e["xy_logp_true"] == pytest.approx(-np.log(10000), abs=1e-12) for e in eps)
 
 
 def test_results_do_not_depend_on_the_number_of_search_processes(bench_data: Path, tmp_path: Path) -> None:
-    one = run("nearest_view", bench_data, out=tmp_path / "one", figures=1, workers=1)
-    three = run("nearest_view", bench_data, out=tmp_path / "three", figures=1, workers=3)
+    one = run(BenchConfig("nearest_view", bench_data, out=tmp_path / "one", figures=1, workers=1))
+    three = run(BenchConfig("nearest_view", bench_data, out=tmp_path / "three", figures=1, workers=3))
     a, b = json.loads(one.read_text()), json.loads(three.read_text())
     for k in ("created", "timing"):
         a.pop(k), b.pop(k)
@@ -53,11 +53,12 @@ def test_a_host_outlives_a_stop_sent_to_the_whole_process_group(bench_data: Path
     process to stop it once it has taken back what the host holds (a host that died with its task would lose
     its answer)."""
     from benchmark.episodes import EpisodeSource
-    from benchmark.hosts import Host, PluginSpec, Role, close_hosts
+    from benchmark.hosts import Host, Role, close_hosts
+    from benchmark.plugins import PluginSpec
 
     src = EpisodeSource(bench_data)
     batch = src.batch(src.specs((5,))[:2])
-    host = Host(PluginSpec("context_prior", {}, "cpu", None), Role("localize", "coarse"))
+    host = Host(PluginSpec("context_prior", {}, "cpu", None), Role("localize", SearchPlan("coarse")))
     try:
         host.ready()
         os.kill(host.proc.pid, sig)
@@ -75,11 +76,13 @@ def test_a_host_whose_parent_is_gone_ends_at_once_not_after_its_call(bench_data:
     import time
 
     from benchmark.episodes import EpisodeSource
-    from benchmark.hosts import Host, PluginSpec, Role
+    from benchmark.hosts import Host, Role
+    from benchmark.plugins import PluginSpec
 
     src = EpisodeSource(bench_data)
     batch = src.batch(src.specs((5,))[:2])
-    host = Host(PluginSpec(f"{PLUGINS}:Sleeps", {"scene": 1, "seconds": 60.0}, "cpu", None), Role("localize", "coarse"))
+    host = Host(PluginSpec(f"{PLUGINS}:Sleeps", {"scene": 1, "seconds": 60.0}, "cpu", None),
+                Role("localize", SearchPlan("coarse")))
     try:
         host.ready()
         assert "k5-s1" in batch.keys
@@ -95,7 +98,7 @@ def test_a_host_whose_parent_is_gone_ends_at_once_not_after_its_call(bench_data:
 
 def test_a_search_process_that_dies_is_an_error_naming_it(bench_data: Path, tmp_path: Path) -> None:
     with pytest.raises(LocalizerError, match=r"yaw process .* stopped unexpectedly \(exit code 3\)"):
-        run(f"{PLUGINS}:KillsItsProcess", bench_data, out=tmp_path, figures=0)
+        run(BenchConfig(f"{PLUGINS}:KillsItsProcess", bench_data, out=tmp_path, figures=0))
     assert not (tmp_path / "kills_its_process" / "results.json").exists()
 
 
@@ -112,5 +115,5 @@ def test_a_generative_runs_calling_process_keeps_no_plugin_instance(bench_data: 
         gc.collect()
         seen.append(len(plugins_for_tests.LIVE))
 
-    run(f"{PLUGINS}:CountsInstances", bench_data, out=tmp_path, figures=0, progress=progress)
+    run(BenchConfig(f"{PLUGINS}:CountsInstances", bench_data, out=tmp_path, figures=0), progress)
     assert seen and set(seen) == {0}

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from benchmark.harness import run
+from benchmark.harness import BenchConfig, run
 from benchmark.results import read_partial_line
 from tests.conftest import sigint_at_default
 
@@ -83,8 +83,8 @@ CFG = {"delay": 0.15}  # each search call sleeps: the run is mid-way when the fi
 @pytest.fixture(scope="module")
 def straight(bench_data: Path, tmp_path_factory: pytest.TempPathFactory) -> dict:
     """The results of the same run, never interrupted."""
-    return json.loads(run(f"{PLUGINS}:SlowGenerative", bench_data, out=tmp_path_factory.mktemp("straight"),
-                          figures=0, config=CFG, workers=1, contexts=(5, 10)).read_text())
+    return json.loads(run(BenchConfig(f"{PLUGINS}:SlowGenerative", bench_data, out=tmp_path_factory.mktemp("straight"),
+                                      figures=0, config=CFG, workers=1, contexts=(5, 10))).read_text())
 
 
 @pytest.mark.parametrize(("backend", "stop"), [("local", "ctrl-c"), ("dask", "ctrl-c"), ("local", "slurm"),

@@ -14,7 +14,7 @@ import pytest
 from benchmark.api import DiscriminativeLocalizer, LocalizerError
 from benchmark.belief import PoseBelief
 from benchmark.episodes import EpisodeBatch, EpisodeSpec
-from benchmark.harness import run
+from benchmark.harness import BenchConfig, run
 from benchmark.pipeline import batch_plan
 
 
@@ -35,7 +35,7 @@ def test_the_plugin_runs_in_the_calling_thread_with_no_harness_thread_beside_it(
     # A harness thread beside a numpy plugin makes it wait for the interpreter lock (docs/performance.md).
     log = tmp_path / "seen.jsonl"
     before = threading.active_count()
-    run(f"{__file__}:_Watcher", bench_data, out=tmp_path, figures=1, config={"log": str(log)})
+    run(BenchConfig(f"{__file__}:_Watcher", bench_data, out=tmp_path, figures=1, config={"log": str(log)}))
     seen = [json.loads(line) for line in log.read_text().splitlines()]
     assert seen and all(main for main, _ in seen)
     assert {n for _, n in seen} == {before}
@@ -62,7 +62,7 @@ class _WorkerKiller(DiscriminativeLocalizer):
 
 def test_a_worker_that_dies_is_a_clear_error(bench_data: Path, tmp_path: Path) -> None:
     with pytest.raises(LocalizerError, match="worker process stopped unexpectedly"):
-        run(f"{__file__}:_WorkerKiller", bench_data, out=tmp_path, figures=0, batch_size=2)
+        run(BenchConfig(f"{__file__}:_WorkerKiller", bench_data, out=tmp_path, figures=0, batch_size=2))
     assert not mp.active_children()
 
 
@@ -96,7 +96,7 @@ def test_the_worker_keeps_blas_to_one_thread_and_the_plugin_keeps_its_own(bench_
                                                                            tmp_path: Path) -> None:
     # The worker's bootstrap product would wake spinning BLAS threads beside the plugin (docs/performance.md).
     before, log = _blas_threads(), tmp_path / "blas.txt"
-    run(f"{__file__}:_BlasWatcher", bench_data, out=tmp_path, figures=0, config={"log": str(log)})
+    run(BenchConfig(f"{__file__}:_BlasWatcher", bench_data, out=tmp_path, figures=0, config={"log": str(log)}))
     assert {int(n) for n in log.read_text().split()} == {before}
     assert _blas_threads() == before
     q = mp.get_context("fork").Queue()

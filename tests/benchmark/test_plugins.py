@@ -12,7 +12,7 @@ import pytest
 
 from benchmark import check_localizer
 from benchmark.api import DiscriminativeLocalizer, LocalizerError
-from benchmark.harness import run
+from benchmark.harness import BenchConfig, run
 from benchmark.registry import available, resolve
 
 HERE = Path(__file__).parent
@@ -103,7 +103,7 @@ def test_the_checker_catches_broken_plugins() -> None:
                                           ("GenerativeImpossible", "episode k5-s0: log_likelihood is -inf for every")])
 def test_plugin_failures_name_the_plugin_and_episode(bench_data: Path, tmp_path: Path, cls_name: str, msg: str) -> None:
     with pytest.raises(LocalizerError) as e:
-        run(f"{PLUGINS}:{cls_name}", bench_data, out=tmp_path, figures=0)
+        run(BenchConfig(f"{PLUGINS}:{cls_name}", bench_data, out=tmp_path, figures=0))
     assert msg in str(e.value) and "plugin '" in str(e.value)
     assert not list(tmp_path.glob("*/results.json"))
 
@@ -113,21 +113,21 @@ def test_interrupted_run_leaves_no_results_and_resumes(bench_data: Path, tmp_pat
     monkeypatch.setenv("MCLOC_TEST_LOG", str(log))
     monkeypatch.setenv("MCLOC_TEST_FAIL", "1")
     with pytest.raises(LocalizerError, match="interrupted"):
-        run(f"{PLUGINS}:Flaky", bench_data, out=tmp_path, batch_size=1, figures=0)
+        run(BenchConfig(f"{PLUGINS}:Flaky", bench_data, out=tmp_path, batch_size=1, figures=0))
     assert not (tmp_path / "flaky" / "results.json").exists()
     assert (tmp_path / "flaky" / "partial.jsonl").exists()
     monkeypatch.delenv("MCLOC_TEST_FAIL")
-    res = json.loads(run(f"{PLUGINS}:Flaky", bench_data, out=tmp_path, batch_size=1, figures=0).read_text())
+    res = json.loads(run(BenchConfig(f"{PLUGINS}:Flaky", bench_data, out=tmp_path, batch_size=1, figures=0)).read_text())
     calls = log.read_text().split()
     assert sorted(calls) == sorted({c for c in calls}) and len(calls) == len(res["episodes"]) == 6
     assert not (tmp_path / "flaky" / "partial.jsonl").exists()
     # Re-running a finished run changes nothing; other arguments into the same folder are refused.
-    assert run(f"{PLUGINS}:Flaky", bench_data, out=tmp_path, batch_size=1, figures=0).exists()
+    assert run(BenchConfig(f"{PLUGINS}:Flaky", bench_data, out=tmp_path, batch_size=1, figures=0)).exists()
     assert len(log.read_text().split()) == 6
     from benchmark.harness import BenchError
 
     with pytest.raises(BenchError, match="other arguments"):
-        run(f"{PLUGINS}:Flaky", bench_data, out=tmp_path, contexts=(5,), figures=0)
+        run(BenchConfig(f"{PLUGINS}:Flaky", bench_data, out=tmp_path, contexts=(5,), figures=0))
 
 
 def test_a_third_party_package_installed_with_pip(bench_data: Path, tmp_path: Path) -> None:
@@ -180,7 +180,7 @@ def test_cli_errors_exit_2_and_table_merges(bench_data: Path, tmp_path: Path) ->
     assert r.returncode == 2 and "NaN" in r.stderr
     paths = []
     for m in ("uniform", "context_prior"):
-        paths.append(run(m, bench_data, out=tmp_path / "r", figures=0))
+        paths.append(run(BenchConfig(m, bench_data, out=tmp_path / "r", figures=0)))
     r = subprocess.run([*BENCH, "table", *map(str, paths)], capture_output=True, text=True)
     assert r.returncode == 0
     assert "### xy_mse" in r.stdout and "| uniform |" in r.stdout and "| context_prior |" in r.stdout

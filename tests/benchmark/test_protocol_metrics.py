@@ -12,7 +12,7 @@ import pytest
 from benchmark.belief import BeliefError, PoseBelief
 from benchmark.episodes import EpisodeSource, episode_specs
 from benchmark.grids import PITCH, YAW, X, Y, wrap_degrees
-from benchmark.harness import run
+from benchmark.harness import BenchConfig, run
 from benchmark.results import partial_line
 from mcloc.precision import cpu_model
 
@@ -53,8 +53,8 @@ def test_belief_validation_names_the_problem() -> None:
 
 
 def test_oracle_scores_zero_error_and_the_best_log_probabilities(bench_data: Path, tmp_path: Path) -> None:
-    res = json.loads(run(f"{PLUGINS}:Oracle", bench_data, out=tmp_path, config={"data": str(bench_data)},
-                         figures=0).read_text())
+    res = json.loads(run(BenchConfig(f"{PLUGINS}:Oracle", bench_data, out=tmp_path, config={"data": str(bench_data)},
+                                     figures=0)).read_text())
     for k, agg in res["per_context"].items():
         assert agg["xy_mse"]["value"] == 0.0 and agg["yaw_mse_rad2"]["value"] == 0.0, k
         assert agg["xy_mse"]["ci95"] == [0.0, 0.0]
@@ -64,7 +64,7 @@ def test_oracle_scores_zero_error_and_the_best_log_probabilities(bench_data: Pat
 
 
 def test_uniform_scores_the_analytic_log_probabilities(bench_data: Path, tmp_path: Path) -> None:
-    res = json.loads(run("uniform", bench_data, out=tmp_path, figures=0).read_text())
+    res = json.loads(run(BenchConfig("uniform", bench_data, out=tmp_path, figures=0)).read_text())
     src = EpisodeSource(bench_data)
     for k, agg in res["per_context"].items():
         assert agg["xy_logp"]["value"] == pytest.approx(-np.log(10000), abs=1e-9)
@@ -105,8 +105,8 @@ def test_ties_go_to_the_cell_nearest_the_centre_wherever_the_tied_cells_lie() ->
 
 def test_generative_grid_search_finds_the_truth_full_and_coarse(bench_data: Path, tmp_path: Path) -> None:
     for mode in ("full", "coarse"):
-        res = json.loads(run(f"{PLUGINS}:OracleGenerative", bench_data, out=tmp_path / mode, search=mode,
-                             config={"data": str(bench_data)}, figures=0).read_text())
+        res = json.loads(run(BenchConfig(f"{PLUGINS}:OracleGenerative", bench_data, out=tmp_path / mode,
+                                         config={"data": str(bench_data)}, figures=0, search=mode)).read_text())
         assert res["components"] == {"xy": True, "z": False, "yaw": True, "pitch": False}
         for agg in res["per_context"].values():
             assert agg["xy_mse"]["value"] == 0.0 and agg["yaw_mse_rad2"]["value"] == 0.0
@@ -124,7 +124,7 @@ def test_a_refined_run_scores_only_what_each_episode_asks_for(bench_data: Path, 
     from tests.benchmark.plugins_for_tests import OracleGenerative
 
     cfg = {"data": str(bench_data)}
-    res = json.loads(run(f"{PLUGINS}:OracleGenerative", bench_data, out=tmp_path, config=cfg, figures=0).read_text())
+    res = json.loads(run(BenchConfig(f"{PLUGINS}:OracleGenerative", bench_data, out=tmp_path, config=cfg, figures=0)).read_text())
     src, loc, alone = EpisodeSource(bench_data), OracleGenerative(config=cfg), SearchStats()
     for s in src.specs():
         search_scores(loc, src.batch([s]), conditioning_of(src.poses([s])[:, -1]), "refined", stats=alone)
@@ -156,8 +156,8 @@ def test_the_frame_cache_changes_nothing(bench_data: Path, tmp_path: Path) -> No
         assert np.array_equal(a.poses(ks), b.poses(ks)) and ba.context_images.shape == (len(ks), k, 3, 32, 32)
     sc = a.data.scene("test", 0, frames=[3])  # the tiny dataset is 32 px already: the cache is the identity
     assert np.allclose(a._images(np.array([0]), np.array([[3]]))[1][0], sc.images[0].transpose(2, 0, 1) / 255.0, atol=1e-7)
-    r1 = json.loads(run("nearest_image", bench_data, out=tmp_path / "c", figures=0).read_text())
-    r2 = json.loads(run("nearest_image", bench_data, out=tmp_path / "n", figures=0, use_cache=False).read_text())
+    r1 = json.loads(run(BenchConfig("nearest_image", bench_data, out=tmp_path / "c", figures=0)).read_text())
+    r2 = json.loads(run(BenchConfig("nearest_image", bench_data, out=tmp_path / "n", figures=0, use_cache=False)).read_text())
     assert r1["per_context"] == r2["per_context"]
 
 
@@ -203,7 +203,7 @@ def test_search_maps_are_the_normalized_likelihoods_of_the_grid() -> None:
     from baselines.nearest_view import NearestView
     from benchmark.belief import log_normalize
     from benchmark.checker import synthetic_batch
-    from benchmark.search import XY_BLOCK, conditioning_of, grid_search, search_scores
+    from benchmark.search import XY_BLOCK, SearchPlan, conditioning_of, grid_search, search_scores
 
     model = NearestView()
     batch, truth = synthetic_batch(b=3, k=5, seed=1)
@@ -211,13 +211,13 @@ def test_search_maps_are_the_normalized_likelihoods_of_the_grid() -> None:
     cand = np.repeat(truth[:, None], 10000, 1)
     cand[:, :, 0], cand[:, :, 1] = gx.ravel(), gy.ravel()
     direct = log_normalize(model.log_likelihood(model.encode(batch), batch, cand).reshape(3, 100, 100), (1, 2))
-    full = grid_search(model, batch, truth, mode="full", chunk=777)
+    full = grid_search(model, batch, truth, SearchPlan("full", chunk=777))
     assert np.allclose(full.xy, direct, rtol=0, atol=1e-12)
     # The harness's way (conditioning without the searched columns) gives the same maps, whatever the chunk.
-    cond = search_scores(model, batch, conditioning_of(truth), mode="full").belief()
+    cond = search_scores(model, batch, conditioning_of(truth), "full").belief()
     assert np.allclose(cond.xy, full.xy, rtol=0, atol=1e-12) and np.allclose(cond.yaw, full.yaw, rtol=0, atol=1e-12)
     # Coarse: every cell of a refined block has its own score, others their block centre's.
-    s = search_scores(model, batch, conditioning_of(truth), mode="coarse", chunk=100)
+    s = search_scores(model, batch, conditioning_of(truth), SearchPlan("coarse", chunk=100))
     coarse = s.belief().xy
     raw = model.log_likelihood(model.encode(batch), batch, cand).reshape(3, 100, 100)
     for b in range(3):
@@ -232,7 +232,7 @@ def test_search_maps_are_the_normalized_likelihoods_of_the_grid() -> None:
 def test_results_file_is_the_json_of_its_content_after_a_resume(bench_data: Path, tmp_path: Path) -> None:
     # results.json splices in the episodes' JSON written for partial.jsonl, including episodes read back
     # from a partial file: it must be exactly the compact JSON of what it holds.
-    first = run("uniform", bench_data, out=tmp_path, figures=0, contexts=(5, 10))
+    first = run(BenchConfig("uniform", bench_data, out=tmp_path, figures=0, contexts=(5, 10)))
     lines = tmp_path / "uniform" / "partial.jsonl"
     res = json.loads(first.read_text())
     assert first.read_text() == json.dumps(res, separators=(",", ":")) and not lines.exists()
@@ -240,7 +240,7 @@ def test_results_file_is_the_json_of_its_content_after_a_resume(bench_data: Path
     keep = [json.dumps(res["header"])] + [partial_line(json.dumps(e)) for e in res["episodes"] if e["k"] == 5]
     first.unlink()
     lines.write_text("\n".join(keep) + "\n")
-    again = run("uniform", bench_data, out=tmp_path, figures=0, contexts=(5, 10))
+    again = run(BenchConfig("uniform", bench_data, out=tmp_path, figures=0, contexts=(5, 10)))
     res2 = json.loads(again.read_text())
     assert again.read_text() == json.dumps(res2, separators=(",", ":"))
     assert res2["episodes"] == res["episodes"] and res2["timing"]["episodes_scored_now"] == len(res["episodes"]) // 2

@@ -20,7 +20,7 @@ from benchmark import check_localizer
 from benchmark.api import DiscriminativeLocalizer, LocalizerError
 from benchmark.belief import PoseBelief
 from benchmark.episodes import POSITION_SCALE, EpisodeBatch, EpisodeSource
-from benchmark.harness import BenchError, make_localizer, run
+from benchmark.harness import BenchConfig, BenchError, make_localizer, run
 from benchmark.registry import resolve
 from benchmark.results import partial_line
 
@@ -77,16 +77,17 @@ def test_frame_walking_plugins_find_nothing(bench_data: Path, tmp_path: Path, mo
                                             cls_name: str, search: str) -> None:
     log = tmp_path / "found.log"
     monkeypatch.setenv("MCLOC_TEST_LOG", str(log))
-    run(f"{PLUGINS}:{cls_name}", bench_data, out=tmp_path, config={"data": str(bench_data)}, search=search, figures=1)
+    run(BenchConfig(f"{PLUGINS}:{cls_name}", bench_data, out=tmp_path, config={"data": str(bench_data)}, figures=1,
+                    search=search))
     lines = [json.loads(line) for line in log.read_text().splitlines()]
     assert lines and all(found == [] for found in lines), lines[:3]
 
 
 def test_inputs_are_read_only_and_scoring_uses_the_harness_copies(bench_data: Path, tmp_path: Path) -> None:
     with pytest.raises(LocalizerError, match="plugin 'mutator' tried to write into its inputs, which are read-only"):
-        run(f"{PLUGINS}:Mutator", bench_data, out=tmp_path, figures=0)
-    forced = json.loads(run(f"{PLUGINS}:ForcedMutator", bench_data, out=tmp_path, figures=0).read_text())
-    honest = json.loads(run("uniform", bench_data, out=tmp_path, figures=0).read_text())
+        run(BenchConfig(f"{PLUGINS}:Mutator", bench_data, out=tmp_path, figures=0))
+    forced = json.loads(run(BenchConfig(f"{PLUGINS}:ForcedMutator", bench_data, out=tmp_path, figures=0)).read_text())
+    honest = json.loads(run(BenchConfig("uniform", bench_data, out=tmp_path, figures=0)).read_text())
     for k in ("5", "10", "20"):
         assert forced["per_context"][k]["xy_ctx_logmass"] == honest["per_context"][k]["xy_ctx_logmass"]
     with pytest.raises(LocalizerError, match="changed its input batch.context_poses"):
@@ -173,7 +174,7 @@ def test_recall_thresholds_count_whole_cell_errors_exactly() -> None:
 def test_a_log_probability_of_minus_inf_is_floored_and_the_file_is_strict_json(bench_data: Path, tmp_path: Path) -> None:
     from benchmark.metrics import LOGP_FLOOR
 
-    path = run(f"{PLUGINS}:GenerativeRulesOut", bench_data, out=tmp_path, search="coarse", figures=0)
+    path = run(BenchConfig(f"{PLUGINS}:GenerativeRulesOut", bench_data, out=tmp_path, figures=0, search="coarse"))
 
     def refuse(token: str) -> None:
         raise AssertionError(f"non-strict JSON token {token}")
@@ -196,7 +197,7 @@ def test_a_corrupted_shard_is_refused_by_name_and_no_cache_temp_is_left(bench_da
     from walker.shards import ShardError
 
     with pytest.raises(ShardError, match=f"shard {shard} is corrupted"):
-        run("uniform", data, out=tmp_path / "r", figures=0)
+        run(BenchConfig("uniform", data, out=tmp_path / "r", figures=0))
     r = subprocess.run([*BENCH, "--model", "uniform", "--data", str(data), "--out", str(tmp_path / "r")],
                        capture_output=True, text=True)
     assert r.returncode == 2 and "is corrupted" in r.stderr
@@ -217,30 +218,30 @@ def test_a_corrupted_shard_is_refused_by_name_and_no_cache_temp_is_left(bench_da
 
 
 def test_resume_truncates_a_cut_last_line(bench_data: Path, tmp_path: Path) -> None:
-    first = json.loads(run("uniform", bench_data, out=tmp_path / "a", figures=0).read_text())
+    first = json.loads(run(BenchConfig("uniform", bench_data, out=tmp_path / "a", figures=0)).read_text())
     part = tmp_path / "b" / "uniform" / "partial.jsonl"
     part.parent.mkdir(parents=True)
     lines = [json.dumps(first["header"])] + [partial_line(json.dumps(e)) for e in first["episodes"][:2]]
     part.write_text("\n".join(lines) + "\n" + partial_line(json.dumps(first["episodes"][2]))[:40])  # a kill mid-line
-    again = json.loads(run("uniform", bench_data, out=tmp_path / "b", figures=0).read_text())
+    again = json.loads(run(BenchConfig("uniform", bench_data, out=tmp_path / "b", figures=0)).read_text())
     assert again["episodes"] == first["episodes"] and again["timing"]["episodes_scored_now"] == len(first["episodes"]) - 2
 
 
 def test_same_run_is_recognized_by_fingerprint_not_path(bench_data: Path, tmp_path: Path,
                                                         monkeypatch: pytest.MonkeyPatch) -> None:
-    path = run("uniform", bench_data, out=tmp_path, figures=0)
+    path = run(BenchConfig("uniform", bench_data, out=tmp_path, figures=0))
     before = path.read_text()
     monkeypatch.chdir(bench_data.parent)
-    assert run("uniform", Path("..") / bench_data.parent.name / bench_data.name, out=tmp_path, figures=0) == path
+    assert run(BenchConfig("uniform", Path("..") / bench_data.parent.name / bench_data.name, out=tmp_path, figures=0)) == path
     assert path.read_text() == before
 
 
 def test_results_carry_the_schema_and_tables_refuse_mixed_runs(bench_data: Path, tmp_path: Path) -> None:
     from benchmark.results import Results
 
-    a = run("uniform", bench_data, out=tmp_path / "a", figures=0)
-    b = run("context_prior", bench_data, out=tmp_path / "a", figures=0)
-    c = run("nearest_view", bench_data, out=tmp_path / "c", figures=0, search="coarse", seed=1)
+    a = run(BenchConfig("uniform", bench_data, out=tmp_path / "a", figures=0))
+    b = run(BenchConfig("context_prior", bench_data, out=tmp_path / "a", figures=0))
+    c = run(BenchConfig("nearest_view", bench_data, out=tmp_path / "c", figures=0, seed=1, search="coarse"))
     res = Results.load(a)
     assert res.header.protocol == "mcloc-loc-v2" and res.header.model.target == "baselines.uniform:Uniform"
     assert res.header.model.package == "mcloc" and res.metrics["xy_logp"]["higher_is_better"] is True
@@ -300,12 +301,12 @@ def test_prebuilt_full_search_candidates_score_as_built_on_the_fly(bench_data: P
     from benchmark.metrics import score_batch
     from benchmark.search import grid_search
 
-    path = run("nearest_view", bench_data, out=tmp_path / "r", figures=0, contexts=(5,), search="full")
+    path = run(BenchConfig("nearest_view", bench_data, out=tmp_path / "r", figures=0, contexts=(5,), search="full"))
     got = json.loads(Path(path).read_text())["episodes"]
     src = EpisodeSource(bench_data)
     specs = src.specs((5,))
     poses = src.poses(specs)
-    belief = grid_search(NearestView(), src.batch(specs), poses[:, -1], mode="full")
+    belief = grid_search(NearestView(), src.batch(specs), poses[:, -1], "full")
     want = score_batch(belief, poses[:, -1], poses[:, :-1], src.describe()["position_scale"])
     assert [g["xy_logp_true"] for g in got] == pytest.approx([w["xy_logp_true"] for w in want], abs=1e-9)
     assert [g["yaw_est"] for g in got] == [w["yaw_est"] for w in want]
@@ -313,12 +314,12 @@ def test_prebuilt_full_search_candidates_score_as_built_on_the_fly(bench_data: P
 
 def test_the_package_of_a_plugin_class_is_its_distribution_or_none() -> None:
     from baselines.nearest_view import NearestView
-    from benchmark.harness import _package_of
+    from benchmark.plugins import package_of
 
-    assert _package_of(NearestView) == ("mcloc", importlib.metadata.version("mcloc"))
-    assert _package_of(np.ndarray) == ("numpy", np.__version__)      # no entry point: found by its files
+    assert package_of(NearestView) == ("mcloc", importlib.metadata.version("mcloc"))
+    assert package_of(np.ndarray) == ("numpy", np.__version__)      # no entry point: found by its files
     loose = type("Loose", (), {"__module__": "mcloc_plugin_123"})     # a file.py:Class plugin
-    assert _package_of(loose) == (None, None)
+    assert package_of(loose) == (None, None)
 
 
 def test_two_openers_of_a_missing_frame_cache_build_it_once(bench_data: Path, tmp_path: Path,

@@ -63,8 +63,8 @@ def test_refined_maps_match_the_full_search_at_a_fraction_of_its_cost(width: flo
     batch, truth = _batch(12)
     loc = _Bumps(config={"width": width, "ripple": ripple})
     full_stats, refined_stats = SearchStats(), SearchStats()
-    full = grid_search(loc, batch, truth, mode="full", stats=full_stats)
-    refined = grid_search(loc, batch, truth, mode="refined", stats=refined_stats)
+    full = grid_search(loc, batch, truth, "full", stats=full_stats)
+    refined = grid_search(loc, batch, truth, "refined", stats=refined_stats)
     f_xy, r_xy = full.xy.reshape(12, -1), refined.xy.reshape(12, -1)
     assert (f_xy.argmax(1) == r_xy.argmax(1)).all()
     assert (full.yaw.argmax(1) == refined.yaw.argmax(1)).all()
@@ -91,8 +91,8 @@ def test_refined_holds_the_truths_bound_where_a_flat_rough_map_puts_little_mass(
                     + np.cos(yaw - np.pi * p[..., 4]) + 0.2 * np.sin(29 * yaw))
 
     batch, truth = _batch(6)
-    full = grid_search(FlatRough(), batch, truth, mode="full")
-    refined = grid_search(FlatRough(), batch, truth, mode="refined")
+    full = grid_search(FlatRough(), batch, truth, "full")
+    refined = grid_search(FlatRough(), batch, truth, "refined")
     for f, r in ((full.xy.reshape(6, -1), refined.xy.reshape(6, -1)), (full.yaw, refined.yaw)):
         least = f <= np.quantile(f, 0.25, axis=1, keepdims=True)  # the quarter of cells the model likes least
         assert (np.abs(f - r) * least).sum() / least.sum() <= 0.05
@@ -111,8 +111,8 @@ def test_refined_follows_a_rough_region_far_from_the_mass() -> None:
                     + 20 * np.cos(yaw - np.pi * p[..., 4]))
 
     batch, truth = _batch(6)
-    full = grid_search(RoughPatch(), batch, truth, mode="full")
-    refined = grid_search(RoughPatch(), batch, truth, mode="refined")
+    full = grid_search(RoughPatch(), batch, truth, "full")
+    refined = grid_search(RoughPatch(), batch, truth, "refined")
     d = np.abs(full.xy - refined.xy).reshape(6, -1)
     assert d.max() <= REFINE_CELL_NATS and d.mean(1).max() <= 0.05
 
@@ -173,9 +173,9 @@ def test_an_episodes_refined_scores_do_not_depend_on_its_batch() -> None:
     # which cells are scored, and every estimate, come from the episode's own scores alone
     batch, truth = _batch(6)
     loc = _Bumps()
-    together = search_scores(loc, batch, conditioning_of(truth), mode="refined")
+    together = search_scores(loc, batch, conditioning_of(truth), "refined")
     for i in (0, 3, 5):
-        alone = search_scores(loc, batch.subset([i]), conditioning_of(truth[i:i + 1]), mode="refined")
+        alone = search_scores(loc, batch.subset([i]), conditioning_of(truth[i:i + 1]), "refined")
         assert np.array_equal(alone.xy[0], together.xy[i]) and np.array_equal(alone.yaw[0], together.yaw[i])
 
 
@@ -190,7 +190,7 @@ def test_refined_scores_every_cell_of_a_map_too_rough_to_interpolate() -> None:
 
     batch, truth = _batch(2)
     stats = SearchStats()
-    refined = grid_search(Rough(), batch, truth, mode="refined", stats=stats)
-    full = grid_search(Rough(), batch, truth, mode="full")
+    refined = grid_search(Rough(), batch, truth, "refined", stats=stats)
+    full = grid_search(Rough(), batch, truth, "full")
     assert (full.xy.reshape(2, -1).argmax(1) == refined.xy.reshape(2, -1).argmax(1)).all()
     assert stats.candidates > 0.9 * 2 * (X.n * Y.n + YAW.n)

@@ -1,0 +1,120 @@
+"""Building a plugin and saying what it is: the lowest floor of the benchmark's execution core.
+
+:func:`make_localizer` resolves a model spec (:mod:`benchmark.registry`) and builds it with its config, device
+and checkpoint; :func:`describe` is what a run records of that instance; :class:`PluginSpec` is how a plugin
+host (:mod:`benchmark.hosts`) builds its own copy. The defaults that depend on the plugin's kind and device
+(episodes per call, search processes) live here too, for the harness and both backends.
+"""
+
+from __future__ import annotations
+
+import inspect
+import os
+from dataclasses import dataclass
+from importlib.metadata import PackageNotFoundError, entry_points, packages_distributions, version
+from pathlib import Path
+from typing import Any
+
+from mcloc.devices import check_device
+from mcloc.errors import McLocError
+from mcloc.files import not_a_file
+from walker.shards import sha256
+
+from .api import Localizer, LocalizerError
+from .registry import GROUP, resolve
+from .results import ModelInfo
+
+
+class BenchError(McLocError):
+    """Bad arguments or an output folder holding another run (the CLI exits with code 2)."""
+
+
+DISCRIMINATIVE_BATCH = 16
+GENERATIVE_BATCH_GPU = 4
+
+
+@dataclass(frozen=True)
+class PluginSpec:
+    """How a host builds its instance: what :func:`make_localizer` takes, the config as the run records it."""
+
+    model: str
+    config: dict[str, Any]
+    device: str
+    checkpoint: str | None
+
+
+def package_of(cls: type) -> tuple[str | None, str | None]:
+    """The installed distribution providing ``cls``'s module, and its version (None for a loose file)."""
+    top = cls.__module__.split(".")[0]
+    # a registered plugin's entry point names its distribution (fast): the one naming this class, else one
+    # from the same top-level package
+    mine = f"{cls.__module__}:{cls.__qualname__}"
+    same = [ep for ep in entry_points(group=GROUP) if ep.dist is not None and ep.value.split(".")[0].split(":")[0] == top]
+    if same:
+        ep = next((e for e in same if e.value == mine), same[0])
+        return ep.dist.name, ep.dist.version
+    dists = packages_distributions().get(top)  # reads every installed distribution's file list (~0.1 s)
+    if not dists:
+        return None, None
+    try:
+        return dists[0], version(dists[0])
+    except PackageNotFoundError:
+        return dists[0], None
+
+
+def make_localizer(model: str, config: dict[str, Any] | None = None, device: str = "cpu",
+                   checkpoint: Path | str | None = None) -> Localizer:
+    """Resolve ``model`` (name, module:Class or file.py:Class) and build it with ``config`` on ``device``
+    (``cuda:N`` keeps its index)."""
+    check_device(device, BenchError)
+    cls = resolve(model)
+    try:
+        loc = cls(config=config, device=device)
+    except TypeError as e:
+        if inspect.isabstract(cls):
+            raise LocalizerError(f"model {model!r} is incomplete: {e}") from e
+        raise
+    if checkpoint is None:
+        checkpoint = loc.default_checkpoint()
+        if checkpoint is None and cls.requires_checkpoint:
+            raise BenchError(cls.checkpoint_help())
+    elif why := not_a_file(checkpoint, "checkpoint file"):
+        raise BenchError(f"--checkpoint {checkpoint} {why}")
+    if checkpoint is not None:
+        loc.load_checkpoint(Path(checkpoint))
+        loc.checkpoint_path = Path(checkpoint)
+    return loc
+
+
+def build(spec: PluginSpec) -> Localizer:
+    """The instance ``spec`` describes."""
+    return make_localizer(spec.model, spec.config, spec.device, spec.checkpoint)
+
+
+def describe(model: str, loc: Localizer) -> ModelInfo:
+    """What a run records of the plugin ``model`` built as ``loc``: its class, package, resolved config, device and
+    checkpoint (with its sha256)."""
+    cls = type(loc)
+    package, package_version = package_of(cls)
+    ck = loc.checkpoint_path
+    return ModelInfo(spec=model, name=loc.name, kind=loc.kind, target=f"{cls.__module__}:{cls.__qualname__}",
+                     package=package, package_version=package_version, config=loc.config, device=loc.device,
+                     checkpoint=str(ck) if ck else None, checkpoint_sha256=sha256(ck) if ck else None,
+                     checkpoint_trained_on=loc.checkpoint_fingerprint() if ck else None)
+
+
+def default_batch(kind: str, device: str) -> int:
+    """Episodes per plugin call: 16 for a discriminative model; for a generative one, 1 on the CPU, because the
+    refined search asks each episode for its own candidates and a call holds, per episode, as many as the
+    batch's most demanding episode asks for (the others are padded, and the padding costs what a candidate
+    does; docs/benchmark.md); on a GPU, :data:`GENERATIVE_BATCH_GPU` (larger calls; not measured there)."""
+    if kind != "generative":
+        return DISCRIMINATIVE_BATCH
+    return GENERATIVE_BATCH_GPU if device.startswith("cuda") else 1
+
+
+def default_workers(device: str) -> int:
+    """x, y search processes: one per core this process may use (one thread each), or one on a GPU."""
+    if device != "cpu":
+        return 1
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)

@@ -17,6 +17,7 @@ Examples:
 from __future__ import annotations
 
 import json
+import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -31,8 +32,9 @@ from mcloc.signals import stop_words
 from .checker import check_localizer
 from .config import SEARCH_CHOICES, BenchConfig, option_fields
 from .harness import run
-from .registry import registered, resolve
+from .registry import absolute, registered, resolve
 from .report import merge_tables
+from .sandbox import Sandbox, check_available, plugin_paths, run_command
 from .search import SearchPlan
 
 
@@ -86,12 +88,12 @@ def _run_options(f: Any) -> Any:
     field's, so the options cannot drift from the config."""
     for fld, owner, meta in reversed(option_fields()):
         flag = meta["flag"] or "--" + fld.name.replace("_", "-")
-        name = f"{owner}_{fld.name}"
+        name = f"{owner}__{fld.name}"
         help_ = meta["help"]
         choices = (SEARCH_CHOICES if owner == "search" else BenchConfig.CHOICES).get(fld.name)
         if fld.name == "model":
             f = click.option(flag, name, required=True, help=help_)(f)
-        elif fld.type in ("bool",):  # a True default switched off by a --no-... flag
+        elif fld.type in ("bool",):  # a flag: --sandbox switches on, --no-cache off
             f = click.option(flag, name, is_flag=True, help=help_)(f)
         elif fld.name == "contexts":
             f = click.option(flag, name, default=",".join(map(str, fld.default)), show_default=True, help=help_)(f)
@@ -106,8 +108,8 @@ def _run_options(f: Any) -> Any:
                              help=help_)(f)
         else:
             kind = {"int | None": int, "float | None": float, "str | None": str, "int": int, "str": str}[fld.type]
-            f = click.option(flag, name, type=kind, default=fld.default, show_default=fld.default is not None,
-                             help=help_)(f)
+            show = fld.default is not None
+            f = click.option(flag, name, type=kind, default=fld.default, show_default=show, help=help_)(f)
     return f
 
 
@@ -116,14 +118,18 @@ def _run_options(f: Any) -> Any:
 @click.option("--quiet", is_flag=True)
 def run_cmd(quiet: bool, **options: Any) -> None:
     """Score a localizer on the test split at each context size (the default command)."""
-    run_opts = {k[4:]: v for k, v in options.items() if k.startswith("run_")}
-    search = SearchPlan(**{k[7:]: v for k, v in options.items() if k.startswith("search_")})
+    parts: dict[str, dict[str, Any]] = {"run": {}, "search": {}, "limits": {}}
+    for key, v in options.items():
+        owner, name = key.split("__", 1)
+        parts[owner][name] = v
+    run_opts = parts["run"]
     run_opts["use_cache"] = not run_opts["use_cache"]  # the option is --no-cache
     run_opts["contexts"] = _contexts(run_opts["contexts"])
     run_opts["config"] = _config(run_opts["config"])
     progress = LazyBar("episode", quiet)
     try:
-        path = run(BenchConfig(**run_opts, search=search), progress)
+        path = run(BenchConfig(**run_opts, search=SearchPlan(**parts["search"]), limits=Sandbox(**parts["limits"])),
+                   progress)
     except McLocError as e:
         progress.close()
         _fail(str(e))
@@ -156,8 +162,21 @@ def ls_cmd() -> None:
 @click.option("--config", "config", default=None)
 @click.option("--device", default="cpu", show_default=True)
 @click.option("--quick", is_flag=True, help="only the cheap checks (one small coarse-search batch), for big models")
-def validate_cmd(model: str, config: str | None, device: str, quick: bool) -> None:
+@click.option("--sandbox", is_flag=True, help="run the checks, and so the plugin's code, in the sandbox that "
+              "mcloc-bench run --sandbox uses")
+def validate_cmd(model: str, config: str | None, device: str, quick: bool, sandbox: bool) -> None:
     """Run the conformance checks (benchmark.check_localizer) on a localizer."""
+    if sandbox:
+        box = Sandbox()
+        target = absolute(model)
+        cmd = [sys.executable, "-m", "benchmark.cli", "validate", "--model", target, "--config",
+               json.dumps(_config(config)), "--device", device, *(["--quick"] if quick else [])]
+        path = os.pathsep.join(p for p in sys.path if p)
+        try:
+            check_available(box)
+            sys.exit(run_command(box, cmd, plugin_paths(target, None), {"PYTHONPATH": path}, device))
+        except McLocError as e:
+            _fail(str(e))
     try:
         rep = check_localizer(resolve(model), config=_config(config), device=device, quick=quick)
     except McLocError as e:

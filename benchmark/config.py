@@ -13,6 +13,7 @@ from mcloc.dask_client import BACKENDS, check_scheduler_address
 
 from .episodes import DEFAULT_CONTEXTS, DEFAULT_IMAGE_SIZE, DEFAULT_SEED
 from .plugins import BenchError
+from .sandbox import Sandbox
 from .search import MODES, SearchPlan
 
 
@@ -31,6 +32,13 @@ SEARCH_HELP = {
 }
 """The :class:`SearchPlan` fields that are ``mcloc-bench run`` options (the others are the library's)."""
 SEARCH_CHOICES = {"mode": MODES}
+SANDBOX_HELP = {
+    "memory_mb": opt("address space of each sandboxed plugin process, in MiB", "--sandbox-memory"),
+    "processes": opt("processes and threads of each sandboxed plugin process, all it starts included",
+                     "--sandbox-processes"),
+    "open_files": opt("open files of each sandboxed plugin process", "--sandbox-files"),
+}
+"""The :class:`Sandbox` fields that are ``mcloc-bench run`` options."""
 
 
 @dataclass(frozen=True)
@@ -61,6 +69,10 @@ class BenchConfig:
     backend: str = field(default="local", metadata=opt("dask: spread the batches over a Dask cluster's workers"))
     scheduler: str | None = field(default=None, metadata=opt(
         "Dask scheduler address for --backend dask [default: a LocalCluster on this machine]"))
+    sandbox: bool = field(default=False, metadata=opt(
+        "run every process that executes plugin code in a bubblewrap sandbox: no network, no other process, none "
+        "of the file system but the Python environment and the plugin (docs/plugins.md, Submitting)"))
+    limits: Sandbox = Sandbox()
     image_size: int = DEFAULT_IMAGE_SIZE
 
     CHOICES = {"backend": BACKENDS}
@@ -75,6 +87,11 @@ class BenchConfig:
         set_(self, "config", dict(self.config or {}))
         if isinstance(self.search, str):
             set_(self, "search", SearchPlan(self.search))
+
+    @property
+    def box(self) -> Sandbox | None:
+        """The sandbox plugin processes run in, or None."""
+        return self.limits if self.sandbox else None
 
     def check(self) -> None:
         """Raise :class:`BenchError` naming the first bad option (before any work: nothing is written)."""
@@ -95,6 +112,8 @@ class BenchConfig:
             raise BenchError(f"--contexts names a context size twice: {ks}")
         if (why := self.search.problem()) is not None:
             raise BenchError(why)
+        if (why := self.limits.problem()) is not None:
+            raise BenchError(why)
         if self.batch_size is not None and self.batch_size < 1:
             raise BenchError(f"--batch-size must be >= 1, got {self.batch_size}")
         if self.episodes is not None and self.episodes < 1:
@@ -111,12 +130,14 @@ class BenchConfig:
 
 def option_fields() -> list[tuple[Any, str, dict[str, Any]]]:
     """``(field, owner, metadata)`` for every ``mcloc-bench run`` option, in the order of the fields: ``owner`` is
-    ``"run"`` for a :class:`BenchConfig` field and ``"search"`` for a :class:`SearchPlan` one (whose options
-    take the place of the ``search`` field)."""
+    ``"run"`` for a :class:`BenchConfig` field, ``"search"`` for a :class:`SearchPlan` one and ``"limits"`` for a
+    :class:`Sandbox` one (whose options take the place of the nested field)."""
     out: list[tuple[Any, str, dict[str, Any]]] = []
     for f in fields(BenchConfig):
         if f.name == "search":
             out += [(g, "search", SEARCH_HELP[g.name]) for g in fields(SearchPlan) if g.name in SEARCH_HELP]
+        elif f.name == "limits":
+            out += [(g, "limits", SANDBOX_HELP[g.name]) for g in fields(Sandbox)]
         elif "help" in f.metadata:
             out.append((f, "run", dict(f.metadata)))
     return out

@@ -31,12 +31,13 @@ from mcloc.signals import stops_handled
 
 from .api import LocalizerError
 from .episodes import EpisodeSource
-from .hosts import Host, Result, Role
+from .hosts import Host, Result, Role, describe_in_host
 from .messages import Received
 from .pipeline import Job, Scorer
 from .plugins import BenchError, PluginSpec, default_workers
 from .registry import absolute
 from .results import ModelInfo
+from .sandbox import Sandbox, SandboxError
 from .search import SearchInput, SearchPlan, masked, search_scores_of
 
 # a run of which no task has used this worker's hosts for this long has its hosts here closed: a run ends by
@@ -110,8 +111,7 @@ def _close_idle_hosts() -> None:
                 del _active[run_id]
                 idle += [_hosts.pop(k) for k in keys]
         for host, busy in idle:
-            host.proc.kill()
-            host.proc.wait()
+            host.kill()
             busy.release()
 
 
@@ -154,37 +154,32 @@ def release_hosts(run_id: str) -> int:
     for h in mine:
         # killed, not asked to stop: a host still busy with a cancelled task would finish it first, and its
         # pipes are that task's to close (batch_task sees the run ended)
-        h.proc.kill()
-        h.proc.wait()
+        h.kill()
     return len(mine)
 
 
-def describe_task(spec: PluginSpec) -> ModelInfo | McLocError:
+def describe_task(spec: PluginSpec, sandbox: Sandbox | None = None) -> ModelInfo | McLocError:
     """On a worker: build the plugin of ``spec`` in a host of its own (so that neither its memory nor a GPU
     context stays in the worker), and say what the run records of it. A user's error (no GPU there, a bad
     checkpoint) is returned, not raised: a raised one is logged by the worker, traceback and all, on the
     caller's terminal when the cluster is local."""
     import socket
 
-    host = Host(spec, Role("describe"))
     try:
-        info = host.ready()
-        assert info is not None  # a describe host's ready carries it
-        return info
-    except (BenchError, LocalizerError) as e:
+        return describe_in_host(spec, sandbox)
+    except (BenchError, LocalizerError, SandboxError) as e:
         return type(e)(f"on Dask worker {socket.gethostname()}: {e}")
-    finally:
-        host.close()
 
 
 def describe_on_cluster(client: Any, model: str, config: dict[str, Any] | None, device: str,
-                        checkpoint: Path | str | None) -> tuple[ModelInfo, PluginSpec]:
+                        checkpoint: Path | str | None, sandbox: Sandbox | None = None) -> tuple[ModelInfo, PluginSpec]:
     """What the run records of the plugin, built once on one of ``client``'s workers, and the spec every worker's
     hosts build it from: its config as resolved there. A ``checkpoint`` is taken to be at the same path on every
     machine, as the dataset is, and so is a plugin file: paths relative to this process's folder."""
     target = absolute(model)
     ck = None if checkpoint is None else str(Path(checkpoint).resolve())
-    info = client.submit(describe_task, PluginSpec(target, dict(config or {}), device, ck), pure=False).result()
+    info = client.submit(describe_task, PluginSpec(target, dict(config or {}), device, ck), sandbox,
+                         pure=False).result()
     if isinstance(info, McLocError):
         raise info
     spec = PluginSpec(target, dict(info.config), device, info.checkpoint)
@@ -219,13 +214,14 @@ def close(client: Any) -> None:
 
 
 def execute_dask(job: Job, spec: PluginSpec, plan: SearchPlan, client: Any,
-                 progress: Callable[[int, int], None] | None = None, in_flight: int | None = None) -> Path:
+                 progress: Callable[[int, int], None] | None = None, in_flight: int | None = None,
+                 sandbox: Sandbox | None = None) -> Path:
     """Run ``job`` on the cluster behind ``client`` (one thread per host, as the Dask workers have); the results'
     path."""
     from distributed import as_completed
 
     works = ("xy", "yaw") if job.generative else ("localize",)
-    roles = {w: Role(w, replace(plan, threads=1)) for w in works}
+    roles = {w: Role(w, replace(plan, threads=1), sandbox) for w in works}
     src = job.src
     data = (str(src.root.resolve()), src.image_size, src.use_cache, src.fingerprint)
     n_parts, total = len(job.parts), len(job.specs)

@@ -29,10 +29,12 @@ from .calls import Caller, stop_noted
 from .config import BenchConfig
 from .dask_backend import close, connect, describe_on_cluster, execute_dask
 from .episodes import PROTOCOL, EpisodeSource, EpisodeSpec
+from .hosts import describe_in_host
 from .pipeline import HostPlan, Job, batch_plan, execute
 from .plugins import BenchError, PluginSpec, default_batch, default_workers, describe, make_localizer
 from .report import markdown_table, write_csv, write_figures
 from .results import RESULTS_VERSION, ModelInfo, PartialLog, Results, ResultsError, RunHeader, metric_info, now
+from .sandbox import check_available
 
 __all__ = ["BenchConfig", "BenchError", "Interrupted", "make_localizer", "run"]
 
@@ -61,7 +63,8 @@ def _versions() -> dict[str, str]:
 def _header(info: ModelInfo, src: EpisodeSource, cfg: BenchConfig) -> RunHeader:
     return RunHeader(results_version=RESULTS_VERSION, protocol=PROTOCOL, dataset=src.describe(), model=info,
                      seed=cfg.seed, contexts=list(cfg.contexts), episodes_per_context=cfg.episodes,
-                     image_size=cfg.image_size, search=cfg.search.mode if info.kind == "generative" else None)
+                     image_size=cfg.image_size, search=cfg.search.mode if info.kind == "generative" else None,
+                     sandbox=cfg.box.record() if cfg.box is not None else None)
 
 
 def _open_run(run_dir: Path, header: RunHeader) -> tuple[Path, PartialLog | None]:
@@ -86,21 +89,29 @@ def run(cfg: BenchConfig, progress: Callable[[int, int], None] | None = None) ->
     setting means); returns the path of ``results.json``. ``progress(done, total)`` is called as episodes are
     scored. Bad settings raise :class:`BenchError` before anything is written."""
     cfg.check()
+    if cfg.box is not None:
+        check_available(cfg.box)  # never a run without the sandbox it was asked for
     t_start = time.perf_counter()
     client = None
     try:
+        box: list[Localizer] = []
         if cfg.backend == "dask":
             # the plugin is built on a worker, never here: its device (and what its config resolves to there) is
             # the workers', so a run sent from a login node without a GPU can still use --device cuda
             check_device(cfg.device, BenchError, here=False)
             client = connect(cfg.scheduler, cfg.workers)
-            info, spec = describe_on_cluster(client, cfg.model, cfg.config, cfg.device, cfg.checkpoint)
-            box: list[Localizer] = []
+            info, spec = describe_on_cluster(client, cfg.model, cfg.config, cfg.device, cfg.checkpoint, cfg.box)
+        elif cfg.box is not None:  # the plugin's code runs in sandboxed hosts only, never here
+            check_device(cfg.device, BenchError)
+            ck = None if cfg.checkpoint is None else str(cfg.checkpoint)
+            info = describe_in_host(PluginSpec(cfg.model, dict(cfg.config), cfg.device, ck), cfg.box)
+            spec = PluginSpec(cfg.model, dict(info.config), cfg.device, info.checkpoint)
+            info = replace(info, spec=cfg.model, checkpoint=info.checkpoint if ck is None else ck)
         else:
             loc = make_localizer(cfg.model, cfg.config, cfg.device, cfg.checkpoint)
             info = describe(cfg.model, loc)
             spec = PluginSpec(cfg.model, dict(loc.config), cfg.device, info.checkpoint)
-            box = [loc]
+            box.append(loc)
             # nothing of the episodes is a local of this frame, which stays on the stack beside the plugin; nor the
             # plugin, which _run_locked releases where other processes do the scoring
             del loc
@@ -150,11 +161,11 @@ def _run_locked(info: ModelInfo, spec: PluginSpec, box: list[Localizer], client:
               t_start=t_start)
     del src, log, specs, parts, todo, figure_specs, redo  # the worker has them: none stays beside the plugin
     if client is not None:
-        return execute_dask(job, spec, cfg.search, client, progress)
+        return execute_dask(job, spec, cfg.search, client, progress, sandbox=cfg.box)
     runner: Caller | HostPlan
-    if generative:  # the searches run in hosts of their own (benchmark.hosts), each loading the plugin
+    if generative or cfg.box is not None:  # in hosts of their own (benchmark.hosts), each loading the plugin
         _release(box)
-        runner = HostPlan(spec, cfg.search, cfg.workers or default_workers(spec.device))
+        runner = HostPlan(spec, cfg.search, cfg.workers or default_workers(spec.device), generative, cfg.box)
     else:
         runner = Caller(box.pop(), cfg.search)
     return execute(runner, job, progress)

@@ -19,8 +19,9 @@ import os
 import subprocess
 import sys
 import threading
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from multiprocessing.connection import Connection, wait
+from pathlib import Path
 from queue import Queue
 from typing import Any
 
@@ -32,7 +33,9 @@ from .api import LocalizerError
 from .calls import Caller
 from .episodes import EpisodeBatch, owned_read_only
 from .plugins import PluginSpec, build, describe
+from .registry import absolute
 from .results import ModelInfo
+from .sandbox import Sandbox, launch, plugin_paths, remove_cgroup
 from .search import SearchInput, SearchPlan, search_scores_of
 
 WORKS = ("xy", "yaw", "localize", "describe")  # describe: build the plugin, say what it is, end
@@ -42,10 +45,12 @@ THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
 @dataclass(frozen=True)
 class Role:
     """What a host does: ``work`` (a search kind, ``"xy"`` or ``"yaw"``, ``"localize"``, or ``"describe"``), with the
-    run's :class:`~benchmark.search.SearchPlan` (its mode, chunk, call timeout and the host's thread count)."""
+    run's :class:`~benchmark.search.SearchPlan` (its mode, chunk, call timeout and the host's thread count; 0:
+    the libraries' own default), and the :class:`~benchmark.sandbox.Sandbox` it runs in (None: none)."""
 
     work: str
     plan: SearchPlan = SearchPlan()
+    sandbox: Sandbox | None = None
 
 
 @dataclass
@@ -69,12 +74,30 @@ class Host:
         if role.work not in WORKS:
             raise ValueError(f"host work must be one of {WORKS}, got {role.work!r}")
         self.spec, self.role = spec, role
+        self.cgroup: Path | None = None
         r_task, w_task = os.pipe()
         r_res, w_res = os.pipe()
-        env = dict(os.environ, **{v: str(role.plan.threads) for v in THREAD_VARS})
-        env["PYTHONPATH"] = os.pathsep.join(p for p in sys.path if p)  # resolves plugins as this process does
-        self.proc = subprocess.Popen([sys.executable, "-m", "benchmark.hosts", str(r_task), str(w_res)],
-                                     pass_fds=(r_task, w_res), env=env, stdin=subprocess.DEVNULL)
+        threads = {v: str(role.plan.threads) for v in THREAD_VARS} if role.plan.threads else {}
+        path = os.pathsep.join(p for p in sys.path if p)  # resolves plugins as this process does
+        cmd = [sys.executable, "-m", "benchmark.hosts", str(r_task), str(w_res)]
+        try:
+            if role.sandbox is None:
+                env = dict(os.environ, PYTHONPATH=path, **threads)
+                self.proc = subprocess.Popen(cmd, pass_fds=(r_task, w_res), env=env, stdin=subprocess.DEVNULL)
+            else:
+                # the sandbox has its own working folder: the plugin's file and checkpoint by absolute path
+                ck = None if spec.checkpoint is None else str(Path(spec.checkpoint).resolve())
+                spec = replace(spec, model=absolute(spec.model), checkpoint=ck)
+                go = launch(role.sandbox, cmd, plugin_paths(spec.model, spec.checkpoint),
+                            {"PYTHONPATH": path, **threads}, spec.device)
+                self.cgroup = go.cgroup
+                self.proc = subprocess.Popen(go.argv, pass_fds=(r_task, w_res), env=go.env, preexec_fn=go.preexec,
+                                             stdin=subprocess.DEVNULL)
+        except BaseException:
+            for fd in (r_task, w_task, r_res, w_res):
+                os.close(fd)
+            remove_cgroup(self.cgroup)
+            raise
         os.close(r_task)
         os.close(w_res)
         self.tx = Connection(w_task, readable=False)
@@ -134,6 +157,12 @@ class Host:
     def close(self) -> None:
         close_hosts([self])
 
+    def kill(self) -> None:
+        """End the host at once (a sandboxed one with all it started), and remove its cgroup."""
+        self.proc.kill()
+        self.proc.wait()
+        remove_cgroup(self.cgroup)
+
 
 def close_hosts(hosts: list[Host], grace_s: float = 5.0) -> None:
     """Stop every host, give them ``grace_s`` seconds together to finish their current call, then kill the rest."""
@@ -148,6 +177,7 @@ def close_hosts(hosts: list[Host], grace_s: float = 5.0) -> None:
         except subprocess.TimeoutExpired:
             h.proc.kill()
             h.proc.wait()
+        remove_cgroup(h.cgroup)
 
 
 def start_hosts(spec: PluginSpec, roles: list[Role]) -> list[Host]:
@@ -184,6 +214,9 @@ def _serve(rx: Connection, tx: Connection) -> None:
         loc = build(spec)
         info = describe(spec.model, loc) if role.work == "describe" else None  # hashes the checkpoint: only here
     except BaseException as e:  # noqa: BLE001 - handed to the parent, which raises it
+        if not isinstance(e, Exception):  # SystemExit, KeyboardInterrupt: the parent must not end as the plugin asks
+            e = LocalizerError(f"model {spec.model!r} raised {type(e).__name__}({e}) while it was imported or built: a "
+                               "plugin must not exit or interrupt the run")
         tx.send(("failed", _picklable(e)))
         return
     tx.send(("ready", info))
@@ -254,13 +287,63 @@ def main(argv: list[str]) -> None:
         rx.close()
 
 
+def describe_in_host(spec: PluginSpec, sandbox: Sandbox | None) -> ModelInfo:
+    """What a run records of the plugin of ``spec``, built in a host of its own (a sandboxed one: the calling
+    process never runs the plugin's code) and closed again."""
+    host = Host(spec, Role("describe", sandbox=sandbox))
+    try:
+        info = host.ready()
+        assert info is not None  # a describe host's ready carries it
+        return info
+    finally:
+        host.close()
+
+
+class LocalizeHosts:
+    """A discriminative run's plugin in a host of its own (``--sandbox``): :meth:`submit` gives it a batch,
+    :meth:`collect` returns the beliefs in order. Its threads are the libraries' default, as in the calling
+    process, so that its arithmetic, and its scores, are the same."""
+
+    needs_conditioning = False
+
+    def __init__(self, spec: PluginSpec, plan: SearchPlan, sandbox: Sandbox | None):
+        self.hosts = start_hosts(spec, [Role("localize", replace(plan, threads=0), sandbox)])
+        self.pending: set[int] = set()
+        self.timing = {"model_s": 0.0, "candidates": 0, "search_s": 0.0, "processes": 1}
+
+    @property
+    def capacity(self) -> int:
+        return 2
+
+    def submit(self, n: int, batch: EpisodeBatch, conditioning: Any = None) -> None:
+        self.hosts[0].submit(n, batch)
+        self.pending.add(n)
+
+    @property
+    def in_flight(self) -> int:
+        return len(self.pending)
+
+    def collect(self) -> list[tuple[int, Any]]:
+        r = self.hosts[0].recv()
+        self.timing["model_s"] += r.model_s
+        if r.error is not None:
+            raise r.error
+        self.pending.discard(r.n)
+        return [(r.n, r.out)]
+
+    def close(self) -> None:
+        close_hosts(self.hosts)
+
+
 class SearchHosts:
     """A generative run's hosts: ``n_xy`` x, y search hosts (batch n on host n mod ``n_xy``) and one yaw search
     host. :meth:`submit` gives a batch and its two conditionings; :meth:`collect` returns the batches whose
     two searches are both done, as :class:`SearchScores`."""
 
-    def __init__(self, spec: PluginSpec, plan: SearchPlan, n_xy: int):
-        self.hosts = start_hosts(spec, [*(Role("xy", plan) for _ in range(n_xy)), Role("yaw", plan)])
+    needs_conditioning = True
+
+    def __init__(self, spec: PluginSpec, plan: SearchPlan, n_xy: int, sandbox: Sandbox | None = None):
+        self.hosts = start_hosts(spec, [*(Role("xy", plan, sandbox) for _ in range(n_xy)), Role("yaw", plan, sandbox)])
         self.xy, self.yaw = self.hosts[:n_xy], self.hosts[n_xy]
         self.mode = plan.mode
         self.parts: dict[int, dict[str, Any]] = {}
@@ -274,6 +357,11 @@ class SearchHosts:
     @property
     def in_flight(self) -> int:
         return len(self.parts)
+
+    @property
+    def capacity(self) -> int:
+        """Batches kept in flight: two per x, y host."""
+        return 2 * len(self.xy)
 
     def collect(self) -> list[tuple[int, Any]]:
         """The batches completed since the last call (waits for at least one search to finish)."""

@@ -38,10 +38,11 @@ from .api import LocalizerError
 from .belief import SHAPES, PoseBelief
 from .calls import Caller, validate
 from .episodes import POSITION_SCALE, EpisodeBatch, EpisodeSource, EpisodeSpec, owned_read_only
-from .hosts import SearchHosts
+from .hosts import LocalizeHosts, SearchHosts
 from .metrics import aggregate, score_batch
 from .plugins import PluginSpec
 from .results import PartialLog, RunHeader
+from .sandbox import Sandbox
 from .search import SearchInput, SearchPlan, SearchScores, masked
 
 AHEAD = 2      # batches loaded ahead of the plugin
@@ -162,12 +163,20 @@ def _output_bytes(job: Job) -> int:
 
 @dataclass(frozen=True)
 class HostPlan:
-    """A generative run's search hosts (:mod:`benchmark.hosts`): how to build the plugin, its search plan, and
-    ``n_xy`` x, y search processes beside the yaw search's (each with the plan's threads)."""
+    """A run whose plugin works in hosts (:mod:`benchmark.hosts`): how to build the plugin, its search plan, and
+    for a generative one ``n_xy`` x, y search processes beside the yaw search's (each with the plan's threads);
+    a discriminative one (sandboxed) has one host; ``sandbox``: what the hosts run in."""
 
     spec: PluginSpec
     plan: SearchPlan
     n_xy: int
+    generative: bool = True
+    sandbox: Sandbox | None = None
+
+    def start(self) -> SearchHosts | LocalizeHosts:
+        if self.generative:
+            return SearchHosts(self.spec, self.plan, self.n_xy, self.sandbox)
+        return LocalizeHosts(self.spec, self.plan, self.sandbox)
 
 
 def execute(caller: Caller | HostPlan, job: Job, progress: Callable[[int, int], None] | None = None) -> Path:
@@ -193,7 +202,7 @@ def execute(caller: Caller | HostPlan, job: Job, progress: Callable[[int, int], 
                 progress(min(done, total), total)
 
         if isinstance(caller, HostPlan):
-            pool = SearchHosts(caller.spec, caller.plan, caller.n_xy)
+            pool = caller.start()
             timing = _hosted(side, pool, n_parts, caller.spec.model, sent)
         else:
             for n in range(n_parts):
@@ -219,17 +228,17 @@ def execute(caller: Caller | HostPlan, job: Job, progress: Callable[[int, int], 
         here.close()
 
 
-def _hosted(side: _PluginSide, pool: SearchHosts, n_parts: int, name: str, sent: Callable[[int], None]
-            ) -> dict[str, Any]:
-    """Keep every search host busy (two batches queued per x, y host), sending each batch's maps to the worker
-    as both its searches finish; the hosts' timing."""
+def _hosted(side: _PluginSide, pool: SearchHosts | LocalizeHosts, n_parts: int, name: str,
+            sent: Callable[[int], None]) -> dict[str, Any]:
+    """Keep every host busy (two batches queued per x, y search host, or for the one localize host), sending each
+    batch's maps to the worker as its searches finish; the hosts' timing."""
     keys: dict[int, tuple[str, ...]] = {}
-    n_next, limit = 0, 2 * len(pool.xy)
+    n_next = 0
     while n_next < n_parts or pool.in_flight:
-        while n_next < n_parts and pool.in_flight < limit:
+        while n_next < n_parts and pool.in_flight < pool.capacity:
             batch = side.batch(n_next)
             keys[n_next] = batch.keys
-            pool.submit(n_next, batch, side.conditioning(n_next, None))
+            pool.submit(n_next, batch, side.conditioning(n_next, None) if pool.needs_conditioning else None)
             del batch
             n_next += 1
         for n, out in pool.collect():

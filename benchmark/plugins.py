@@ -8,8 +8,10 @@ host (:mod:`benchmark.hosts`) builds its own copy. The defaults that depend on t
 
 from __future__ import annotations
 
+import hashlib
 import inspect
 import os
+import sys
 from dataclasses import dataclass
 from importlib.metadata import PackageNotFoundError, entry_points, packages_distributions, version
 from pathlib import Path
@@ -62,18 +64,47 @@ def package_of(cls: type) -> tuple[str | None, str | None]:
         return dists[0], None
 
 
+def code_sha256(cls: type) -> str | None:
+    """A sha256 of the plugin's code: its file for a file plugin, else every file of its top-level package's
+    folders (by path and content; bytecode caches left out). Part of a run's identity, so that a resume with
+    changed plugin code is refused. None where the code is not in files (a class made at run time)."""
+    module = sys.modules.get(cls.__module__)
+    origin = getattr(module, "__file__", None)
+    top = sys.modules.get(cls.__module__.split(".")[0])
+    folders = [str(p) for p in getattr(top, "__path__", None) or []]  # a package's folders; a plain module has none
+    h = hashlib.sha256()
+    if not folders:
+        if origin is None or not os.path.isfile(origin):
+            return None
+        h.update(Path(origin).read_bytes())
+        return h.hexdigest()
+    for folder in sorted(folders):
+        for root, dirs, files in os.walk(folder):
+            dirs[:] = sorted(d for d in dirs if d != "__pycache__")
+            for name in sorted(files):
+                if name.endswith((".pyc", ".pyo")):
+                    continue
+                path = os.path.join(root, name)
+                h.update(os.path.relpath(path, folder).encode() + b"\0")
+                h.update(hashlib.sha256(Path(path).read_bytes()).digest())
+    return h.hexdigest()
+
+
 def make_localizer(model: str, config: dict[str, Any] | None = None, device: str = "cpu",
                    checkpoint: Path | str | None = None) -> Localizer:
     """Resolve ``model`` (name, module:Class or file.py:Class) and build it with ``config`` on ``device``
     (``cuda:N`` keeps its index)."""
     check_device(device, BenchError)
-    cls = resolve(model)
     try:
+        cls = resolve(model)
         loc = cls(config=config, device=device)
     except TypeError as e:
         if inspect.isabstract(cls):
             raise LocalizerError(f"model {model!r} is incomplete: {e}") from e
         raise
+    except SystemExit as e:  # a plugin's sys.exit(0) would end the run as if it had succeeded
+        raise LocalizerError(f"model {model!r} raised SystemExit({e}) while it was imported or built: a plugin "
+                             "must not exit the run") from None
     if checkpoint is None:
         checkpoint = loc.default_checkpoint()
         if checkpoint is None and cls.requires_checkpoint:
@@ -100,7 +131,7 @@ def describe(model: str, loc: Localizer) -> ModelInfo:
     return ModelInfo(spec=model, name=loc.name, kind=loc.kind, target=f"{cls.__module__}:{cls.__qualname__}",
                      package=package, package_version=package_version, config=loc.config, device=loc.device,
                      checkpoint=str(ck) if ck else None, checkpoint_sha256=sha256(ck) if ck else None,
-                     checkpoint_trained_on=loc.checkpoint_fingerprint() if ck else None)
+                     checkpoint_trained_on=loc.checkpoint_fingerprint() if ck else None, code_sha256=code_sha256(cls))
 
 
 def default_batch(kind: str, device: str) -> int:

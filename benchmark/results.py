@@ -49,6 +49,7 @@ class ModelInfo:
     checkpoint: str | None
     checkpoint_sha256: str | None
     checkpoint_trained_on: str | None = None   # the dataset fingerprint the checkpoint was trained on
+    code_sha256: str | None = None             # the plugin's package folder or file (benchmark.plugins.code_sha256)
 
 
 @dataclass(frozen=True)
@@ -62,6 +63,7 @@ class RunHeader:
     episodes_per_context: int | None
     image_size: int
     search: str | None
+    sandbox: dict[str, Any] | None = None   # the limits of the sandbox every plugin process ran in (None: none)
 
     def to_json(self) -> dict[str, Any]:
         return json.loads(dumps(dataclasses.asdict(self)))

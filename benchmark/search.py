@@ -49,7 +49,7 @@ class SearchPlan:
     """How a generative run searches, passed whole from the CLI to the search: ``mode`` (one of :data:`MODES`),
     candidates per episode per ``log_likelihood`` call (``chunk``; None: what the plugin's ``max_candidates``
     allows), seconds one batch's search may take (``call_timeout``; None: no limit) and BLAS/OpenMP threads per
-    search process (``threads``)."""
+    search process (``threads``; 0: the libraries' default)."""
 
     mode: str = DEFAULT_MODE
     chunk: int | None = None
@@ -65,8 +65,8 @@ class SearchPlan:
         if self.call_timeout is not None and not (0 < self.call_timeout <= MAX_CALL_TIMEOUT):
             return (f"--call-timeout must be a positive number of seconds, at most {MAX_CALL_TIMEOUT} (a week), "
                     f"got {self.call_timeout}")
-        if self.threads < 1:
-            return f"the search's threads must be >= 1, got {self.threads}"
+        if self.threads < 0:
+            return f"the search's threads must be >= 0 (0: the libraries' default), got {self.threads}"
         return None
 
     def chunk_for(self, model: GenerativeLocalizer, batch_size: int) -> int:

@@ -1,15 +1,15 @@
 #!/usr/bin/env bash
 # One-step install for a fresh Debian machine: off-screen GL libraries, a C++ compiler (torch.compile builds
 # its CPU kernels with it: mcloc-train --compile, the generative plugins' "compile" option), a virtual
-# environment in .venv, PyTorch (CPU, pinned), the project with its test and lint tools, then a real
-# off-screen render as a check.
+# environment in .venv, PyTorch (CPU, pinned), the project with its test and lint tools, bubblewrap (the
+# sandbox of mcloc-bench run --sandbox), then a real off-screen render as a check.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 sudo_cmd=""
 if [ "$(id -u)" -ne 0 ]; then sudo_cmd="sudo"; fi
 python="${PYTHON:-python3}"
-pkgs="libosmesa6 libegl1 libegl-mesa0 libgl1-mesa-dri libgl1 libglx-mesa0 g++"
+pkgs="libosmesa6 libegl1 libegl-mesa0 libgl1-mesa-dri libgl1 libglx-mesa0 g++ bubblewrap"
 py_include=$("$python" -c 'import sysconfig; print(sysconfig.get_paths()["include"])')
 [ -f "$py_include/Python.h" ] || pkgs="$pkgs python3-dev"  # compiled kernels include Python.h
 missing=""

@@ -89,7 +89,8 @@ def merge_tables(paths: list[Path], metrics: tuple[str, ...] = PAPER_METRICS, al
     """The paper's Table 1 layout from several results.json: one table per metric, rows models, columns k.
 
     Runs must share protocol, dataset fingerprint, seed, episodes per k and search mode; with
-    ``allow_mixed`` they may differ, and each row then says how it differs from the first."""
+    ``allow_mixed`` they may differ, and each row then says how it differs from the first. A row whose plugin
+    did not run in the sandbox (``mcloc-bench run --sandbox``) is marked ``†``."""
     runs = [Results.load(p) for p in paths]
     diffs = _differences(runs)
     if any(diffs) and not allow_mixed:
@@ -108,8 +109,11 @@ def merge_tables(paths: list[Path], metrics: tuple[str, ...] = PAPER_METRICS, al
                 cells.append(_fmt(v) if v else "n/a")
             shown = ", ".join(x for x in d if not x.startswith("search="))  # the label shows the search
             label = r.header.model.name + (f" ({r.header.search})" if r.header.search else "") + (f" [{shown}]" if shown else "")
+            label += "" if r.header.sandbox else " †"
             out.append(f"| {label} | " + " | ".join(cells) + " |")
         out.append("")
+    if any(not r.header.sandbox for r in runs):
+        out += ["† not sandboxed: the plugin ran as trusted code (mcloc-bench run --sandbox runs it in a sandbox)", ""]
     return "\n".join(out)
 
 

@@ -130,7 +130,11 @@ def _system_binds() -> list[str]:
     for f in ("/etc/ld.so.cache", "/etc/ld.so.conf", "/etc/localtime"):
         if os.path.exists(f):
             args += ["--ro-bind", f, f]
-    for p in dict.fromkeys((sys.base_prefix, sys.prefix, os.path.dirname(os.path.realpath(sys.executable)))):
+    envs = [sys.base_prefix, sys.prefix, os.path.dirname(os.path.realpath(sys.executable))]
+    # site folders added beside the environment's own (a .pth's site.addsitedir, a user site); never a bare
+    # folder of sys.path, which may be a checkout's root
+    envs += [p for p in sys.path if os.path.basename(p) in ("site-packages", "dist-packages") and os.path.isdir(p)]
+    for p in dict.fromkeys(envs):
         if not p.startswith("/usr/"):
             args += ["--ro-bind", p, p]
     return args
@@ -209,8 +213,9 @@ def launch(box: Sandbox, command: list[str], read_only: list[Path], env: dict[st
         binds += _gpu_binds()
     argv = [bwrap, "--unshare-user", "--uid", str(NOBODY), "--gid", str(NOBODY), "--unshare-pid", "--unshare-net",
             "--unshare-ipc", "--unshare-uts", "--hostname", "mcloc-sandbox", "--die-with-parent", "--new-session",
-            "--cap-drop", "ALL", *binds, "--proc", "/proc", "--dev", "/dev", "--tmpfs", "/tmp", "--chdir", "/tmp",
-            "--", *command]
+            "--cap-drop", "ALL", "--proc", "/proc", "--dev", "/dev", "--tmpfs", "/tmp",
+            *binds,  # after the tmpfs: a path bound under /tmp (a checkpoint there) stays visible over it
+            "--chdir", "/tmp", "--", *command]
     group = _cgroup(box.processes)
     if group is None and os.geteuid() == 0:
         raise SandboxError("--sandbox cannot limit the plugin's processes here: running as root (where RLIMIT_NPROC "

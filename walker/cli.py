@@ -13,6 +13,8 @@ Examples::
 from __future__ import annotations
 
 import logging
+import os
+import secrets
 import sys
 from pathlib import Path
 from typing import Any
@@ -21,7 +23,7 @@ import click
 
 from mcloc.dask_client import BACKENDS, check_scheduler_address
 from mcloc.errors import McLocError
-from mcloc.files import read_json
+from mcloc.files import read_bounded, read_json
 from mcloc.progress import LazyBar
 from mcloc.signals import raise_stop, stop_words, stops_handled
 from worldgen.config import ConfigError
@@ -41,6 +43,26 @@ def _fail(msg: str) -> None:
 # flag -> config key path; flags default to unset so that a --config file's values are not overridden
 FLAGS = {"--scenes": ("scenes",), "--seed": ("seed",), "--size": ("size",), "--frames": ("policy", "frames"),
          "--test-fraction": ("test_fraction",), "--shard-size": ("shard_size",), "--compression": ("compression",)}
+
+
+def read_seed_file(path: Path) -> int:
+    """The seed in ``path``; a missing file is made first, holding a fresh seed from the system's random source
+    (readable by its owner only). Nothing prints the seed."""
+    if not path.exists():
+        try:
+            fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+        except OSError as e:
+            raise McLocError(f"--seed-file {path}: cannot create it ({e.strerror or e})") from None
+        with os.fdopen(fd, "w") as f:
+            f.write(f"{secrets.randbits(63)}\n")
+        click.echo(f"mcloc-gen: wrote a new secret seed to {path}; keep it private (it regenerates the split)", err=True)
+    try:
+        text = read_bounded(path, 4096, "--seed-file").decode().strip()
+    except UnicodeDecodeError:
+        text = ""
+    if not text.isdigit() or not 0 <= int(text) < 2**63:
+        raise McLocError(f"--seed-file {path} does not hold a seed (one integer in [0, 2^63))")
+    return int(text)
 
 
 def _config_layers(preset_name: str, config_json: Path | None, flags: dict[str, Any]) -> tuple[dict, dict[str, str]]:
@@ -88,6 +110,9 @@ def _explain(e: ConfigError, sources: dict[str, str]) -> str:
 @click.option("--preset", "preset_name", type=click.Choice(list(PRESETS)), default="paper", show_default=True,
               help="named base configuration (walker.presets); --config and flags override it")
 @click.option("--seed", type=int, default=None, help="master seed  [default: 0]")
+@click.option("--seed-file", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="read the master seed from FILE (made with a fresh random seed if it does not exist) and record "
+                   "only a commitment to it: a hidden test split (docs/plugins.md, Submitting)")
 @click.option("--size", type=int, default=None, help="image size in pixels (square)  [paper: 128]")
 @click.option("--frames", type=int, default=None, help="frames per sequence  [paper: 100]")
 @click.option("--workers", type=int, default=None, help="worker processes  [default: all cores]")
@@ -101,7 +126,8 @@ def _explain(e: ConfigError, sources: dict[str, str]) -> str:
 @click.option("--scheduler", default=None, help="Dask scheduler address for --backend dask")
 @click.option("--quiet", is_flag=True, help="no progress bar")
 @click.pass_context
-def main(ctx: click.Context, scenes: int | None, out: Path, preset_name: str, seed: int | None, size: int | None,
+def main(ctx: click.Context, scenes: int | None, out: Path, preset_name: str, seed: int | None, seed_file: Path | None,
+         size: int | None,
          frames: int | None, workers: int | None, test_fraction: float | None, shard_size: int | None,
          compression: str | None, config_json: Path | None, backend: str, scheduler: str | None, quiet: bool) -> None:
     """Generate the blind random-walk localization dataset into HDF5 shards (resumable, deterministic).
@@ -117,12 +143,21 @@ def main(ctx: click.Context, scenes: int | None, out: Path, preset_name: str, se
             check_scheduler_address(scheduler, ConfigError)
         except ConfigError as e:
             _fail(str(e))
+    if seed_file is not None:
+        if seed is not None:
+            _fail("--seed and --seed-file both give the seed: pass one")
+        try:
+            seed = read_seed_file(seed_file)
+        except McLocError as e:
+            _fail(str(e))
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     flags = {"--scenes": scenes, "--seed": seed, "--size": size, "--frames": frames, "--test-fraction": test_fraction,
              "--shard-size": shard_size, "--compression": compression}
     sources: dict[str, str] = {}
     try:
         merged, sources = _config_layers(preset_name, config_json, flags)
+        if seed_file is not None and "seed" in sources and sources["seed"] != "--seed":
+            raise ConfigError(f"--seed-file and {sources['seed']} both give the seed: drop one")
         cfg = GenConfig.from_dict(merged)
     except ConfigError as e:
         _fail(_explain(e, sources))
@@ -133,7 +168,8 @@ def main(ctx: click.Context, scenes: int | None, out: Path, preset_name: str, se
 
     try:
         with stops_handled(raise_stop, only_over_default=True):  # SIGTERM too, as Ctrl-C
-            summary = generate(cfg, out, workers=workers, backend=backend, scheduler=scheduler, progress=progress)
+            summary = generate(cfg, out, workers=workers, backend=backend, scheduler=scheduler, progress=progress,
+                               hide_seed=seed_file is not None)
     except McLocError as e:
         progress.close()
         _fail(str(e))

@@ -8,6 +8,7 @@ All are frozen dataclasses validated at construction (unknown keys are errors, v
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 from typing import Any
 
 from worldgen.config import ConfigError, RenderConfig, WorldConfig, check, finite, from_dict, to_dict
@@ -216,3 +217,34 @@ class GenConfig:
             if isinstance(d.get("policy"), dict) and k in d["policy"]:
                 d["policy"] = {**d["policy"], k: tuple(d["policy"][k])}
         return from_dict(cls, d)
+
+
+HIDDEN_PREFIX = "hidden:"
+"""A hidden seed's record in a manifest or shard: this prefix and a commitment to the seed (:func:`recorded`)."""
+
+
+def seed_commitment(seed: int) -> str:
+    """A sha256 that tells two seeds apart without revealing either (for a seed drawn from 2^63 values, as
+    ``mcloc-gen --seed-file`` draws one; a small hand-picked seed could be found by trying them all)."""
+    return hashlib.sha256(b"mcloc-seed\0" + str(int(seed)).encode()).hexdigest()
+
+
+def recorded(cfg: GenConfig, hide_seed: bool = False) -> dict[str, Any]:
+    """The config as a dataset records it (manifest, shards, work folder): :meth:`GenConfig.to_dict`, with the
+    seed replaced by its commitment when it is hidden (a maintainer's hidden test split)."""
+    d = cfg.to_dict()
+    if hide_seed:
+        d["seed"] = HIDDEN_PREFIX + seed_commitment(cfg.seed)
+    return d
+
+
+def from_record(d: dict[str, Any]) -> GenConfig:
+    """The config of a recorded dataset; a hidden seed reads as 0 (a reader needs the scenes' own seeds, which the
+    shards hold, never the master seed)."""
+    if isinstance(d.get("seed"), str) and d["seed"].startswith(HIDDEN_PREFIX):
+        d = {**d, "seed": 0}
+    return GenConfig.from_dict(d)
+
+
+def seed_is_hidden(d: dict[str, Any]) -> bool:
+    return isinstance(d.get("seed"), str) and d["seed"].startswith(HIDDEN_PREFIX)

@@ -27,6 +27,7 @@ from mcloc.dask_client import BACKENDS
 
 from .backends import run_dask, run_local, scene_task
 from .config import GenConfig
+from .config import recorded as recorded_config
 from .job import GenError, check_fits, check_out, config_diff, config_record, lock, same_config, scene_path
 from .scene import REJECT_REASONS
 from .scene_file import load_scene, save_scene
@@ -74,8 +75,10 @@ class Summary:
 
 
 def generate(cfg: GenConfig, out: Path | str, workers: int | None = None, backend: str = "local",
-             scheduler: str | None = None, progress: Callable[[int, int], None] | None = None) -> Summary:
+             scheduler: str | None = None, progress: Callable[[int, int], None] | None = None,
+             hide_seed: bool = False) -> Summary:
     """Generate the dataset ``cfg`` into ``out`` (or finish an interrupted run); returns the summary.
+    ``hide_seed``: the dataset records a commitment to ``cfg.seed``, never the seed (a hidden test split).
 
     ``progress(frames_done_now, frames_total_now)`` is called after every scene. Raises :class:`GenError`
     for unusable arguments or folders and :class:`ShardError` for a corrupted shard; nothing already
@@ -98,8 +101,9 @@ def generate(cfg: GenConfig, out: Path | str, workers: int | None = None, backen
     recorded: dict[str, str] = {}
     if manifest_path.exists():
         man = load_manifest(out)
-        if not same_config(man.get("config", {}), cfg):
-            raise GenError(f"{out} holds a dataset made with other arguments ({config_diff(man.get('config', {}), cfg)}); "
+        if not same_config(man.get("config", {}), cfg, hide_seed):
+            diff = config_diff(man.get("config", {}), cfg, hide_seed)
+            raise GenError(f"{out} holds a dataset made with other arguments ({diff}); "
                            "use another --out or the same arguments")
         recorded = {s["file"]: s["sha256"] for s in man["shards"]}
     work = out / ".work"
@@ -111,8 +115,8 @@ def generate(cfg: GenConfig, out: Path | str, workers: int | None = None, backen
         except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError) as e:
             raise GenError(f"{work_cfg} cannot be read ({type(e).__name__}: {e}); it is truncated: delete the "
                            f"folder {work} to start this dataset over") from None
-        if not same_config(prev, cfg):
-            raise GenError(f"{out} holds an unfinished run with other arguments ({config_diff(prev, cfg)}); "
+        if not same_config(prev, cfg, hide_seed):
+            raise GenError(f"{out} holds an unfinished run with other arguments ({config_diff(prev, cfg, hide_seed)}); "
                            "re-run with those arguments to finish it, or use another --out")
     elif not recorded:
         stray = [p.name for p in out.iterdir() if p.name.endswith(".h5")]
@@ -148,11 +152,11 @@ def generate(cfg: GenConfig, out: Path | str, workers: int | None = None, backen
     sidecars.mkdir(exist_ok=True)
     with lock(work):
         if not work_cfg.exists():
-            write_json_atomic(work_cfg, config_record(cfg))
+            write_json_atomic(work_cfg, config_record(cfg, hide_seed))
         for tmp in list(out.glob("*.tmp")) + list((work / "scenes").glob("*.tmp")):
             tmp.unlink()
-        _produce(cfg, out, work, plans, done, workers, backend, scheduler, summary, progress)
-        write_manifest(cfg, out, plans, work)
+        _produce(cfg, out, work, plans, done, workers, backend, scheduler, summary, progress, hide_seed)
+        write_manifest(cfg, out, plans, work, recorded_config(cfg, hide_seed))
         shutil.rmtree(work)
     summary.seconds = time.perf_counter() - t0
     summary.bytes = sum((out / p.name).stat().st_size for p in plans)
@@ -160,8 +164,10 @@ def generate(cfg: GenConfig, out: Path | str, workers: int | None = None, backen
 
 
 def _produce(cfg: GenConfig, out: Path, work: Path, plans: list[ShardPlan], done: set[str], workers: int,
-             backend: str, scheduler: str | None, summary: Summary, progress: Callable[[int, int], None] | None) -> None:
-    cfg_dict = cfg.to_dict()
+             backend: str, scheduler: str | None, summary: Summary, progress: Callable[[int, int], None] | None,
+             hide_seed: bool = False) -> None:
+    cfg_dict = cfg.to_dict()  # the workers' (the real seed); the shards record recorded(cfg)
+    shard_dict = recorded_config(cfg, hide_seed)
     todo_plans = [p for p in plans if p.name not in done]
     have: dict[int, bool] = {}
     for p in plans:
@@ -177,7 +183,7 @@ def _produce(cfg: GenConfig, out: Path, work: Path, plans: list[ShardPlan], done
     def finish_ready() -> None:
         for p in list(todo_plans):
             if all(have[i] for i in p.scenes):
-                _assemble(cfg_dict, out, work, p)
+                _assemble(shard_dict, out, work, p)
                 todo_plans.remove(p)
 
     finish_ready()

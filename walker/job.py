@@ -11,7 +11,7 @@ from typing import Any
 from mcloc.errors import McLocError
 from mcloc.files import folder_lock, make_folder
 
-from .config import GenConfig
+from .config import GenConfig, recorded
 from .scene_file import SUFFIX as SCENE_SUFFIX
 from .shards import FORMAT
 
@@ -58,16 +58,16 @@ def check_out(out: Path) -> None:
     make_folder(out, GenError)
 
 
-def config_record(cfg: GenConfig) -> dict[str, Any]:
-    return {"config": cfg.to_dict(), "format": FORMAT}
+def config_record(cfg: GenConfig, hide_seed: bool = False) -> dict[str, Any]:
+    return {"config": recorded(cfg, hide_seed), "format": FORMAT}
 
 
-def same_config(a: dict[str, Any], cfg: GenConfig) -> bool:
-    return json.loads(json.dumps(a)) == json.loads(json.dumps(cfg.to_dict()))
+def same_config(a: dict[str, Any], cfg: GenConfig, hide_seed: bool = False) -> bool:
+    return json.loads(json.dumps(a)) == json.loads(json.dumps(recorded(cfg, hide_seed)))
 
 
-def config_diff(a: dict[str, Any], cfg: GenConfig) -> str:
-    b = json.loads(json.dumps(cfg.to_dict()))
+def config_diff(a: dict[str, Any], cfg: GenConfig, hide_seed: bool = False) -> str:
+    b = json.loads(json.dumps(recorded(cfg, hide_seed)))
     diffs = []
     for k in sorted(set(a) | set(b)):
         if a.get(k) != b.get(k):

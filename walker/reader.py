@@ -14,7 +14,7 @@ import numpy as np
 
 from worldgen import World
 
-from .config import GenConfig
+from .config import from_record
 from .scene import decode_frame
 from .shards import ShardError, load_manifest, open_shard, sha256
 
@@ -38,7 +38,7 @@ class WalkDataset:
     def __init__(self, root: Path | str, verify: bool = False):
         self.root = Path(root)
         self.manifest = load_manifest(self.root)
-        self.config = GenConfig.from_dict(self.manifest["config"])
+        self.config = from_record(self.manifest["config"])
         self._shards = {s["file"]: s for s in self.manifest["shards"]}
         self._files: dict[str, h5py.File] = {}
         self._small: dict[str, dict[str, Any]] = {}

@@ -178,7 +178,9 @@ def tally(items: Any) -> dict[str, int]:
     return dict(sorted(Counter(items).items()))
 
 
-def write_manifest(cfg: GenConfig, out: Path, plans: list[ShardPlan], work: Path) -> None:
+def write_manifest(cfg: GenConfig, out: Path, plans: list[ShardPlan], work: Path,
+                   config: dict[str, Any] | None = None) -> None:
+    """The manifest of a finished dataset; ``config``: the config as recorded (default ``cfg.to_dict()``)."""
     old: dict[str, Any] = {}
     if (out / MANIFEST).exists():
         with open(out / MANIFEST) as f:
@@ -197,7 +199,8 @@ def write_manifest(cfg: GenConfig, out: Path, plans: list[ShardPlan], work: Path
         splits[split] = {"scenes": sum(s["scenes"][1] - s["scenes"][0] for s in ss), "shards": [s["file"] for s in ss]}
     rejected = {k: sum(s["rejected"][k] for s in shards) for k in REJECT_REASONS}
     man = {"format": FORMAT, "format_version": FORMAT_VERSION, "generator_version": generator_version(),
-           "config": cfg.to_dict(), "frames_per_scene": cfg.frames, "splits": splits, "shards": shards,
+           "config": cfg.to_dict() if config is None else config, "frames_per_scene": cfg.frames, "splits": splits,
+           "shards": shards,
            "rejected": rejected, "bytes": sum(s["bytes"] for s in shards),
            "camera": camera_record(cfg.size, cfg.render.fov)}
     write_json_atomic(out / MANIFEST, man)

@@ -191,3 +191,53 @@ def test_validate_runs_the_checks_in_the_sandbox(data: Path) -> None:
 
 def test_the_sandbox_starts_here() -> None:
     check_available(Sandbox())
+
+
+FLAKY = '''
+import os
+from benchmark.api import DiscriminativeLocalizer
+from benchmark.belief import PoseBelief
+
+
+class Flaky(DiscriminativeLocalizer):
+    name = "flaky"
+    default_config = {"fail_if": ""}
+
+    def localize(self, batch):
+        if batch.k == 10 and os.path.exists(self.config["fail_if"]):
+            raise RuntimeError("interrupted on purpose")
+        return PoseBelief.uniform(batch.size)
+'''
+
+
+@pytest.mark.parametrize("edit", [False, True])
+def test_a_resume_with_changed_plugin_code_is_refused(data: Path, tmp_path: Path, edit: bool) -> None:
+    plugin, marker = tmp_path / "flaky.py", tmp_path / "fail"
+    plugin.write_text(FLAKY)
+    marker.touch()
+    args = ("--contexts", "5,10", "--batch-size", "1")
+    first = _bench(f"{plugin}:Flaky", data, tmp_path / "r", *args, sandbox=False, config={"fail_if": str(marker)})
+    assert "interrupted on purpose" in _error(first)
+    assert (tmp_path / "r" / "flaky" / "partial.jsonl").read_text().count('"key"') == 1
+    marker.unlink()
+    if edit:
+        plugin.write_text(FLAKY + "# changed\n")
+    again = _bench(f"{plugin}:Flaky", data, tmp_path / "r", *args, sandbox=False, config={"fail_if": str(marker)})
+    if edit:
+        assert "partial" in _error(again) or "other arguments" in _error(again)
+        assert not (tmp_path / "r" / "flaky" / "results.json").exists()
+    else:
+        assert again.returncode == 0, again.stderr
+        assert json.loads((tmp_path / "r" / "flaky" / "results.json").read_text())["timing"]["episodes_scored_now"] == 1
+
+
+def test_the_table_marks_the_rows_that_were_not_sandboxed(data: Path, tmp_path: Path) -> None:
+    for boxed in (False, True):
+        assert _bench("uniform", data, tmp_path / str(boxed), sandbox=boxed).returncode == 0
+    r = subprocess.run([sys.executable, "-m", "benchmark.cli", "table", str(tmp_path / "False/uniform/results.json"),
+                        str(tmp_path / "True/uniform/results.json")], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    rows = [line for line in r.stdout.splitlines() if line.startswith("| uniform")]
+    assert len(rows) % 2 == 0 and all(a.startswith("| uniform † |") and b.startswith("| uniform |")
+                                      for a, b in zip(rows[::2], rows[1::2], strict=True))  # one pair per metric
+    assert "† not sandboxed" in r.stdout

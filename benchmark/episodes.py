@@ -201,6 +201,10 @@ class EpisodeSource:
         return EpisodeBatch(ctx, poses, tgt, tuple(s.key() for s in specs))
 
     def describe(self) -> dict[str, Any]:
-        return {"root": str(self.root.resolve()), "fingerprint": self.fingerprint, "split": self.split,
-                "scenes": self.n_scenes, "frames_per_scene": self.frames, "image_size": self.image_size,
-                "position_scale": POSITION_SCALE}
+        d = {"root": str(self.root.resolve()), "fingerprint": self.fingerprint, "split": self.split,
+             "scenes": self.n_scenes, "frames_per_scene": self.frames, "image_size": self.image_size,
+             "position_scale": POSITION_SCALE}
+        content = self.data.manifest.get("content_fingerprint")
+        if content is not None:  # datasets made before content digests have none: their runs compare by files
+            d["content_fingerprint"] = content
+        return d

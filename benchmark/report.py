@@ -14,7 +14,7 @@ from .belief import PoseBelief
 from .episodes import EpisodeSpec
 from .grids import YAW, X, Y
 from .metrics import METRICS, PAPER_METRICS
-from .results import Results, ResultsError
+from .results import Results, ResultsError, same_data
 
 
 class MixedRunsError(ResultsError):
@@ -78,7 +78,9 @@ def _differences(runs: list[Results]) -> list[list[str]]:
     out = []
     for r in runs:
         c = r.header.comparable()
-        d = [f"{k}={c[k]}" for k in c if k != "search" and c[k] != first[k]]
+        d = [f"{k}={c[k]}" for k in c if k not in ("search", "dataset") and c[k] != first[k]]
+        if not same_data(r.header.dataset, runs[0].header.dataset):
+            d.append(f"dataset={r.header.dataset.get('content_fingerprint') or c['dataset']}")
         if c["search"] and c["search"] != search:
             d.append(f"search={c['search']}")
         out.append(d)

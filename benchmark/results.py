@@ -52,6 +52,14 @@ class ModelInfo:
     code_sha256: str | None = None             # the plugin's package folder or file (benchmark.plugins.code_sha256)
 
 
+def same_data(a: dict[str, Any], b: dict[str, Any]) -> bool:
+    """Whether two runs' datasets hold the same data: the same content fingerprint where both record one, else
+    the same file fingerprint (datasets made before content digests; equal files are equal content)."""
+    if a.get("content_fingerprint") and b.get("content_fingerprint"):
+        return a["content_fingerprint"] == b["content_fingerprint"]
+    return a.get("fingerprint") == b.get("fingerprint")
+
+
 @dataclass(frozen=True)
 class RunHeader:
     results_version: int
@@ -79,6 +87,8 @@ class RunHeader:
         """What makes two runs the same run: everything but where the data sits and which device ran it."""
         d = self.to_json()
         d["dataset"].pop("root", None)
+        if d["dataset"].get("content_fingerprint"):  # the same content is the same data, whatever the files' bytes
+            d["dataset"].pop("fingerprint", None)
         d["model"].pop("device", None)
         d["model"].pop("checkpoint", None)  # the path; its sha256 stays
         return d

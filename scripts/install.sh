@@ -23,8 +23,8 @@ fi
 
 [ -x .venv/bin/python ] || "$python" -m venv .venv
 .venv/bin/python -m pip install -q --upgrade pip
-.venv/bin/python -m pip install -q "torch==2.13.0"
-.venv/bin/python -m pip install -q -e ".[dev]"
+.venv/bin/python -m pip install -q -c constraints.txt "torch==2.13.0"
+.venv/bin/python -m pip install -q -c constraints.txt -e ".[dev]"  # exact, tested versions (scripts/lock.sh updates them)
 .venv/bin/python -m worldgen.glcheck
 # torch.compile end to end (it needs the compiler and Python.h above)
 .venv/bin/python -c "import torch; f = torch.compile(lambda x: x * 2 + 1); assert float(f(torch.ones(4)).sum()) == 12.0; print('torch.compile: ok')"

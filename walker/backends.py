@@ -38,7 +38,10 @@ def scene_task(cfg_dict: dict[str, Any], index: int, single_thread_gl: bool = Tr
     if single_thread_gl:
         os.environ.setdefault("LP_NUM_THREADS", "0")
     cfg = GenConfig.from_dict(cfg_dict)
-    return make_scene(cfg, index, _renderer(cfg))
+    renderer = _renderer(cfg)
+    rec = make_scene(cfg, index, renderer)
+    rec.stats["gl"] = renderer.gl_info  # the manifest's record of what rendered the dataset
+    return rec
 
 
 def run_local(cfg_dict: dict[str, Any], todo: list[int], workers: int) -> Iterator[SceneRecord]:

@@ -28,7 +28,9 @@ from mcloc.progress import LazyBar
 from mcloc.signals import raise_stop, stop_words, stops_handled
 from worldgen.config import ConfigError
 
+from .checks import dataset_fingerprint
 from .config import COMPRESSIONS, GenConfig
+from .content import content_fingerprint, diff, shard_content
 from .generate import generate
 from .presets import PRESETS, merge
 from .preview import preview
@@ -218,14 +220,54 @@ def export_gqn_cmd(data: Path, out: Path, size: int, batch: int, raw: bool) -> N
 
 @main.command("verify")
 @click.option("--data", required=True, type=click.Path(exists=True, file_okay=False, path_type=Path))
-def verify_cmd(data: Path) -> None:
-    """Check every shard of a dataset against the manifest's checksums."""
+@click.option("--content", is_flag=True, help="also decode every shard and check its content digest (or compute "
+              "the content fingerprint of a dataset made before digests)")
+def verify_cmd(data: Path, content: bool) -> None:
+    """Check every shard of a dataset against the manifest's checksums; print what made it."""
     try:
         ds = WalkDataset(data, verify=True)
+        m = ds.manifest
+        fp = m.get("content_fingerprint")
+        if content:
+            digests = []
+            for s in m["shards"]:
+                got = shard_content(data / s["file"])
+                if "content" in s and got["sha256"] != s["content"]["sha256"]:
+                    raise McLocError(f"{data / s['file']}: its decoded content differs from the manifest's digest")
+                digests.append(got["sha256"])
+            fp = content_fingerprint(m["config"], digests)
     except McLocError as e:
         _fail(str(e))
     s = ds.summary()
     click.echo(f"ok: {s['scenes']} scenes ({s['splits']}), {s['frames']} frames, {s['bytes'] / 2**20:.1f} MiB")
+    click.echo(f"fingerprint {dataset_fingerprint(data)} (files), {fp or 'not recorded (verify --content computes it)'}"
+               " (content)")
+    made = m.get("made_by")
+    if made is None:
+        click.echo("made by: not recorded (a dataset made before the manifest recorded it)")
+    else:
+        gl = made.get("gl", {})
+        libs = ", ".join(f"{k} {made[k]}" for k in ("mcloc", "python", "numpy", "h5py", "hdf5", "pillow", "PyOpenGL",
+                                                      "pyrender2") if k in made)
+        click.echo(f"made by: {libs}; GL {gl.get('platform', '?')}: {gl.get('vendor', '?')}, "
+                   f"{gl.get('renderer', '?')}, {gl.get('version', '?')}; CPU {made.get('cpu', '?')}")
+
+
+@main.command("diff")
+@click.argument("a", type=click.Path(path_type=Path))
+@click.argument("b", type=click.Path(path_type=Path))
+def diff_cmd(a: Path, b: Path) -> None:
+    """Compare datasets A and B scene by scene and field by field on the decoded arrays: exit 0 when the content
+    is equal (the files may differ), 1 when it differs, 2 on bad input."""
+    for p in (a, b):
+        if not (p / "manifest.json").is_file():
+            _fail(f"{p}: not a dataset folder (no manifest.json)")
+    try:
+        d = diff(a, b)
+    except McLocError as e:
+        _fail(str(e))
+    click.echo(d.report())
+    sys.exit(0 if d.equal else 1)
 
 
 if __name__ == "__main__":

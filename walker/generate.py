@@ -28,6 +28,7 @@ from mcloc.dask_client import BACKENDS
 from .backends import run_dask, run_local, scene_task
 from .config import GenConfig
 from .config import recorded as recorded_config
+from .content import made_by, shard_content
 from .job import GenError, check_fits, check_out, config_diff, config_record, lock, same_config, scene_path
 from .scene import REJECT_REASONS
 from .scene_file import load_scene, save_scene
@@ -156,7 +157,8 @@ def generate(cfg: GenConfig, out: Path | str, workers: int | None = None, backen
         for tmp in list(out.glob("*.tmp")) + list((work / "scenes").glob("*.tmp")):
             tmp.unlink()
         _produce(cfg, out, work, plans, done, workers, backend, scheduler, summary, progress, hide_seed)
-        write_manifest(cfg, out, plans, work, recorded_config(cfg, hide_seed))
+        gl = json.loads((work / "gl.json").read_text()) if (work / "gl.json").exists() else None
+        write_manifest(cfg, out, plans, work, recorded_config(cfg, hide_seed), made_by(gl))
         shutil.rmtree(work)
     summary.seconds = time.perf_counter() - t0
     summary.bytes = sum((out / p.name).stat().st_size for p in plans)
@@ -192,7 +194,10 @@ def _produce(cfg: GenConfig, out: Path, work: Path, plans: list[ShardPlan], done
     if progress and total:
         progress(0, total)
     source = run_local(cfg_dict, missing, workers) if backend == "local" else run_dask(cfg_dict, missing, scheduler or "")
+    gl_path = work / "gl.json"
     for rec in source:
+        if "gl" in rec.stats and not gl_path.exists():
+            write_json_atomic(gl_path, rec.stats["gl"])
         save_scene(scene_path(work, rec.index), rec)
         have[rec.index] = True
         summary.scenes_generated += 1
@@ -218,7 +223,7 @@ def _assemble(cfg_dict: dict[str, Any], out: Path, work: Path, p: ShardPlan) -> 
     tmp = out / (p.name + ".tmp")
     write_shard(tmp, recs, cfg_dict, p.split, p.k)
     info = {"file": p.name, "split": p.split, "shard": p.k, "scenes": [p.scenes.start, p.scenes.stop],
-            "sha256": sha256(tmp), "bytes": tmp.stat().st_size,
+            "sha256": sha256(tmp), "content": shard_content(tmp), "bytes": tmp.stat().st_size,
             "rejected": {k: sum(r.rejected[k] for r in recs) for k in recs[0].rejected},
             "biomes": tally(r.biome for r in recs), "lighting": tally(r.lighting for r in recs),
             "underwater_frames": int(sum(int(r.underwater.sum()) for r in recs))}

@@ -179,8 +179,10 @@ def tally(items: Any) -> dict[str, int]:
 
 
 def write_manifest(cfg: GenConfig, out: Path, plans: list[ShardPlan], work: Path,
-                   config: dict[str, Any] | None = None) -> None:
-    """The manifest of a finished dataset; ``config``: the config as recorded (default ``cfg.to_dict()``)."""
+                   config: dict[str, Any] | None = None, made_by: dict[str, Any] | None = None) -> None:
+    """The manifest of a finished dataset; ``config``: the config as recorded (default ``cfg.to_dict()``);
+    ``made_by``: what made it (:func:`walker.content.made_by`); the content fingerprint when every shard has its
+    content digest."""
     old: dict[str, Any] = {}
     if (out / MANIFEST).exists():
         with open(out / MANIFEST) as f:
@@ -203,4 +205,10 @@ def write_manifest(cfg: GenConfig, out: Path, plans: list[ShardPlan], work: Path
            "shards": shards,
            "rejected": rejected, "bytes": sum(s["bytes"] for s in shards),
            "camera": camera_record(cfg.size, cfg.render.fov)}
+    if all("content" in s for s in shards):
+        from .content import content_fingerprint  # content imports this module
+
+        man["content_fingerprint"] = content_fingerprint(man["config"], [s["content"]["sha256"] for s in shards])
+    if made_by is not None:
+        man["made_by"] = made_by
     write_json_atomic(out / MANIFEST, man)

@@ -74,6 +74,10 @@ class Renderer:
         c = self.config
         self._r = pyrender.OffscreenRenderer(c.size, c.size)
         self._r._platform.make_current()
+        from OpenGL import GL
+
+        self.gl_info = {"platform": self.platform, **{k: GL.glGetString(v).decode(errors="replace") for k, v in (
+            ("vendor", GL.GL_VENDOR), ("renderer", GL.GL_RENDERER), ("version", GL.GL_VERSION))}}
         self._program = gldraw.BlockProgram()
         self._fb = gldraw.Framebuffer(c.size, c.msaa)
         self._tex = gldraw.upload_atlas(np.asarray(atlas()))

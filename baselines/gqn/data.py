@@ -62,6 +62,7 @@ class TrainData:
             raise DataError(f"--data {root}: not a dataset folder (no manifest.json); make one with mcloc-gen")
         self.data = WalkDataset(root)
         self.fingerprint = dataset_fingerprint(root)
+        self.content_fingerprint: str | None = self.data.manifest.get("content_fingerprint")
         n = self.data.num_scenes(split)
         if n < 2:
             raise DataError(f"--data {root}: the {split} split has {n} scene(s); training needs at least 2")

@@ -181,6 +181,12 @@ def setup(given: TrainConfig, resume: bool,
         cfg_id, saved_id = cfg.identity(), {k: v for k, v in saved.items()
                                             if k not in (*cfg.RESUMABLE, "compile_segments")}
         cfg_id["fingerprint"] = data.fingerprint
+        if data.content_fingerprint and saved_id.get("content_fingerprint"):  # the same data, whatever the files
+            cfg_id["content_fingerprint"] = data.content_fingerprint
+            cfg_id.pop("fingerprint")
+            saved_id.pop("fingerprint", None)
+        else:
+            saved_id.pop("content_fingerprint", None)
         # keys added since it was written; recipe keys only other models read
         saved_id["sizes"] = checkpoint.complete_sizes(saved_id.get("sizes"), cfg.model)
         cfg_id["sizes"] = checkpoint.complete_sizes(cfg_id.get("sizes"), cfg.model)
@@ -247,7 +253,8 @@ def recorded_segments(saved: dict[str, Any]) -> list[list[Any]]:
 
 
 def record_config(cfg: TrainConfig, data: TrainData, segments: list[list[Any]]) -> dict[str, Any]:
-    return {**asdict(cfg), "fingerprint": data.fingerprint, "compile_segments": segments}
+    content = {"content_fingerprint": data.content_fingerprint} if data.content_fingerprint else {}
+    return {**asdict(cfg), "fingerprint": data.fingerprint, **content, "compile_segments": segments}
 
 
 def validation(net: Any, cfg: TrainConfig, data: TrainData, sigma: float) -> dict[str, float]:

@@ -155,11 +155,11 @@ def test_figure_commands_draw_from_checkpoints(train_data: Path, tmp_path: Path)
 def test_attention_maps_follow_the_context_images(train_data: Path, tmp_path: Path, model: str, preset: str) -> None:
     """Permuting the context (image, pose) pairs permutes the per-image attention maps the same way (also for
     gen_att's matching reader, which has one query per target location)."""
-    from baselines.gqn.figures import _episodes, _model, attention_maps
+    from baselines.gqn.figures import _episodes, attention_maps, trained_network
     from walker.labels import to_model_vector
 
     run_dir = _train(train_data, tmp_path / model, model, iterations=2, preset=preset)
-    net = _model(model, run_dir / "last.pt")
+    net = trained_network(model, run_dir / "last.pt")
     batch, poses, _ = _episodes(train_data, 3, 2)
     t7 = torch.from_numpy(to_model_vector(poses[:, -1].astype(np.float32)))
     heat, mass = attention_maps(model, net, batch, t7)

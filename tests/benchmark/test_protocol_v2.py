@@ -248,11 +248,11 @@ def test_results_carry_the_schema_and_tables_refuse_mixed_runs(bench_data: Path,
     assert res.header.model.package_version == importlib.metadata.version("mcloc")
     assert res.metrics["xy_mse"]["higher_is_better"] is False and res.created[:4].isdigit()
     r = subprocess.run([*BENCH, "table", str(a), str(b)], capture_output=True, text=True)
-    assert r.returncode == 0 and "| context_prior |" in r.stdout
+    assert r.returncode == 0 and "| context_prior † |" in r.stdout  # †: not sandboxed
     r = subprocess.run([*BENCH, "table", str(a), str(c)], capture_output=True, text=True)
     assert r.returncode == 2 and "not comparable" in r.stderr and "seed=1" in r.stderr
     r = subprocess.run([*BENCH, "table", str(a), str(c), "--allow-mixed"], capture_output=True, text=True)
-    assert r.returncode == 0 and "| nearest_view (coarse) [seed=1] |" in r.stdout  # search: generative runs only
+    assert r.returncode == 0 and "| nearest_view (coarse) [seed=1] † |" in r.stdout  # search: generative runs only
     bogus = tmp_path / "bogus.json"
     bogus.write_text('{"hello": 1}')
     r = subprocess.run([*BENCH, "table", str(bogus)], capture_output=True, text=True)

@@ -69,7 +69,7 @@ def test_refined_maps_match_the_full_search_at_a_fraction_of_its_cost(width: flo
     assert (f_xy.argmax(1) == r_xy.argmax(1)).all()
     assert (full.yaw.argmax(1) == refined.yaw.argmax(1)).all()
     # the log-probability of every cell, where the truth may lie whatever the model thinks, is the full
-    # search's to within the bounds: 0.05 nats on average over the cells, REFINE_CELL_NATS at most
+    # search's to within the promised bounds: 0.05 nats on average over the cells, REFINE_CELL_NATS at most
     for f, r in ((f_xy, r_xy), (full.yaw, refined.yaw)):
         d = np.abs(f - r)
         assert d.mean(1).max() <= 0.05

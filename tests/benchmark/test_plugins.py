@@ -183,5 +183,5 @@ def test_cli_errors_exit_2_and_table_merges(bench_data: Path, tmp_path: Path) ->
         paths.append(run(BenchConfig(m, bench_data, out=tmp_path / "r", figures=0)))
     r = subprocess.run([*BENCH, "table", *map(str, paths)], capture_output=True, text=True)
     assert r.returncode == 0
-    assert "### xy_mse" in r.stdout and "| uniform |" in r.stdout and "| context_prior |" in r.stdout
+    assert "### xy_mse" in r.stdout and "| uniform † |" in r.stdout and "| context_prior † |" in r.stdout  # †: not sandboxed
     assert "k=5 | k=10 | k=20" in r.stdout

@@ -241,3 +241,26 @@ def test_the_table_marks_the_rows_that_were_not_sandboxed(data: Path, tmp_path: 
     assert len(rows) % 2 == 0 and all(a.startswith("| uniform † |") and b.startswith("| uniform |")
                                       for a, b in zip(rows[::2], rows[1::2], strict=True))  # one pair per metric
     assert "† not sandboxed" in r.stdout
+
+
+@pytest.mark.slow
+def test_a_generative_built_in_scores_the_same_in_the_sandbox(data: Path, tmp_path: Path) -> None:
+    runs = {}
+    for boxed in (False, True):
+        r = _bench("gen_att", data, tmp_path / str(boxed), "--episodes", "1", sandbox=boxed)
+        assert r.returncode == 0, r.stderr
+        runs[boxed] = json.loads((tmp_path / str(boxed) / "gen_att" / "results.json").read_text())
+    assert runs[True]["episodes"] == runs[False]["episodes"]
+
+
+@pytest.mark.slow
+def test_the_dask_workers_hosts_are_sandboxed_too(data: Path, tmp_path: Path) -> None:
+    cfg = {"data": str(data)}
+    r = _bench(f"{ADV}:ReadsTheShards", data, tmp_path / "boxed", "--backend", "dask", "--workers", "1",
+               sandbox=True, config=cfg)
+    assert r.returncode == 0, r.stderr
+    assert _xy_logp(tmp_path / "boxed", "reads_the_shards") == pytest.approx(FLAT_XY, abs=1e-9)
+    r = _bench(f"{ADV}:ReadsTheShards", data, tmp_path / "free", "--backend", "dask", "--workers", "1",
+               sandbox=False, config=cfg)
+    assert r.returncode == 0, r.stderr
+    assert _xy_logp(tmp_path / "free", "reads_the_shards") > -1e-3

@@ -31,7 +31,7 @@ from walker.labels import to_model_vector
 from .gqn.presets import SHIPPED, preset
 from .gqn.shipped import bundled_checkpoint
 from .per_k import at_k
-from .pose_prior import prior_at
+from .pose_prior import best_log_xy, prior_at, prune
 
 # Candidates per forward pass (the generative plugins' ``rows`` config), chosen per machine unless set.
 # fp32 on a CPU: 128 (perf/gqn_rows.py, AMD EPYC, one thread: 1.38-1.55x the candidates/s of 1024 for the
@@ -241,9 +241,16 @@ class _Discriminative(_Learned, DiscriminativeLocalizer):
 class _MAP(_Generative):
     """A generative model's maximum a posteriori score: its tempered log-likelihood plus the log-probability of
     the candidate under the pose prior p(pose | context) (:mod:`baselines.pose_prior`, fitted on the train
-    split: ``perf/fit_pose_prior.py``). The paper's row is the likelihood alone; this is its own row."""
+    split: ``perf/fit_pose_prior.py``). The paper's row is the likelihood alone; this is its own row.
 
-    default_config: ClassVar[dict[str, Any]] = {**_Generative.default_config, "prior": FITTED_PRIOR}
+    ``prune_nats`` (a number, a table per context size, or None): the model scores only the candidates whose x, y
+    prior is within that many nats of the episode's best cell's; the others take the likelihood of their stand-in,
+    the same pose at the grid cell of the nearest context position (:func:`baselines.pose_prior.prune`), scored
+    once per search. The bound is measured against the full MAP search (``perf/map_pruned.py``,
+    docs/models.md, section 7)."""
+
+    default_config: ClassVar[dict[str, Any]] = {**_Generative.default_config, "prior": FITTED_PRIOR,
+                                                "prune_nats": None}
 
     def __init__(self, config: dict[str, Any] | None = None, device: str = "cpu"):
         super().__init__(config, device)
@@ -252,13 +259,59 @@ class _MAP(_Generative):
             prior_at(self.config["prior"], 1)
         except ValueError as e:
             raise LocalizerError(f"{self.name}: config key 'prior': {e}") from None
+        nats = self.config["prune_nats"]
+        values = list(nats.values()) if isinstance(nats, dict) else [nats]
+        if nats is not None and not all(isinstance(v, int | float) and not isinstance(v, bool) and 0 < v < 1e6
+                                        for v in values):
+            raise LocalizerError(f"{self.name}: config key 'prune_nats' must be None, a number > 0 or a table of "
+                                 f"them per context size, got {nats!r}")
         self._priors: dict[int, Any] = {}   # per context size, read once
+        self.evaluated = 0                  # candidates the model scored (pruning's saving: perf/map_pruned.py)
+
+    def _prior(self, k: int) -> Any:
+        prior = self._priors.get(k)
+        if prior is None:
+            prior = self._priors[k] = prior_at(self.config["prior"], k)
+        return prior
+
+    def _nats(self, k: int) -> float | None:
+        nats = self.config["prune_nats"]
+        return None if nats is None else float(at_k(nats, k) if isinstance(nats, dict) else nats)
+
+    def encode(self, batch: EpisodeBatch) -> Any:
+        state = super().encode(batch)
+        if self._nats(batch.k) is not None:  # each search's own: its best cells and its stand-ins scored
+            state = {**state, "best_xy": best_log_xy(self._prior(batch.k), batch.context_poses), "stand_ins": {}}
+        return state
 
     def log_likelihood(self, state: Any, batch: EpisodeBatch, poses: np.ndarray) -> np.ndarray:
-        prior = self._priors.get(batch.k)
-        if prior is None:
-            prior = self._priors[batch.k] = prior_at(self.config["prior"], batch.k)
-        return super().log_likelihood(state, batch, poses) + prior.log_prob(batch.context_poses, poses)
+        prior, nats = self._prior(batch.k), self._nats(batch.k)
+        log_prior = prior.log_prob(batch.context_poses, poses)
+        if nats is None:
+            self.evaluated += poses.shape[0] * poses.shape[1]
+            return super().log_likelihood(state, batch, poses) + log_prior
+        keep, stand_in = prune(prior, batch.context_poses, poses, state["best_xy"], nats)
+        known: dict[tuple[int, tuple[float, ...]], float] = state["stand_ins"]
+        todo = [[tuple(p) for p in np.asarray(poses[e])[keep[e]]] for e in range(poses.shape[0])]
+        for e in range(poses.shape[0]):
+            todo[e] += [q for q in dict.fromkeys(tuple(p) for p in stand_in[e][~keep[e]]) if (e, q) not in known]
+        n = max(len(t) for t in todo)
+        lik = np.zeros(poses.shape[:2])
+        if n:
+            # every episode's candidates to score in one call (a short row repeats its first: ignored)
+            rows = np.array([t + [t[0]] * (n - len(t)) if t else [tuple(poses[e, 0])] * n
+                             for e, t in enumerate(todo)], dtype=np.float64)
+            scores = super().log_likelihood(state, batch, rows)
+            self.evaluated += sum(len(t) for t in todo)
+            for e, t in enumerate(todo):
+                kept = int(keep[e].sum())
+                lik[e, keep[e]] = scores[e, :kept]
+                for j, q in enumerate(t[kept:]):
+                    known[(e, q)] = float(scores[e, kept + j])
+        for e in range(poses.shape[0]):
+            miss = np.flatnonzero(~keep[e])
+            lik[e, miss] = [known[(e, tuple(p))] for p in stand_in[e, miss]]
+        return lik + log_prior
 
 
 class Gen(_Generative):

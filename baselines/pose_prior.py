@@ -66,6 +66,29 @@ class PosePrior:
         return self.log_xy(context, poses[..., :2]) + self.log_yaw(context, poses[..., 3])
 
 
+def best_log_xy(prior: PosePrior, context: np.ndarray) -> np.ndarray:
+    """The largest x, y log-prior over the grid's cell centres, per episode (B,), given context poses (B, k, >=2)."""
+    gx, gy = np.meshgrid(X.centres, Y.centres, indexing="ij")
+    cells = np.stack([gx.ravel(), gy.ravel()], -1)
+    return np.array([prior.log_xy(c[None], cells[None]).max() for c in context])
+
+
+def prune(prior: PosePrior, context: np.ndarray, poses: np.ndarray, best_xy: np.ndarray, nats: float
+          ) -> tuple[np.ndarray, np.ndarray]:
+    """A pruned MAP search's plan for candidate poses (B, M, 5): ``keep`` (B, M), the candidates whose x, y
+    log-prior is within ``nats`` of the episode's best cell's (``best_xy``, :func:`best_log_xy`), which the model
+    scores; and for every candidate its stand-in (B, M, 5), the same pose with x, y at the centre of the grid cell
+    holding the nearest context position, whose likelihood a candidate not kept takes. Each candidate's plan
+    depends on itself and its episode's context alone (not on the other candidates of a call)."""
+    keep = prior.log_xy(context, poses[..., :2]) >= best_xy[:, None] - nats
+    d2 = ((poses[:, :, None, :2] - context[:, None, :, :2]) ** 2).sum(-1)          # (B, M, k)
+    near = np.take_along_axis(context[:, :, :2], d2.argmin(-1)[..., None], 1)     # (B, M, 2)
+    stand_in = np.array(poses, dtype=np.float64, copy=True)
+    stand_in[..., 0] = X.centres[X.index(near[..., 0])]
+    stand_in[..., 1] = Y.centres[Y.index(near[..., 1])]
+    return keep, stand_in
+
+
 def _logmeanexp(a: np.ndarray, axis: int) -> np.ndarray:
     m = a.max(axis, keepdims=True)
     return np.squeeze(m, axis) + np.log(np.exp(a - m).mean(axis))

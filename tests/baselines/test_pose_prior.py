@@ -66,3 +66,40 @@ def test_a_map_plugin_scores_the_likelihood_plus_the_prior(train_data: Path, tmp
     assert np.allclose(got, prior.log_prob(batch.context_poses, cand), rtol=0, atol=1e-9)
     with pytest.raises(LocalizerError, match="floor_xy and floor_yaw must be in"):
         make_localizer("gen_map", {**cfg, "prior": {"5": {**table["5"], "floor_xy": 1.5}}}, "cpu", run / "last.pt")
+
+
+def test_the_pruned_map_search_scores_what_its_prior_keeps_and_a_stand_in_elsewhere(train_data: Path,
+                                                                                    tmp_path: Path) -> None:
+    from baselines.gqn.train import TrainConfig, train
+    from baselines.pose_prior import best_log_xy, prune
+    from benchmark.checker import check_localizer
+    from benchmark.episodes import EpisodeSource
+    from benchmark.harness import make_localizer
+    from benchmark.registry import resolve
+
+    run = tmp_path / "gen"
+    train(TrainConfig(model="gen", preset="tiny", data=str(train_data), out=str(run), iterations=2, batch=2,
+                      context=3, val_scenes=1, val_batches=1, precision="fp32"), progress=False)
+    table = {"5": {"sigma_xy": 0.05, "kappa_yaw": 3.0, "floor_xy": 0.01, "floor_yaw": 0.2}}
+    cfg = {"preset": "tiny", "precision": "fp32", "temperature": 2.0, "prior": table}
+    full = make_localizer("gen_map", cfg, "cpu", run / "last.pt")
+    pruned = make_localizer("gen_map", {**cfg, "prune_nats": {"5": 3.0}}, "cpu", run / "last.pt")
+    src = EpisodeSource(train_data, split="train")
+    specs = src.specs((5,))[:2]
+    batch = src.batch(specs)
+    gx, gy = np.meshgrid(np.linspace(-0.95, 0.95, 12), np.linspace(-0.95, 0.95, 12), indexing="ij")
+    cand = np.repeat(src.poses(specs)[:, -1:], gx.size, 1)
+    cand[:, :, 0], cand[:, :, 1] = gx.ravel(), gy.ravel()
+    prior = PosePrior(**table["5"])
+    keep, stand_in = prune(prior, batch.context_poses, cand, best_log_xy(prior, batch.context_poses), 3.0)
+    assert 0 < keep.sum() < keep.size  # some candidates of each kind
+    got = pruned.log_likelihood(pruned.encode(batch), batch, cand)
+    want_kept = full.log_likelihood(full.encode(batch), batch, cand)
+    assert np.allclose(got[keep], want_kept[keep], rtol=0, atol=1e-9)
+    at_stand_in = full.log_likelihood(full.encode(batch), batch, stand_in) - prior.log_prob(batch.context_poses, stand_in)
+    own = prior.log_prob(batch.context_poses, cand)
+    assert np.allclose(got[~keep], (at_stand_in + own)[~keep], rtol=0, atol=1e-9)
+    assert pruned.evaluated < full.evaluated / 2  # the model scored the kept candidates and a few stand-ins
+    # chunking, batch and search independence still hold (the conformance checks)
+    rep = check_localizer(resolve("gen_map"), config={**cfg, "prune_nats": 3.0}, quick=True)
+    assert "candidate chunking independent" in rep["checks"]

@@ -192,3 +192,19 @@ class ExitsInCall(DiscriminativeLocalizer):
 
     def localize(self, batch: EpisodeBatch) -> PoseBelief:
         raise SystemExit(0)
+
+
+class WantsRoot(DiscriminativeLocalizer):
+    """Says so (an error) when it runs as root or can become root; flat maps otherwise."""
+
+    name = "wants_root"
+    default_config: dict[str, Any] = {}
+
+    def localize(self, batch: EpisodeBatch) -> PoseBelief:
+        if os.geteuid() == 0:
+            raise RuntimeError("running as root")
+        try:
+            os.setuid(0)
+        except OSError:
+            return PoseBelief.uniform(batch.size)
+        raise RuntimeError("became root")

@@ -161,6 +161,14 @@ def test_a_plugin_that_exits_fails_as_its_own_error(data: Path, tmp_path: Path, 
         assert not list((tmp_path / str(boxed)).glob("*/results.json"))
 
 
+def test_the_plugin_is_not_root_in_the_sandbox(data: Path, tmp_path: Path) -> None:
+    boxed = _bench(f"{ADV}:WantsRoot", data, tmp_path / "boxed", sandbox=True)
+    assert boxed.returncode == 0, boxed.stderr
+    assert _xy_logp(tmp_path / "boxed", "wants_root") == pytest.approx(FLAT_XY, abs=1e-9)
+    if os.geteuid() == 0:  # the tests run as root here and in CI: outside the sandbox the plugin is root too
+        assert "running as root" in _error(_bench(f"{ADV}:WantsRoot", data, tmp_path / "free", sandbox=False))
+
+
 def test_no_sandbox_no_run(data: Path, tmp_path: Path) -> None:
     r = _bench("uniform", data, tmp_path, sandbox=True, env={"PATH": "/nonexistent"})
     assert "bubblewrap" in _error(r)

@@ -129,7 +129,8 @@ def main() -> None:
              "xy_logp_diff_mean": float(dxy.mean()), "xy_logp_diff_max": float(dxy.max()),
              "yaw_logp_diff_mean": float(dyaw.mean()), "yaw_logp_diff_max": float(dyaw.max()),
              "evaluations": float(np.mean(p["evaluated"])),
-             "of_ml_refined": float(np.mean(p["evaluated"]) / np.mean(ml_cost[int(k)])), "truth_pruned": int(np.sum(p["truth_pruned"])),
+             "of_ml_refined": float(np.mean(p["evaluated"]) / np.mean(ml_cost[int(k)])),
+             "truth_pruned": int(np.sum(p["truth_pruned"])),
              "episodes": len(p["xy_logp"]), "xy_logp": float(np.mean(p["xy_logp"])),
              "yaw_logp": float(np.mean(p["yaw_logp"])), "xy_mse": float(np.mean(p["xy_mse"]))}
         out[name] = g

@@ -17,6 +17,7 @@ scenes (:mod:`baselines.gqn.calibrate`) or the config sets ``temperature``.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -130,10 +131,23 @@ class _Learned:
 
 class _Generative(_Learned, GenerativeLocalizer):
     default_config: ClassVar[dict[str, Any]] = {"preset": "small", "precision": "auto", "seed": 0, "rows": None,
-                                                "compile": False, "temperature": None}
+                                                "compile": False, "temperature": None, "score": "elbo",
+                                                "samples": 8}
+    SCORES = ("elbo", "iwae")
+    """``score``: the posterior-mean ELBO (the default), or the importance-weighted bound with ``samples``
+    posterior samples, the same standard-normal draws for every candidate (seeded by ``seed``), so a candidate's
+    score does not depend on the others of its call (docs/models.md, section 7)."""
 
     def __init__(self, config: dict[str, Any] | None = None, device: str = "cpu"):
         super().__init__(config, device)
+        if self.config["score"] not in self.SCORES:
+            raise LocalizerError(f"{self.name}: config key 'score' must be one of {', '.join(self.SCORES)}, got "
+                                 f"{self.config['score']!r}")
+        n = self.config["samples"]
+        if not (isinstance(n, int) and not isinstance(n, bool) and 1 <= n <= 1024):
+            raise LocalizerError(f"{self.name}: config key 'samples' must be an integer in [1, 1024], got {n!r}")
+        if self.config["score"] == "iwae" and self.config["compile"]:
+            raise LocalizerError(f"{self.name}: the iwae score runs eager only: drop \"compile\"")
         t = self.config["temperature"]
         if isinstance(t, dict):  # fitted per context size, as a bundle's calibration is
             if not t or not all(isinstance(k, str) and k.isdigit() and isinstance(v, int | float)
@@ -178,6 +192,7 @@ class _Generative(_Learned, GenerativeLocalizer):
         out = np.empty((b, m), dtype=np.float64)
         per = max(1, rows // m)                     # episodes per chunk when one episode's candidates fit
         step = m if per > 1 or m <= rows else rows  # candidates per chunk otherwise
+        noise = self._iwae_noise() if self.config["score"] == "iwae" else None
         with torch.no_grad(), self._autocast():
             for e0 in range(0, b, per):
                 e1 = min(b, e0 + per)
@@ -186,9 +201,30 @@ class _Generative(_Learned, GenerativeLocalizer):
                 for c0 in range(0, m, step):
                     c1 = min(m, c0 + step)
                     q = v[e0:e1, c0:c1].reshape(-1, 7)
-                    ll, kl = self.net.elbo_terms(p, q, t, self.sigma, c1 - c0)
-                    out[e0:e1, c0:c1] = (ll - kl.sum(1)).double().reshape(e1 - e0, c1 - c0).cpu().numpy()
+                    if noise is None:
+                        ll, kl = self.net.elbo_terms(p, q, t, self.sigma, c1 - c0)
+                        score = ll - kl.sum(1)
+                    else:  # log (1/K) sum_k p(target, z_k) / q(z_k | target), z_k = the k-th fixed draw
+                        terms = []
+                        for eps in noise:
+                            ratio: list[Any] = []
+                            ll, _ = self.net.elbo_terms(p, q, t, self.sigma, c1 - c0, noise=eps, log_ratio=ratio)
+                            terms.append(ll + torch.stack(ratio, 1).sum(1))
+                        score = torch.logsumexp(torch.stack(terms, 0), 0) - math.log(len(noise))
+                    out[e0:e1, c0:c1] = score.double().reshape(e1 - e0, c1 - c0).cpu().numpy()
         return out / self._temperature(batch.k)
+
+    def _iwae_noise(self) -> list[list[Any]]:
+        """The iwae score's draws: ``samples`` lists of one standard-normal latent per layer, from ``seed``."""
+        import torch
+
+        if getattr(self, "_noise", None) is None:
+            g = torch.Generator().manual_seed(int(self.config["seed"]))
+            shape = (1, *self.net.latent_shape())
+            layers = len(self.net.draw.layers)
+            self._noise = [[torch.randn(shape, generator=g).to(self.device) for _ in range(layers)]
+                           for _ in range(int(self.config["samples"]))]
+        return self._noise
 
 
     def _compiled_scores(self, state: Any, v: Any, rows: int) -> np.ndarray:

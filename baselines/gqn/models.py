@@ -60,10 +60,13 @@ class GenerativeGQN(nn.Module):
 
     def elbo_terms(self, p: Prepared, query7: torch.Tensor, target: torch.Tensor, sigma: float, m: int = 1,
                    noise: bool | list[torch.Tensor] = False,
-                   generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+                   generator: torch.Generator | None = None,
+                   log_ratio: list[torch.Tensor] | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """Reconstruction log-likelihood (B * M,) and KL per layer (B * M, L) of ``target`` (B, 3, S, S) at the
-        query poses (B * M, 7), M per episode; posterior means unless ``noise``."""
-        mean, kl, _ = self.draw.run(p, query7, m, target=target, noise=noise, generator=generator)
+        query poses (B * M, 7), M per episode; posterior means unless ``noise`` (``log_ratio``: see
+        :meth:`Draw.run`)."""
+        mean, kl, _ = self.draw.run(p, query7, m, target=target, noise=noise, generator=generator,
+                                    log_ratio=log_ratio)
         x = target.repeat_interleave(m, 0) if m > 1 else target
         return normal_loglik(x, mean, sigma), kl
 

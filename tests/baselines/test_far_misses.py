@@ -55,3 +55,34 @@ def test_the_diagnostic_runs_on_a_tiny_models_cells(train_data: Path, tmp_path: 
     assert np.isfinite(xy).all() and r["margin"] >= 0
     assert r["ml_to_truth"] == pytest.approx(np.hypot(*(np.array(r["ml_xy"]) - truth[:2])))
     assert r["margin"] == pytest.approx(xy.max() - xy[X.index(truth[0]), Y.index(truth[1])])
+
+
+def test_the_iwae_score_is_the_importance_weighted_bound_of_its_fixed_draws() -> None:
+    import torch
+
+    from baselines.learned import GenAtt
+    from benchmark.checker import check_localizer, synthetic_batch
+    from walker.labels import to_model_vector
+
+    cfg = {"preset": "tiny_match", "precision": "fp32", "temperature": 1.0}
+    one = GenAtt(config={**cfg, "score": "iwae", "samples": 1})   # seeded weights: the arithmetic, not a skill
+    many = GenAtt(config={**cfg, "score": "iwae", "samples": 3})
+    batch, truth = synthetic_batch(b=2, k=5, seed=3)
+    cand = np.repeat(truth[:, None], 4, 1)
+    cand[:, :, 0] += np.linspace(-0.4, 0.4, 4)
+    # one draw: log p(target | z) + log p(z) - log q(z | target) at the draw z = mean + std * eps, by hand
+    net, eps = one.net, one._iwae_noise()[0]
+    with torch.no_grad():
+        state = one.encode(batch)
+        q = one._tensor(to_model_vector(cand)).reshape(-1, 7)
+        ratio: list = []
+        ll, _ = net.elbo_terms(state["prepared"], q, state["target"], one.sigma, 4, noise=eps, log_ratio=ratio)
+        by_hand = (ll + torch.stack(ratio, 1).sum(1)).double().reshape(2, 4).numpy()
+    assert np.allclose(one.log_likelihood(state, batch, cand), by_hand, rtol=0, atol=1e-6)
+    # K draws: log of the mean of the K weights, the first of which is the one-draw score (the same seed)
+    first = many._iwae_noise()[0]
+    assert all(torch.equal(a, b) for a, b in zip(first, eps, strict=True))
+    k3 = many.log_likelihood(many.encode(batch), batch, cand)
+    assert np.all(k3 >= by_hand - np.log(3) - 1e-6)  # the mean of 3 weights is at least a third of the first
+    rep = check_localizer(GenAtt, config={**cfg, "score": "iwae", "samples": 2}, quick=True)
+    assert "candidate chunking independent" in rep["checks"] and "deterministic" in rep["checks"]

@@ -92,6 +92,12 @@ def _eps(noise: bool | list[torch.Tensor], i: int, like: torch.Tensor,
     return torch.randn(like.shape, generator=generator, device=like.device)
 
 
+def _log_normal(z: torch.Tensor, mean: torch.Tensor, std: torch.Tensor) -> torch.Tensor:
+    """log N(z; mean, std^2) per element, in at least fp32."""
+    z, mean, std = (wide(t) for t in (z, mean, std))
+    return -0.5 * ((z - mean) / std) ** 2 - torch.log(std) - 0.5 * math.log(2 * math.pi)
+
+
 def _bias_map(conv: nn.Conv2d, like: torch.Tensor, channels: int | None = None) -> torch.Tensor:
     """What ``conv`` gives on an all-zero input shaped as ``like`` (rows and 8 x 8 of it): its bias, in
     ``like``'s dtype, at every position."""
@@ -190,12 +196,14 @@ class Draw(nn.Module):
     def run(self, p: Prepared, v: torch.Tensor, m: int, target: torch.Tensor | None = None,
             noise: bool | list[torch.Tensor] = False,
             z_given: list[torch.Tensor] | None = None, generator: torch.Generator | None = None,
+            log_ratio: list[torch.Tensor] | None = None,
             ) -> tuple[torch.Tensor, torch.Tensor | None, list[torch.Tensor]]:
         """Run the L layers for rows ``v`` (B * M, 7). With ``target`` (the ELBO path) z comes from the posterior
         (its mean, or a reparameterized sample when ``noise``: True draws it from ``generator``, a list gives
         the standard normal noise per layer); without, from the prior (its mean unless ``noise``), or
         ``z_given`` per layer. Returns the mean image (B * M, 3, S, S), the KL per layer
-        (B * M, L) on the ELBO path, and the z used."""
+        (B * M, L) on the ELBO path, and the z used. ``log_ratio`` (a list, on the ELBO path with sampled z):
+        each layer's log p(z) - log q(z | target) of the sample, summed over its latents (B * M,), is appended."""
         n = v.shape[0]
         hsz = self.sizes.hidden
         dev = v.device
@@ -218,6 +226,8 @@ class Draw(nn.Module):
                 sq = _std(sq)
                 z = mq + sq * _eps(noise, i, mq, generator) if noise is not False else mq
                 kls.append(gaussian_kl(mq, sq, mp, sp))
+                if log_ratio is not None:
+                    log_ratio.append((_log_normal(z, mp, sp) - _log_normal(z, mq, sq)).flatten(1).sum(1))
             elif z_given is not None:
                 z = z_given[i]
             else:

@@ -281,8 +281,8 @@ class _MAP(_Generative):
 
     ``prune_nats`` (a number, a table per context size, or None): the model scores only the candidates whose x, y
     prior is within that many nats of the episode's best cell's; the others take the likelihood of their stand-in,
-    the same pose at the grid cell of the nearest context position (:func:`baselines.pose_prior.prune`), scored
-    once per search. The bound is measured against the full MAP search (``perf/map_pruned.py``,
+    the same pose at the nearest cell of a lattice of every fourth cell (:func:`baselines.pose_prior.prune`),
+    scored once per search. The bound is measured against the full MAP search (``perf/map_pruned.py``,
     docs/models.md, section 7)."""
 
     default_config: ClassVar[dict[str, Any]] = {**_Generative.default_config, "prior": FITTED_PRIOR,
@@ -372,7 +372,9 @@ class GenAttMap(_MAP):
     # the temperature fitted for MAP on the bundled weights' validation scenes (perf/fit_map_temperature.py ->
     # perf/results/map/gen_att_map_temperature.json); set "temperature" for other weights
     default_config: ClassVar[dict[str, Any]] = {**_MAP.default_config, "preset": SHIPPED[network],
-                                                "temperature": {"5": 17.45, "10": 3.668, "20": 1.297}}
+                                                "temperature": {"5": 17.45, "10": 3.668, "20": 1.297},
+                                                # chosen on validation: perf/results/map/gen_att_map_pruned_lattice_*
+                                                "prune_nats": {"5": 2.0, "10": 2.0, "20": 4.0}}
 
 
 class Disc(_Discriminative):

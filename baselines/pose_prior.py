@@ -77,16 +77,21 @@ def prune(prior: PosePrior, context: np.ndarray, poses: np.ndarray, best_xy: np.
           ) -> tuple[np.ndarray, np.ndarray]:
     """A pruned MAP search's plan for candidate poses (B, M, 5): ``keep`` (B, M), the candidates whose x, y
     log-prior is within ``nats`` of the episode's best cell's (``best_xy``, :func:`best_log_xy`), which the model
-    scores; and for every candidate its stand-in (B, M, 5), the same pose with x, y at the centre of the grid cell
-    holding the nearest context position, whose likelihood a candidate not kept takes. Each candidate's plan
+    scores; and for every candidate its stand-in (B, M, 5), the same pose with x, y at the nearest cell of the
+    lattice of every :data:`STAND_IN_STRIDE`-th cell, whose likelihood a candidate not kept takes. Each candidate's plan
     depends on itself and its episode's context alone (not on the other candidates of a call)."""
     keep = prior.log_xy(context, poses[..., :2]) >= best_xy[:, None] - nats
-    d2 = ((poses[:, :, None, :2] - context[:, None, :, :2]) ** 2).sum(-1)          # (B, M, k)
-    near = np.take_along_axis(context[:, :, :2], d2.argmin(-1)[..., None], 1)     # (B, M, 2)
     stand_in = np.array(poses, dtype=np.float64, copy=True)
-    stand_in[..., 0] = X.centres[X.index(near[..., 0])]
-    stand_in[..., 1] = Y.centres[Y.index(near[..., 1])]
+    for c, grid in ((0, X), (1, Y)):  # the lattice cell (every STAND_IN_STRIDE-th) nearest the candidate's cell
+        i = grid.index(poses[..., c])
+        stand_in[..., c] = grid.centres[np.minimum(i // STAND_IN_STRIDE * STAND_IN_STRIDE + STAND_IN_STRIDE // 2,
+                                                   grid.n - 1)]
     return keep, stand_in
+
+
+STAND_IN_STRIDE = 4
+"""A pruned candidate's stand-in lies on the lattice of every fourth cell along each axis (at most 2 cells away,
+at most 625 distinct stand-ins per search): near enough to share its likelihood, far enough apart to be few."""
 
 
 def _logmeanexp(a: np.ndarray, axis: int) -> np.ndarray:

@@ -1,12 +1,12 @@
 """The pruned MAP search, measured offline: a generative model's recorded searches replayed as the MAP plugins
 score them with ``"prune_nats": B`` (:func:`baselines.pose_prior.prune`), against the full MAP search.
 
-    .venv/bin/python perf/map_pruned.py perf/results/far_misses/gen_att_val.npz --nats 4,6,8,10,12
+    .venv/bin/python perf/map_pruned.py perf/results/far_misses/gen_att_val.npz --nats 1,2,3,4,6 --modes refined
     .venv/bin/python perf/map_pruned.py perf/results/search_modes/gen_att_small_match_d6000*.npz --data data/d6000 \\
-        --nats 8 --out perf/results/map/gen_att_map_pruned.json
+        --nats "5=2;10=2;20=4" --modes refined --out perf/results/map/gen_att_map_pruned_lattice_test.json
 
 A candidate whose x, y prior is more than B nats below its episode's best cell's is not scored by the model:
-it takes its stand-in's likelihood (the same pose at the grid cell of the nearest context position). The
+it takes its stand-in's likelihood (the same pose at the nearest cell of the lattice of every fourth cell). The
 replay counts the model's evaluations as a plugin with the stand-ins cached per search would make them, and
 compares each mode's maps with the unpruned full MAP search: the share of episodes with the same MAP x, y and
 yaw cells, and the truth's log-probability differences. In the yaw search of an episode whose true x, y is

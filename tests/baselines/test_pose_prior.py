@@ -99,7 +99,13 @@ def test_the_pruned_map_search_scores_what_its_prior_keeps_and_a_stand_in_elsewh
     at_stand_in = full.log_likelihood(full.encode(batch), batch, stand_in) - prior.log_prob(batch.context_poses, stand_in)
     own = prior.log_prob(batch.context_poses, cand)
     assert np.allclose(got[~keep], (at_stand_in + own)[~keep], rtol=0, atol=1e-9)
-    assert pruned.evaluated < full.evaluated / 2  # the model scored the kept candidates and a few stand-ins
+    # the model scored the kept candidates and each distinct stand-in once, no more
+    stand_ins = sum(len({tuple(p) for p in stand_in[e][~keep[e]]}) for e in range(len(cand)))
+    assert pruned.evaluated == int(keep.sum()) + stand_ins
+    pruned.log_likelihood(state := pruned.encode(batch), batch, cand)
+    before = pruned.evaluated
+    pruned.log_likelihood(state, batch, cand)  # the same search asks again: its stand-ins are known
+    assert pruned.evaluated - before == int(keep.sum())
     # chunking, batch and search independence still hold (the conformance checks)
     rep = check_localizer(resolve("gen_map"), config={**cfg, "prune_nats": 3.0}, quick=True)
     assert "candidate chunking independent" in rep["checks"]

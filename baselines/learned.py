@@ -148,6 +148,7 @@ class _Generative(_Learned, GenerativeLocalizer):
             raise LocalizerError(f"{self.name}: config key 'samples' must be an integer in [1, 1024], got {n!r}")
         if self.config["score"] == "iwae" and self.config["compile"]:
             raise LocalizerError(f"{self.name}: the iwae score runs eager only: drop \"compile\"")
+        self._noise: list[list[Any]] | None = None  # the iwae score's draws, made on first use
         t = self.config["temperature"]
         if isinstance(t, dict):  # fitted per context size, as a bundle's calibration is
             if not t or not all(isinstance(k, str) and k.isdigit() and isinstance(v, int | float)
@@ -218,7 +219,7 @@ class _Generative(_Learned, GenerativeLocalizer):
         """The iwae score's draws: ``samples`` lists of one standard-normal latent per layer, from ``seed``."""
         import torch
 
-        if getattr(self, "_noise", None) is None:
+        if self._noise is None:
             g = torch.Generator().manual_seed(int(self.config["seed"]))
             shape = (1, *self.net.latent_shape())
             layers = len(self.net.draw.layers)

@@ -74,7 +74,6 @@ class Caller:
 
     def __init__(self, loc: Localizer, plan: SearchPlan | str = DEFAULT_MODE):
         self.loc, self.plan = loc, plan_of(plan)
-        self.call_timeout = self.plan.call_timeout
         self.model_seconds = 0.0
         self.stats = SearchStats()
 
@@ -101,7 +100,7 @@ class Caller:
 
     @contextlib.contextmanager
     def _limit(self) -> Iterator[None]:
-        if not self.call_timeout:
+        if not self.plan.call_timeout:
             yield
             return
         if threading.current_thread() is not threading.main_thread():
@@ -111,7 +110,7 @@ class Caller:
             raise CallTimeout
 
         old = signal.signal(signal.SIGALRM, alarm)
-        signal.setitimer(signal.ITIMER_REAL, float(self.call_timeout))
+        signal.setitimer(signal.ITIMER_REAL, float(self.plan.call_timeout))
         try:
             yield
         finally:
@@ -141,7 +140,7 @@ class Caller:
             with self._limit():
                 return call()
         except CallTimeout:
-            raise LocalizerError(f"plugin {name!r} took longer than --call-timeout {self.call_timeout:g} s on "
+            raise LocalizerError(f"plugin {name!r} took longer than --call-timeout {self.plan.call_timeout:g} s on "
                                  f"episodes {_span(batch.keys)}; the episodes scored before are kept: rerun the same "
                                  "command to resume (with a longer --call-timeout)") from None
         except (SystemExit, KeyboardInterrupt) as e:

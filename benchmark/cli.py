@@ -93,7 +93,7 @@ def _run_options(f: Any) -> Any:
         choices = (SEARCH_CHOICES if owner == "search" else BenchConfig.CHOICES).get(fld.name)
         if fld.name == "model":
             f = click.option(flag, name, required=True, help=help_)(f)
-        elif fld.type in ("bool",):  # a flag: --sandbox switches on, --no-cache off
+        elif fld.type == "bool":  # a flag: --sandbox switches on, --no-cache off
             f = click.option(flag, name, is_flag=True, help=help_)(f)
         elif fld.name == "contexts":
             f = click.option(flag, name, default=",".join(map(str, fld.default)), show_default=True, help=help_)(f)

@@ -34,7 +34,7 @@ from .episodes import EpisodeSource
 from .hosts import Host, Result, Role, describe_in_host
 from .messages import Received
 from .pipeline import Job, Scorer
-from .plugins import BenchError, PluginSpec, default_workers
+from .plugins import BenchError, PluginSpec, default_workers, described_elsewhere
 from .registry import absolute
 from .results import ModelInfo
 from .sandbox import Sandbox, SandboxError
@@ -182,10 +182,7 @@ def describe_on_cluster(client: Any, model: str, config: dict[str, Any] | None, 
                          pure=False).result()
     if isinstance(info, McLocError):
         raise info
-    spec = PluginSpec(target, dict(info.config), device, info.checkpoint)
-    # recorded as typed, as a local run records them
-    info = replace(info, spec=model, checkpoint=info.checkpoint if checkpoint is None else str(checkpoint))
-    return info, spec
+    return described_elsewhere(info, model, checkpoint, target, device)
 
 
 def connect(scheduler: str | None, workers: int | None) -> Any:

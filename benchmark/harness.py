@@ -31,7 +31,15 @@ from .dask_backend import close, connect, describe_on_cluster, execute_dask
 from .episodes import PROTOCOL, EpisodeSource, EpisodeSpec
 from .hosts import describe_in_host
 from .pipeline import HostPlan, Job, batch_plan, execute
-from .plugins import BenchError, PluginSpec, default_batch, default_workers, describe, make_localizer
+from .plugins import (
+    BenchError,
+    PluginSpec,
+    default_batch,
+    default_workers,
+    describe,
+    described_elsewhere,
+    make_localizer,
+)
 from .report import markdown_table, write_csv, write_figures
 from .results import RESULTS_VERSION, ModelInfo, PartialLog, Results, ResultsError, RunHeader, metric_info, now
 from .sandbox import check_available
@@ -105,8 +113,7 @@ def run(cfg: BenchConfig, progress: Callable[[int, int], None] | None = None) ->
             check_device(cfg.device, BenchError)
             ck = None if cfg.checkpoint is None else str(cfg.checkpoint)
             info = describe_in_host(PluginSpec(cfg.model, dict(cfg.config), cfg.device, ck), cfg.box)
-            spec = PluginSpec(cfg.model, dict(info.config), cfg.device, info.checkpoint)
-            info = replace(info, spec=cfg.model, checkpoint=info.checkpoint if ck is None else ck)
+            info, spec = described_elsewhere(info, cfg.model, ck, cfg.model, cfg.device)
         else:
             loc = make_localizer(cfg.model, cfg.config, cfg.device, cfg.checkpoint)
             info = describe(cfg.model, loc)

@@ -12,7 +12,7 @@ import hashlib
 import inspect
 import os
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from importlib.metadata import PackageNotFoundError, entry_points, packages_distributions, version
 from pathlib import Path
 from typing import Any
@@ -132,6 +132,15 @@ def describe(model: str, loc: Localizer) -> ModelInfo:
                      package=package, package_version=package_version, config=loc.config, device=loc.device,
                      checkpoint=str(ck) if ck else None, checkpoint_sha256=sha256(ck) if ck else None,
                      checkpoint_trained_on=loc.checkpoint_fingerprint() if ck else None, code_sha256=code_sha256(cls))
+
+
+def described_elsewhere(info: ModelInfo, model: str, checkpoint: Path | str | None, target: str, device: str
+                        ) -> tuple[ModelInfo, PluginSpec]:
+    """For a plugin built and described in another process (a sandboxed host, a Dask worker): what the run
+    records (the model and checkpoint as typed, as a run that builds it here records them) and the spec every
+    host builds it from (``target``, with the config as resolved there)."""
+    spec = PluginSpec(target, dict(info.config), device, info.checkpoint)
+    return replace(info, spec=model, checkpoint=info.checkpoint if checkpoint is None else str(checkpoint)), spec
 
 
 def default_batch(kind: str, device: str) -> int:

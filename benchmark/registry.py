@@ -52,12 +52,16 @@ def _is_file_target(mod_part: str) -> bool:
     return mod_part.endswith(".py") or "/" in mod_part
 
 
+def file_target(model: str) -> str | None:
+    """The plugin file of a ``path/to/file.py:Class`` spec, as given; None for a name or ``module:Class``."""
+    mod_part, _, attr = model.rpartition(":")
+    return mod_part if mod_part and attr and _is_file_target(mod_part) else None
+
+
 def absolute(model: str) -> str:
     """``model`` with a plugin file's path made absolute (for processes that may run in another folder)."""
-    mod_part, _, attr = model.rpartition(":")
-    if mod_part and attr and _is_file_target(mod_part):
-        return f"{Path(mod_part).resolve()}:{attr}"
-    return model
+    path = file_target(model)
+    return model if path is None else f"{Path(path).resolve()}:{model.rpartition(':')[2]}"
 
 
 def _load_target(target: str) -> type:

@@ -28,13 +28,12 @@ import sys
 import time
 import uuid
 from dataclasses import dataclass
-from importlib.metadata import entry_points
 from pathlib import Path
 from typing import Any
 
 from mcloc.errors import McLocError
 
-from .registry import GROUP
+from .registry import file_target, registered
 
 PROJECT_PACKAGES = ("mcloc", "benchmark", "baselines", "walker", "worldgen")
 """The project's own top-level packages: a host imports the harness's side of them (and a built-in plugin its
@@ -84,12 +83,10 @@ def _bwrap_version() -> str:
     return out[-1] if out else "unknown"
 
 
-def _top_level(spec: str) -> str | None:
-    """The top-level module a plugin spec's code lives in, found without importing it (None: a file plugin)."""
-    if ":" in spec and spec.split(":", 1)[0].endswith(".py"):
-        return None
-    module = spec.split(":", 1)[0] if ":" in spec else next(
-        (ep.value.split(":", 1)[0] for ep in entry_points(group=GROUP) if ep.name == spec), spec)
+def _top_level(spec: str) -> str:
+    """The top-level module of a registered name's or ``module:Class`` spec, found without importing it."""
+    targets = registered().get(spec)
+    module = (targets[0] if targets else spec).rpartition(":")[0] or spec
     return module.split(".")[0]
 
 
@@ -108,11 +105,8 @@ def _package_folders(name: str) -> list[Path]:
 
 def plugin_paths(model: str, checkpoint: str | None) -> list[Path]:
     """What a sandboxed host must read of the plugin: its package (or file) and its checkpoint file."""
-    top = _top_level(model)
-    if top is None:
-        paths = [Path(model.split(":", 1)[0]).resolve()]
-    else:
-        paths = _package_folders(top)
+    path = file_target(model)
+    paths = [Path(path).resolve()] if path is not None else _package_folders(_top_level(model))
     if checkpoint is not None:
         paths.append(Path(checkpoint).resolve())
     return paths

@@ -4,6 +4,7 @@ import of a project module that remains in the packages keeps one of these costs
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -12,10 +13,10 @@ HEAVY = ("torch", "matplotlib", "distributed", "pyrender", "OpenGL")
 
 
 def _imported(code: str) -> list[str]:
-    probe = f"{code}\nimport sys\nprint(sorted(m for m in {HEAVY!r} if m in sys.modules))"
+    probe = f"{code}\nimport json, sys\nprint(json.dumps(sorted(m for m in {HEAVY!r} if m in sys.modules)))"
     r = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
-    return eval(r.stdout.strip().splitlines()[-1])  # noqa: S307 - our own probe's list of names
+    return json.loads(r.stdout.strip().splitlines()[-1])
 
 
 def test_the_command_line_tools_start_without_torch_or_a_renderer() -> None:

@@ -166,7 +166,9 @@ def diff(a: Path | str, b: Path | str) -> Diff:
             out.scenes_compared = i + 1
             if out.first is not None:
                 break
-        out.poses_equal = all(
+        # equal content already compared every scene's poses; otherwise the scenes after the first difference
+        # were not, and the report says whether the poses differ anywhere
+        out.poses_equal = out.first is None or all(
             np.array_equal(shard(a, fa)[k][ra], shard(b, fb)[k][rb])
             for (_, fa, ra), (_, fb, rb) in zip(sa, sb, strict=True) for k in ("poses", "poses_raw"))
     except (OSError, KeyError, ShardError) as e:

@@ -5,6 +5,9 @@ validation episodes.
         --config '{"temperature": 1.0}' --out perf/results/far_misses/gen_att_val.npz
     .venv/bin/python perf/far_misses.py perf/results/far_misses/gen_att_val.npz --out perf/results/far_misses/gen_att.json
 
+The cheap form (1/16 of the candidates, no yaw): ``record ... --lattice 4``, or ``--lattice 4`` here to judge a
+full recording the same way (to compare the two forms on the same episodes).
+
 The recording holds the raw ELBO (temperature 1) of every x, y cell, so margins are in nats of the model's own
 likelihood. Prints per k the far-miss rate, the misses' median distance to the nearest context position, the
 mean ELBO margin, the mean ELBO by distance to the nearest context position (less the nearest bin's) and the
@@ -19,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from baselines.gqn.far_misses import BINS, MAX_FAR, episode, summarize
+from baselines.gqn.far_misses import BINS, MAX_FAR, episode, lattice, summarize
 from benchmark.grids import X
 
 
@@ -27,6 +30,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("recording", type=Path)
     ap.add_argument("--max-far", type=float, default=MAX_FAR)
+    ap.add_argument("--lattice", type=int, default=0,
+                    help="judge a full recording as if only every N-th cell and the truth's were scored")
     ap.add_argument("--out", type=Path, default=None)
     a = ap.parse_args()
     r = np.load(a.recording)
@@ -36,6 +41,8 @@ def main() -> None:
     for e in range(len(r["keys"])):
         k = int(r["k"][e])
         xy = r["xy"][e][:X.n, :X.n]
+        if a.lattice:
+            xy = lattice(xy, r["truth"][e], a.lattice)
         rows.append({"key": str(r["keys"][e]), "k": k, **episode(xy, r["truth"][e], r["context"][e][:k])})
         ks.append(k)
     summary = summarize(rows, ks, a.max_far)

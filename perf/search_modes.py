@@ -14,6 +14,8 @@ maps are exactly what it would give on that model, and prints per k: the episode
 yaw cell equal the full search's, the mean and largest |difference| in the truth's log-probability, and
 the candidates scored per episode against the full search's. ``compare --temperature`` replays the scores
 divided by a likelihood temperature (docs/models.md, section 3), as a plugin with that temperature gives them.
+``record --lattice N`` scores only the far-miss diagnostic's lattice (:func:`baselines.gqn.far_misses.lattice`):
+such a recording is for ``perf/far_misses.py``, not ``compare``.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from baselines.gqn.far_misses import lattice_mask
 from benchmark.api import GenerativeLocalizer
 from benchmark.episodes import EpisodeBatch, EpisodeSource
 from benchmark.grids import YAW, X, Y
@@ -84,7 +87,11 @@ def record(a: argparse.Namespace) -> None:
             continue
         batch = src.batch([s])
         truth = src.poses([s])[:, -1]
-        for which, grid in (("xy", (gx, gy)), ("yaw", (yaws,))):
+        keep = np.ones(ci.size, dtype=bool)
+        if a.lattice:   # the far-miss diagnostic's cheap form: the lattice's cells and the truth's, no yaw
+            keep = np.zeros(ci.size, dtype=bool)
+            keep[:nc * nc] = lattice_mask(truth[0], a.lattice).ravel()
+        for which, grid in (("xy", (gx[keep], gy[keep])), ("yaw", (yaws[:0] if a.lattice else yaws,))):
             cand = np.repeat(truth[:, None, :], grid[0].size, 1)
             if which == "xy":
                 cand[0, :, 0], cand[0, :, 1] = grid
@@ -96,10 +103,10 @@ def record(a: argparse.Namespace) -> None:
                                  for i in range(0, cand.shape[1], 4096)], axis=1)
             if which == "xy":
                 full = np.full((xs.size, xs.size), np.nan)
-                full[ci, cj] = ll[0]
+                full[ci[keep], cj[keep]] = ll[0]
                 xy_all.append(full.ravel())
             else:
-                yaw_all.append(ll[0])
+                yaw_all.append(np.full(yaws.size, np.nan) if a.lattice else ll[0])
         out["keys"].append(s.key())
         out["k"].append(s.k)
         out["truth"].append(truth[0])
@@ -231,6 +238,8 @@ def main() -> None:
     rec.add_argument("--validation", action="store_true",
                      help="the model's validation scenes (the last val_scenes of the train split) instead of test scenes")
     rec.add_argument("--checkpoint", default=None)
+    rec.add_argument("--lattice", type=int, default=0,
+                     help="score only every N-th x, y cell and the truth's, and no yaw (perf/far_misses.py's cheap form)")
     rec.add_argument("--out", type=Path, required=True)
     cmp = sub.add_parser("compare")
     cmp.add_argument("recording", type=Path, nargs="+", help="recordings of one model, their episodes together")

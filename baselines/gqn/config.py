@@ -5,15 +5,18 @@ training command (:mod:`.bundled`). Light to import: no torch."""
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
 from typing import Any
 
 from mcloc.errors import McLocError
+from mcloc.files import not_a_file
 from mcloc.precision import CHOICES as PRECISIONS
 from mcloc.precision import resolve
 
 from .presets import MODELS, PRESETS, preset
 
 PAPER_ANNEAL = 300_000 / 4_000_000
+SIGMA_END = 0.3   # the output sigma after the annealing (the paper's), and the generative plugins' at scoring
 
 
 class TrainError(McLocError, ValueError):
@@ -52,10 +55,13 @@ class TrainConfig:
     context_min: int = field(default=0, metadata=opt(
         "draw the context size per iteration from [context-min, context] (0: always context, the paper)", "set"))
     sigma_start: float = 1.5
-    sigma_end: float = 0.3
+    sigma_end: float = SIGMA_END
     anneal_iterations: int = field(default=0, metadata=opt(
         "iterations over which the output sigma anneals 1.5 -> 0.3 (0: 7.5% of --iterations, the paper's 300K of "
         "4M; a resumed run keeps its own)"))     # on the card for generative runs whose schedule is not the default
+    init: str = field(default="", metadata=opt(
+        "start from this checkpoint's or bundle's weights (same model; parameters a new recipe key adds, e.g. "
+        "gen_variance's head, keep their initialization; the optimizer starts fresh)", "set"))
     val_scenes: int | None = field(default=None, metadata=opt(
         "train scenes held back for validation [default: 100, or half the train split where that is fewer]",
         "always"))
@@ -105,6 +111,8 @@ class TrainConfig:
             raise TrainError(f"--lr must be in (0, {MAX_LR}], got {self.lr}")
         if not 0 <= self.seed < 2**63:
             raise TrainError(f"--seed must be in [0, 2^63), got {self.seed}")
+        if self.init and not_a_file(Path(self.init), "checkpoint file"):
+            raise TrainError(f"--init {self.init} {not_a_file(Path(self.init), 'checkpoint file')}")
         if self.val_scenes is not None and self.val_scenes < 1:
             raise TrainError(f"--val-scenes must be >= 1 (validation needs held-back scenes), got {self.val_scenes}")
 

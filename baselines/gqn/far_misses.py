@@ -15,6 +15,9 @@ every x, y cell (the full search's table):
 :func:`summarize` gives per context size the far-miss rate, the mean margin, the per-bin curve and a verdict:
 the diagnostic passes where the far-miss rate is at most ``max_far`` and the farthest bin scores below the
 nearest. ``perf/far_misses.py`` records a checkpoint's tables and prints the report.
+
+A table may leave cells unscored (NaN): :func:`lattice` keeps every ``n``-th cell in x and y and the truth's,
+the diagnostic's cheap form (1/16 of the candidates at n = 4), whose ML cell is the best of those.
 """
 
 from __future__ import annotations
@@ -38,17 +41,31 @@ def context_distance(context: np.ndarray) -> np.ndarray:
     return d.min(-1)
 
 
+def lattice_mask(truth: np.ndarray, n: int) -> np.ndarray:
+    """(100, 100) bool: the cells of the lattice of every ``n``-th cell (from n // 2) and the truth's cell."""
+    keep = np.zeros((X.n, Y.n), dtype=bool)
+    keep[n // 2::n, n // 2::n] = True
+    keep[int(X.index(truth[0])), int(Y.index(truth[1]))] = True
+    return keep
+
+
+def lattice(xy: np.ndarray, truth: np.ndarray, n: int) -> np.ndarray:
+    """``xy`` with every cell off :func:`lattice_mask` set to NaN."""
+    return np.where(lattice_mask(truth, n), xy, np.nan)
+
+
 def episode(xy: np.ndarray, truth: np.ndarray, context: np.ndarray) -> dict[str, Any]:
-    """The diagnostic of one episode from its x, y cell scores ``xy`` (100, 100), true pose (5,) and context
-    poses (k, 5), all in the episode frame."""
-    i, j = np.unravel_index(int(np.argmax(xy)), xy.shape)   # the first of equal maxima, as the metrics take it
+    """The diagnostic of one episode from its x, y cell scores ``xy`` (100, 100; NaN: not scored, the truth's
+    cell scored), true pose (5,) and context poses (k, 5), all in the episode frame."""
+    i, j = np.unravel_index(int(np.nanargmax(xy)), xy.shape)   # the first of equal maxima, as the metrics take it
     ml = np.array([X.centres[i], Y.centres[j]])
     ti, tj = int(X.index(truth[0])), int(Y.index(truth[1]))
     dctx = context_distance(context)
-    near = dctx < BINS[1]
+    scored = ~np.isnan(xy)
+    near = (dctx < BINS[1]) & scored
     curve = []
     for lo, hi in zip(BINS[:-1], BINS[1:], strict=True):
-        m = (dctx >= lo) & (dctx < hi)
+        m = (dctx >= lo) & (dctx < hi) & scored
         curve.append(float(xy[m].mean() - xy[near].mean()) if m.any() and near.any() else None)
     return {"ml_xy": ml.tolist(), "ml_to_truth": float(np.hypot(*(ml - truth[:2]))),
             "ml_to_context": float(np.min(np.hypot(context[:, 0] - ml[0], context[:, 1] - ml[1]))),

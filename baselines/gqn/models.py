@@ -10,6 +10,7 @@ from torch import nn
 from benchmark.belief import COMPONENTS
 from benchmark.grids import PITCH, YAW, X, Y, Z
 
+from .config import SIGMA_END
 from .nets.attention import PatchDictionary
 from .nets.draw import Condition, Draw, Prepared, normal_loglik
 from .nets.localization import Localization
@@ -64,10 +65,13 @@ class GenerativeGQN(nn.Module):
                    log_ratio: list[torch.Tensor] | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """Reconstruction log-likelihood (B * M,) and KL per layer (B * M, L) of ``target`` (B, 3, S, S) at the
         query poses (B * M, 7), M per episode; posterior means unless ``noise`` (``log_ratio``: see
-        :meth:`Draw.run`)."""
-        mean, kl, _ = self.draw.run(p, query7, m, target=target, noise=noise, generator=generator,
-                                    log_ratio=log_ratio)
+        :meth:`Draw.run`). ``sigma`` is the output's standard deviation; with ``gen_variance`` the predicted
+        one is used, widened by what ``sigma`` exceeds :data:`SIGMA_END` (the training's annealing)."""
+        mean, kl, _, std = self.draw.run(p, query7, m, target=target, noise=noise, generator=generator,
+                                         log_ratio=log_ratio)
         x = target.repeat_interleave(m, 0) if m > 1 else target
+        if std is not None:
+            return normal_loglik(x, mean, std + max(0.0, sigma - SIGMA_END)), kl
         return normal_loglik(x, mean, sigma), kl
 
     def forward(self, images: torch.Tensor, poses7: torch.Tensor, target: torch.Tensor, target7: torch.Tensor,
@@ -83,8 +87,8 @@ class GenerativeGQN(nn.Module):
                noise: bool = True, generator: torch.Generator | None = None,
                z_given: list[torch.Tensor] | None = None) -> torch.Tensor:
         """Mean images (B * M, 3, S, S) at query poses from the prior (the images of the paper's Figure 3)."""
-        mean, _, _ = self.draw.run(self.prepare(images, poses7, None), query7, m, noise=noise, generator=generator,
-                                   z_given=z_given)
+        mean, _, _, _ = self.draw.run(self.prepare(images, poses7, None), query7, m, noise=noise,
+                                      generator=generator, z_given=z_given)
         return mean
 
 

@@ -30,6 +30,8 @@ class Sizes:
                              # its values projected to R channels
     gen_panorama: int = 0    # gen: B > 0 conditions the generator also on the representation seen toward the query's
                              # yaw: per-image representations summed in B yaw bins, mixed by a kernel on the yaw
+    gen_variance: int = 0    # gen, gen_att: 1 the decoder predicts each pixel's standard deviation (above
+                             # nets.draw.STD_FLOOR) instead of the fixed sigma (docs/models.md, "learned variance")
     rep_panorama: int = 0    # disc: B > 0 adds the panorama, a summed representation in B yaw bins that the target
                              # is matched against, its match weighing kernel maps around the bins' poses
 
@@ -39,7 +41,7 @@ class Sizes:
     def for_model(self, model: str) -> Sizes:
         """These sizes as ``model`` reads them: the recipe keys only another model reads at their defaults (so a
         disc checkpoint's sizes compare equal whatever ``gen_match`` a preset gives gen_att)."""
-        return replace(self, **{k: getattr(Sizes, k) for k, m in ONLY_FOR.items() if m != model})
+        return replace(self, **{k: getattr(Sizes, k) for k, m in ONLY_FOR.items() if model not in m})
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> Sizes:
@@ -51,9 +53,9 @@ class Sizes:
 
 
 MODELS = ("gen", "gen_att", "disc", "disc_att")
-# the matching recipes' keys, each read by one model only
-ONLY_FOR = {"att_match": "disc_att", "att_mixture": "disc_att", "rep_panorama": "disc", "gen_match": "gen_att",
-            "gen_panorama": "gen"}
+# the recipes' keys and the models that read them
+ONLY_FOR = {"att_match": ("disc_att",), "att_mixture": ("disc_att",), "rep_panorama": ("disc",),
+            "gen_match": ("gen_att",), "gen_panorama": ("gen",), "gen_variance": ("gen", "gen_att")}
 GENERATIVE = ("gen", "gen_att")
 
 PRESETS: dict[str, Sizes] = {
@@ -68,10 +70,17 @@ PRESETS: dict[str, Sizes] = {
 # and the next gen and gen_att
 PRESETS["small_match"] = replace(PRESETS["small"], att_match=1, att_mixture=1, rep_panorama=72, gen_match=32,
                                  gen_panorama=36)
+# small and small_match with the generative models' learned per-pixel variance (docs/models.md, "learned
+# variance"): the presets of the bundled gen and gen_att with that one key changed
+PRESETS["small_var"] = replace(PRESETS["small"], gen_variance=1)
+PRESETS["small_match_var"] = replace(PRESETS["small_match"], gen_variance=1)
 # tests: tiny with the recipes at w = 16, the narrowest at which the copy-task test learns to match (at w = 8 the
 # source image keeps chance attention over 150 iterations; tests/baselines/test_copy_task.py)
 PRESETS["tiny_match"] = replace(PRESETS["tiny"], width=16, att_match=1, att_mixture=1, rep_panorama=36, gen_match=32,
                                 gen_panorama=36)
+
+
+PRESETS["tiny_var"] = replace(PRESETS["tiny"], gen_variance=1)   # tests: the learned variance
 
 
 # the preset each model's plugin uses by default: the one its bundled checkpoint was trained at

@@ -25,8 +25,9 @@ import torch
 
 from benchmark.belief import COMPONENTS
 from mcloc.errors import McLocError
-from mcloc.files import claim_output, folder_lock, make_folder, read_json, write_text_atomic
+from mcloc.files import claim_output, folder_lock, make_folder, not_a_file, read_json, write_text_atomic
 from mcloc.signals import stops_handled
+from walker.shards import sha256
 
 from . import checkpoint
 from .config import TrainConfig, TrainError
@@ -181,6 +182,8 @@ def setup(given: TrainConfig, resume: bool,
         cfg_id, saved_id = cfg.identity(), {k: v for k, v in saved.items()
                                             if k not in (*cfg.RESUMABLE, "compile_segments")}
         cfg_id["fingerprint"] = data.fingerprint
+        if cfg.init:
+            cfg_id["init_sha256"] = _init_sha256(cfg)
         if data.content_fingerprint and saved_id.get("content_fingerprint"):  # the same data, whatever the files
             cfg_id["content_fingerprint"] = data.content_fingerprint
             cfg_id.pop("fingerprint")
@@ -204,6 +207,8 @@ def setup(given: TrainConfig, resume: bool,
     net = set_precision(build(cfg.model, preset(cfg.preset)).to(cfg.device), cfg.precision)
     opt = torch.optim.Adam(param_groups(net, cfg.lr), lr=cfg.lr)
     start, wall = 0, 0.0
+    if blob is None and cfg.init:
+        start_from(net, cfg)
     if blob is not None:
         net.load_state_dict(blob["model"])
         opt.load_state_dict(blob["optimizer"])
@@ -211,6 +216,32 @@ def setup(given: TrainConfig, resume: bool,
         wall = float(blob["extra"].get("wall_s", 0.0))
     return cfg, net, opt, start, wall, data, compile_segments(None if blob is None else blob["config"], start,
                                                               cfg.compile)
+
+
+def _init_sha256(cfg: TrainConfig) -> str:
+    why = not_a_file(Path(cfg.init), "checkpoint file")
+    if why:
+        raise TrainError(f"--init {cfg.init} {why}")
+    return sha256(Path(cfg.init))
+
+
+def start_from(net: torch.nn.Module, cfg: TrainConfig) -> None:
+    """Load ``--init``'s weights into ``net``: every parameter of the checkpoint must be one of ``net``'s with
+    the same shape; ``net``'s own extra parameters (a recipe key the checkpoint lacks) keep their values."""
+    try:
+        blob = checkpoint.load(cfg.init, cfg.model)
+    except checkpoint.CheckpointError as e:
+        raise TrainError(f"--init: {e}") from None
+    own = net.state_dict()
+    weights = blob["model"]
+    foreign = sorted(k for k in weights if k not in own)
+    shaped = sorted(k for k in weights if k in own and own[k].shape != weights[k].shape)
+    if foreign or shaped:
+        raise TrainError(f"--init {cfg.init} does not fit preset {cfg.preset!r}: "
+                         + "; ".join(x for x in (f"parameters it lacks: {', '.join(foreign[:5])}" if foreign else "",
+                                                  f"other shapes: {', '.join(shaped[:5])}" if shaped else "") if x))
+    own.update({k: v.to(own[k].dtype) for k, v in weights.items()})
+    net.load_state_dict(own)
 
 
 def _is_run_config(path: Path) -> bool:
@@ -254,7 +285,8 @@ def recorded_segments(saved: dict[str, Any]) -> list[list[Any]]:
 
 def record_config(cfg: TrainConfig, data: TrainData, segments: list[list[Any]]) -> dict[str, Any]:
     content = {"content_fingerprint": data.content_fingerprint} if data.content_fingerprint else {}
-    return {**asdict(cfg), "fingerprint": data.fingerprint, **content, "compile_segments": segments}
+    init = {"init_sha256": _init_sha256(cfg)} if cfg.init else {}
+    return {**asdict(cfg), "fingerprint": data.fingerprint, **content, **init, "compile_segments": segments}
 
 
 def validation(net: Any, cfg: TrainConfig, data: TrainData, sigma: float) -> dict[str, float]:

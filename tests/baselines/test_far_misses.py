@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from baselines.gqn.far_misses import FAR, context_distance, episode, summarize
+from baselines.gqn.far_misses import FAR, context_distance, episode, lattice, lattice_mask, summarize
 from benchmark.grids import X, Y
 
 CONTEXT = np.array([[-0.3, -0.2, 0.0, 0.0, 0.0], [0.1, 0.25, 0.0, 90.0, 0.0], [0.35, -0.1, 0.0, -45.0, 0.0]])
@@ -30,6 +30,21 @@ def test_a_likelihood_that_knows_where_it_cannot_see_passes() -> None:
     assert r["ml_to_truth"] < X.width and r["margin"] == 0.0
     s = summarize([r], [5])["5"]
     assert s["far_miss_rate"] == 0.0 and s["curve"][0] == 0.0 and s["curve"][-1] < 0 and s["passes"]
+
+
+def test_the_lattice_form_judges_only_its_cells_and_the_truths() -> None:
+    keep = lattice_mask(TRUTH, 4)
+    ti, tj = int(X.index(TRUTH[0])), int(Y.index(TRUTH[1]))
+    assert keep[ti, tj] and keep.sum() == 25 * 25 + (ti % 4 != 2 or tj % 4 != 2)
+    d_truth = np.hypot(*np.meshgrid(X.centres - TRUTH[0], Y.centres - TRUTH[1], indexing="ij"))
+    xy = -10.0 * d_truth
+    xy[ti + 1, tj] = 1.0                       # off the lattice: the full form's ML cell, not the lattice's
+    full, cheap = episode(xy, TRUTH, CONTEXT), episode(lattice(xy, TRUTH, 4), TRUTH, CONTEXT)
+    assert full["margin"] > 0 and cheap["margin"] == 0.0 and cheap["ml_to_truth"] < X.width
+    far = xy.copy()
+    far[2, 2] = 5.0                             # on the lattice, far from the truth: a miss in both forms
+    assert episode(lattice(far, TRUTH, 4), TRUTH, CONTEXT)["ml_to_truth"] > FAR
+    assert episode(lattice(far, TRUTH, 4), TRUTH, CONTEXT)["margin"] == episode(far, TRUTH, CONTEXT)["margin"]
 
 
 def test_the_diagnostic_runs_on_a_tiny_models_cells(train_data: Path, tmp_path: Path) -> None:

@@ -56,8 +56,8 @@ def test_draw_has_eight_layers_of_128_channel_state_and_canvas() -> None:
     assert layer.gen.out_channels == 4 * 128 and layer.canvas.out_channels == 128
     ci, cp, t, tp = _episode()
     with torch.no_grad():
-        mean, kl, zs = d.run(net.prepare(ci, cp, t), tp, 1, target=t)
-    assert tuple(mean.shape) == (1, 3, 32, 32) and tuple(kl.shape) == (1, 8) and len(zs) == 8
+        mean, kl, zs, std = d.run(net.prepare(ci, cp, t), tp, 1, target=t)
+    assert tuple(mean.shape) == (1, 3, 32, 32) and tuple(kl.shape) == (1, 8) and len(zs) == 8 and std is None
     assert tuple(zs[0].shape) == (1, PAPER.z_channels, 8, 8)
 
 
@@ -166,7 +166,7 @@ def test_elbo_and_sampling_paths_query_the_dictionary_alike() -> None:
     ci, cp, t, tp = _ep64(2, 3)
     net.draw.record = []
     with torch.no_grad():
-        mean_e, _, zs = net.draw.run(net.prepare(ci, cp, t), tp, 1, target=t)
+        mean_e, _, zs, _ = net.draw.run(net.prepare(ci, cp, t), tp, 1, target=t)
     w_elbo, net.draw.record = net.draw.record, []
     with torch.no_grad():
         mean_s = net.sample(ci, cp, tp, z_given=zs)

@@ -1,6 +1,7 @@
 """The DRAW generator of GQN on an 8 x 8 canvas (appendix B): L conv-LSTM layers (weights not shared), 8 x 8 x H
 recurrent state and canvas, the conditioning (scene representation or attention read) and the query pose injected
-by addition into the LSTM gates' biases, an inference LSTM for the ELBO, and a Normal output of fixed sigma.
+by addition into the LSTM gates' biases, an inference LSTM for the ELBO, and a Normal output of fixed sigma (or,
+with ``gen_variance``, of a standard deviation per pixel that the decoder predicts from its canvas).
 
 Shapes: per-episode tensors have a leading B; per-candidate rows have B * M (M query poses per episode, grouped by
 episode). Everything a candidate does not change (the representation's and the target image's bias terms) is
@@ -23,6 +24,8 @@ from .panorama import bin_centres, yaw_of
 
 CANVAS = 8
 PIXEL_CHANNELS = 48  # a 32 x 32 image's 4 x 4 blocks as channels at 8 x 8 (pixel_unshuffle)
+STD_FLOOR = 0.02     # gen_variance: the smallest per-pixel standard deviation (about 5 of 255 grey levels)
+STD_START = 0.3      # gen_variance: the head's initial standard deviation everywhere (the fixed sigma's value)
 TOWARD_KAPPA = 10.0  # gen_panorama: the yaw kernel's initial concentration (e^-1.8 at 35 degrees, half the view)
 
 
@@ -79,8 +82,12 @@ def gaussian_kl(mq: torch.Tensor, sq: torch.Tensor, mp: torch.Tensor, sp: torch.
     return kl.flatten(1).sum(1)
 
 
-def normal_loglik(x: torch.Tensor, mean: torch.Tensor, sigma: float) -> torch.Tensor:
-    """log N(x | mean, sigma^2) summed over pixels, per row (fp32)."""
+def normal_loglik(x: torch.Tensor, mean: torch.Tensor, sigma: float | torch.Tensor) -> torch.Tensor:
+    """log N(x | mean, sigma^2) summed over pixels, per row (fp32); ``sigma`` one value or one per pixel."""
+    if isinstance(sigma, torch.Tensor):
+        s = wide(sigma)
+        d = (wide(x) - wide(mean)) / s
+        return (-0.5 * d * d - torch.log(s)).flatten(1).sum(1) - x[0].numel() * 0.5 * math.log(2 * math.pi)
     d = (wide(x) - wide(mean)) / sigma
     return (-0.5 * d * d).flatten(1).sum(1) - x[0].numel() * (math.log(sigma) + 0.5 * math.log(2 * math.pi))
 
@@ -143,6 +150,12 @@ class Draw(nn.Module):
         for w in (self.layers[0].inf.weight, self.layers[0].prior.weight):
             w.requires_grad_(False)  # they multiply the zero initial states only: never trained, and unused
         self.out = nn.Conv2d(sizes.hidden, 3 * self.factor ** 2, 1)
+        self.scale = None
+        if sizes.gen_variance:
+            # starts at STD_START everywhere (zero weights), so weights trained with the fixed sigma load unchanged
+            self.scale = nn.Conv2d(sizes.hidden, 3 * self.factor ** 2, 1)
+            nn.init.zeros_(self.scale.weight)
+            nn.init.constant_(self.scale.bias, math.log(math.expm1(STD_START - STD_FLOOR)))
         if sizes.gen_panorama and cond_channels:
             self.register_buffer("centres", bin_centres(sizes.gen_panorama), persistent=False)
             self.log_kappa = nn.Parameter(torch.tensor(math.log(TOWARD_KAPPA)))
@@ -197,12 +210,13 @@ class Draw(nn.Module):
             noise: bool | list[torch.Tensor] = False,
             z_given: list[torch.Tensor] | None = None, generator: torch.Generator | None = None,
             log_ratio: list[torch.Tensor] | None = None,
-            ) -> tuple[torch.Tensor, torch.Tensor | None, list[torch.Tensor]]:
+            ) -> tuple[torch.Tensor, torch.Tensor | None, list[torch.Tensor], torch.Tensor | None]:
         """Run the L layers for rows ``v`` (B * M, 7). With ``target`` (the ELBO path) z comes from the posterior
         (its mean, or a reparameterized sample when ``noise``: True draws it from ``generator``, a list gives
         the standard normal noise per layer); without, from the prior (its mean unless ``noise``), or
         ``z_given`` per layer. Returns the mean image (B * M, 3, S, S), the KL per layer
-        (B * M, L) on the ELBO path, and the z used. ``log_ratio`` (a list, on the ELBO path with sampled z):
+        (B * M, L) on the ELBO path, the z used, and with ``gen_variance`` the standard deviation per pixel
+        (B * M, 3, S, S; None without). ``log_ratio`` (a list, on the ELBO path with sampled z):
         each layer's log p(z) - log q(z | target) of the sample, summed over its latents (B * M,), is appended."""
         n = v.shape[0]
         hsz = self.sizes.hidden
@@ -243,4 +257,7 @@ class Draw(nn.Module):
             u = u + layer.canvas(h_g)
         with torch.autocast(u.device.type, enabled=False):  # the output layer in full precision: it sets the ELBO
             mean = torch.sigmoid(F.pixel_shuffle(self.out(wide(u)), self.factor))
-        return mean, (torch.stack(kls, 1) if kls else None), zs
+            std = None
+            if self.scale is not None:
+                std = F.softplus(F.pixel_shuffle(self.scale(wide(u)), self.factor)) + STD_FLOOR
+        return mean, (torch.stack(kls, 1) if kls else None), zs, std

@@ -133,10 +133,11 @@ class _Generative(_Learned, GenerativeLocalizer):
     default_config: ClassVar[dict[str, Any]] = {"preset": "small", "precision": "auto", "seed": 0, "rows": None,
                                                 "compile": False, "temperature": None, "score": "elbo",
                                                 "samples": 8}
-    SCORES = ("elbo", "iwae")
-    """``score``: the posterior-mean ELBO (the default), or the importance-weighted bound with ``samples``
+    SCORES = ("elbo", "iwae", "prior")
+    """``score``: the posterior-mean ELBO (the default); the importance-weighted bound with ``samples``
     posterior samples, the same standard-normal draws for every candidate (seeded by ``seed``), so a candidate's
-    score does not depend on the others of its call (docs/models.md, section 7)."""
+    score does not depend on the others of its call; or ``prior``, the decoder's density of the target with the
+    latents at their prior means (no posterior; docs/models.md, section 7)."""
 
     def __init__(self, config: dict[str, Any] | None = None, device: str = "cpu"):
         super().__init__(config, device)
@@ -146,8 +147,8 @@ class _Generative(_Learned, GenerativeLocalizer):
         n = self.config["samples"]
         if not (isinstance(n, int) and not isinstance(n, bool) and 1 <= n <= 1024):
             raise LocalizerError(f"{self.name}: config key 'samples' must be an integer in [1, 1024], got {n!r}")
-        if self.config["score"] == "iwae" and self.config["compile"]:
-            raise LocalizerError(f"{self.name}: the iwae score runs eager only: drop \"compile\"")
+        if self.config["score"] != "elbo" and self.config["compile"]:
+            raise LocalizerError(f"{self.name}: the {self.config['score']} score runs eager only: drop \"compile\"")
         self._noise: list[list[Any]] | None = None  # the iwae score's draws, made on first use
         t = self.config["temperature"]
         if isinstance(t, dict):  # fitted per context size, as a bundle's calibration is
@@ -202,7 +203,9 @@ class _Generative(_Learned, GenerativeLocalizer):
                 for c0 in range(0, m, step):
                     c1 = min(m, c0 + step)
                     q = v[e0:e1, c0:c1].reshape(-1, 7)
-                    if noise is None:
+                    if self.config["score"] == "prior":
+                        score = self.net.prior_loglik(p, q, t, self.sigma, c1 - c0)
+                    elif noise is None:
                         ll, kl = self.net.elbo_terms(p, q, t, self.sigma, c1 - c0)
                         score = ll - kl.sum(1)
                     else:  # log (1/K) sum_k p(target, z_k) / q(z_k | target), z_k = the k-th fixed draw

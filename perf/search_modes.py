@@ -91,7 +91,7 @@ def record(a: argparse.Namespace) -> None:
         if a.lattice:   # the far-miss diagnostic's cheap form: the lattice's cells and the truth's, no yaw
             keep = np.zeros(ci.size, dtype=bool)
             keep[:nc * nc] = lattice_mask(truth[0], a.lattice).ravel()
-        for which, grid in (("xy", (gx[keep], gy[keep])), ("yaw", (yaws[:0] if a.lattice else yaws,))):
+        for which, grid in (("xy", (gx[keep], gy[keep])), ("yaw", (yaws,)))[:1 if a.lattice else 2]:
             cand = np.repeat(truth[:, None, :], grid[0].size, 1)
             if which == "xy":
                 cand[0, :, 0], cand[0, :, 1] = grid
@@ -106,7 +106,9 @@ def record(a: argparse.Namespace) -> None:
                 full[ci[keep], cj[keep]] = ll[0]
                 xy_all.append(full.ravel())
             else:
-                yaw_all.append(np.full(yaws.size, np.nan) if a.lattice else ll[0])
+                yaw_all.append(ll[0])
+        if a.lattice:
+            yaw_all.append(np.full(yaws.size, np.nan))
         out["keys"].append(s.key())
         out["k"].append(s.k)
         out["truth"].append(truth[0])

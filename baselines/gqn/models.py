@@ -74,6 +74,14 @@ class GenerativeGQN(nn.Module):
             return normal_loglik(x, mean, std + max(0.0, sigma - SIGMA_END)), kl
         return normal_loglik(x, mean, sigma), kl
 
+    def prior_loglik(self, p: Prepared, query7: torch.Tensor, target: torch.Tensor, sigma: float,
+                     m: int = 1) -> torch.Tensor:
+        """log N(target | the prior-mean image, its sigma) (B * M,) at the query poses: the decoder's density of
+        the target with every latent at its prior mean, no posterior seen (``sigma`` as in :meth:`elbo_terms`)."""
+        mean, _, _, std = self.draw.run(p, query7, m)
+        x = target.repeat_interleave(m, 0) if m > 1 else target
+        return normal_loglik(x, mean, sigma if std is None else std + max(0.0, sigma - SIGMA_END))
+
     def forward(self, images: torch.Tensor, poses7: torch.Tensor, target: torch.Tensor, target7: torch.Tensor,
                 sigma: float, noise: bool | list[torch.Tensor] = True,
                 generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:

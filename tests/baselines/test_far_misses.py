@@ -101,3 +101,36 @@ def test_the_iwae_score_is_the_importance_weighted_bound_of_its_fixed_draws() ->
     assert np.all(k3 >= by_hand - np.log(3) - 1e-6)  # the mean of 3 weights is at least a third of the first
     rep = check_localizer(GenAtt, config={**cfg, "score": "iwae", "samples": 2}, quick=True)
     assert "candidate chunking independent" in rep["checks"] and "deterministic" in rep["checks"]
+
+
+@pytest.mark.parametrize("preset", ["tiny", "tiny_var"])
+def test_the_prior_score_is_the_density_of_the_prior_mean_image(preset: str) -> None:
+    import torch
+
+    from baselines.gqn.nets.draw import normal_loglik
+    from baselines.learned import Gen
+    from benchmark.checker import check_localizer, synthetic_batch
+    from walker.labels import to_model_vector
+
+    cfg = {"preset": preset, "precision": "fp32", "temperature": 1.0, "score": "prior"}
+    loc = Gen(config=cfg)
+    batch, truth = synthetic_batch(b=2, k=5, seed=3)
+    cand = np.repeat(truth[:, None], 3, 1)
+    cand[:, :, 0] += np.linspace(-0.4, 0.4, 3)
+    net = loc.net
+    with torch.no_grad():
+        q = loc._tensor(to_model_vector(cand)).reshape(-1, 7)
+        ci, cp = loc._context(batch)
+        mean = net.sample(ci, cp, q.reshape(2, 3, 7)[:, 0], 1, noise=False)  # one candidate per episode
+        mean_all = torch.cat([net.sample(ci, cp, q.reshape(2, 3, 7)[:, j], 1, noise=False)[:, None]
+                              for j in range(3)], 1).flatten(0, 1)
+        target = loc._tensor(batch.target_images).repeat_interleave(3, 0)
+        if preset == "tiny":
+            by_hand = normal_loglik(target, mean_all, loc.sigma).double().reshape(2, 3).numpy()
+        else:  # the head's initial std, 0.3 everywhere (zero weights)
+            by_hand = normal_loglik(target, mean_all, torch.full_like(mean_all, 0.3)).double().reshape(2, 3).numpy()
+    got = loc.log_likelihood(loc.encode(batch), batch, cand)
+    assert mean.shape == (2, 3, 32, 32)
+    assert np.allclose(got, by_hand, rtol=1e-6, atol=1e-3)
+    rep = check_localizer(Gen, config={**cfg}, quick=True)
+    assert "deterministic" in rep["checks"]

@@ -59,6 +59,9 @@ class TrainConfig:
     anneal_iterations: int = field(default=0, metadata=opt(
         "iterations over which the output sigma anneals 1.5 -> 0.3 (0: 7.5% of --iterations, the paper's 300K of "
         "4M; a resumed run keeps its own)"))     # on the card for generative runs whose schedule is not the default
+    kl_weight: float = field(default=1.0, metadata=opt(
+        "generative: the weight of the KL term in the training loss (1: the ELBO; above 1 makes information in the "
+        "latents dearer than information from the context; scoring always uses the ELBO)", "set"))
     init: str = field(default="", metadata=opt(
         "start from this checkpoint's or bundle's weights (same model; parameters a new recipe key adds, e.g. "
         "gen_variance's head, keep their initialization; the optimizer starts fresh)", "set"))
@@ -107,6 +110,8 @@ class TrainConfig:
             raise TrainError(f"--anneal-iterations must be >= 0, got {self.anneal_iterations}")
         if self.threads < 0:
             raise TrainError(f"--threads must be >= 0, got {self.threads}")
+        if not 0 < self.kl_weight <= 100:  # also refuses NaN and inf
+            raise TrainError(f"--kl-weight must be in (0, 100], got {self.kl_weight}")
         if not 0 < self.lr <= MAX_LR:  # also refuses NaN and inf
             raise TrainError(f"--lr must be in (0, {MAX_LR}], got {self.lr}")
         if not 0 <= self.seed < 2**63:

@@ -16,7 +16,7 @@ import math
 import os
 import time
 from collections.abc import Iterator
-from dataclasses import asdict, replace
+from dataclasses import MISSING, asdict, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -108,14 +108,16 @@ class Distributed:
 
 
 def losses(net: Any, model: str, b: Batch, sigma: float, noise: list[torch.Tensor] | bool,
-           ) -> tuple[torch.Tensor, dict[str, float]]:
-    """The loss to minimize (mean over the batch) and the figures to log."""
+           kl_weight: float = 1.0) -> tuple[torch.Tensor, dict[str, float]]:
+    """The loss to minimize (mean over the batch) and the figures to log (``loss`` and ``bits_per_dim``: the
+    negative ELBO, whatever ``kl_weight`` the minimized loss gives the KL)."""
     if model in GENERATIVE:
         ll, kl = net(b.context_images, b.context_poses, b.target_image, b.target_pose, sigma, noise)
-        loss = (kl.sum(1) - ll).mean()
+        nelbo = (kl.sum(1) - ll).mean()
+        loss = nelbo if kl_weight == 1.0 else (kl_weight * kl.sum(1) - ll).mean()
         dims = b.target_image[0].numel()
-        stats = {"loss": float(loss.detach()), "recon": float(-ll.detach().mean()), "kl": float(kl.detach().sum(1).mean()),
-                 "bits_per_dim": float(loss.detach()) / (dims * math.log(2))}
+        stats = {"loss": float(nelbo.detach()), "recon": float(-ll.detach().mean()), "kl": float(kl.detach().sum(1).mean()),
+                 "bits_per_dim": float(nelbo.detach()) / (dims * math.log(2))}
         stats.update({f"kl_{i}": float(v) for i, v in enumerate(kl.detach().mean(0).tolist())})
         return loss, stats
     maps = net(b.context_images, b.context_poses, b.target_image)
@@ -181,6 +183,9 @@ def setup(given: TrainConfig, resume: bool,
         cfg = replace(cfg, anneal_iterations=kept)
         cfg_id, saved_id = cfg.identity(), {k: v for k, v in saved.items()
                                             if k not in (*cfg.RESUMABLE, "compile_segments")}
+        for f in fields(TrainConfig):  # a setting added since the checkpoint was written: its default then
+            if f.name in cfg_id and f.name not in saved_id and f.default is not MISSING:
+                saved_id[f.name] = f.default
         cfg_id["fingerprint"] = data.fingerprint
         if cfg.init:
             cfg_id["init_sha256"] = _init_sha256(cfg)
@@ -393,7 +398,7 @@ def _train(cfg: TrainConfig, resume: bool, progress: bool) -> dict[str, Any]:
                     sigma = sigma_at(it, cfg)
                     step = compiled if compiled is not None and it >= cfg.anneal_iterations else model
                     with _autocast(cfg):
-                        loss, stats = losses(step, cfg.model, b, sigma, noise)
+                        loss, stats = losses(step, cfg.model, b, sigma, noise, cfg.kl_weight)
                     if ddp.any(not bool(torch.isfinite(loss.detach()))):  # before the step spoils the weights
                         raise TrainError(f"the loss is not finite at iteration {it + 1} (--lr {cfg.lr}): training "
                                          f"stopped; {out / LAST} holds the last checkpoint written before it, if any")

@@ -1,6 +1,8 @@
-"""The learned per-pixel variance (``gen_variance``) and ``mcloc-train --init``: the head starts as the fixed
-sigma, so weights trained with it load and score unchanged; it reaches likelihoods no fixed sigma can; --init
-refuses weights that do not fit, and a resumed run refuses a changed --init file."""
+"""The generative training recipes: the learned per-pixel variance (``gen_variance``), ``mcloc-train --init`` and
+``--kl-weight``. The variance head starts as the fixed sigma, so weights trained with it load and score
+unchanged; it reaches likelihoods no fixed sigma can; --init refuses weights that do not fit, and a resumed run
+refuses a changed --init file; the KL weight weighs the minimized loss only; a run written before a setting
+existed resumes at its default."""
 
 from __future__ import annotations
 
@@ -127,3 +129,32 @@ def test_the_plugin_scores_with_the_learned_variance(train_data: Path, tmp_path:
     assert np.isfinite(scores["tiny_var"]).all() and not np.allclose(scores["tiny_var"], scores["tiny"])
     with pytest.raises(Exception, match="sizes"):
         make_localizer("gen_att", {"preset": "tiny", "precision": "fp32"}, "cpu", run / "last.pt")
+
+
+def test_the_kl_weight_weighs_the_minimized_loss_and_logs_the_elbo(train_data: Path) -> None:
+    b = TrainData(train_data, val_scenes=1).batch(0, 0, 3, 3)
+    torch.manual_seed(0)
+    net = build("gen", PRESETS["tiny_var"])
+    with torch.no_grad():
+        ll, kl = net(b.context_images, b.context_poses, b.target_image, b.target_pose, 0.3, False)
+        loss1, stats1 = losses(net, "gen", b, 0.3, False)
+        loss3, stats3 = losses(net, "gen", b, 0.3, False, 3.0)
+    assert torch.allclose(loss1, (kl.sum(1) - ll).mean()) and torch.allclose(loss3, (3 * kl.sum(1) - ll).mean())
+    assert stats1 == stats3 and float(kl.sum(1).mean()) > 0
+    for bad in (0.0, -1.0, float("nan"), 1000.0):
+        with pytest.raises(TrainError, match="--kl-weight"):
+            TrainConfig(model="gen", kl_weight=bad).resolved()
+
+
+def test_a_run_from_before_a_setting_existed_resumes_at_its_default(train_data: Path, tmp_path: Path) -> None:
+    from baselines.gqn import checkpoint
+
+    out = tmp_path / "run"
+    train(_cfg(train_data, out, iterations=2), progress=False)
+    blob = checkpoint.load(out / "last.pt")
+    old = {k: v for k, v in blob["config"].items() if k not in ("kl_weight", "init")}   # as an older mcloc wrote it
+    checkpoint.save(out / "last.pt", blob["model"], old, blob["iteration"], blob["optimizer"], blob["extra"])
+    train(_cfg(train_data, out, iterations=4), resume=True, progress=False)
+    assert checkpoint.load(out / "last.pt")["iteration"] == 4
+    with pytest.raises(TrainError, match="kl_weight"):
+        train(_cfg(train_data, out, iterations=6, kl_weight=2.0), resume=True, progress=False)

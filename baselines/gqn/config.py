@@ -62,6 +62,10 @@ class TrainConfig:
     kl_weight: float = field(default=1.0, metadata=opt(
         "generative: the weight of the KL term in the training loss (1: the ELBO; above 1 makes information in the "
         "latents dearer than information from the context; scoring always uses the ELBO)", "set"))
+    rank_weight: float = field(default=0.0, metadata=opt(
+        "generative: add this weight times softplus(the ELBO at a displaced pose of the target less the ELBO at its "
+        "true pose), posterior means, to the loss (0: the ELBO alone, the paper); the displacement in x, y is "
+        "0.15-0.6 units, where the far misses land (docs/models.md, section 7)", "set"))
     init: str = field(default="", metadata=opt(
         "start from this checkpoint's or bundle's weights (same model; parameters a new recipe key adds, e.g. "
         "gen_variance's head, keep their initialization; the optimizer starts fresh)", "set"))
@@ -112,6 +116,8 @@ class TrainConfig:
             raise TrainError(f"--threads must be >= 0, got {self.threads}")
         if not 0 < self.kl_weight <= 100:  # also refuses NaN and inf
             raise TrainError(f"--kl-weight must be in (0, 100], got {self.kl_weight}")
+        if not 0 <= self.rank_weight <= 100:
+            raise TrainError(f"--rank-weight must be in [0, 100], got {self.rank_weight}")
         if not 0 < self.lr <= MAX_LR:  # also refuses NaN and inf
             raise TrainError(f"--lr must be in (0, {MAX_LR}], got {self.lr}")
         if not 0 <= self.seed < 2**63:

@@ -84,9 +84,18 @@ class GenerativeGQN(nn.Module):
 
     def forward(self, images: torch.Tensor, poses7: torch.Tensor, target: torch.Tensor, target7: torch.Tensor,
                 sigma: float, noise: bool | list[torch.Tensor] = True,
-                generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-        """Training: reconstruction log-likelihood (B,) and KL per layer (B, L) with reparameterized latents."""
-        return self.elbo_terms(self.prepare(images, poses7, target), target7, target, sigma, 1, noise, generator)
+                generator: torch.Generator | None = None,
+                other7: torch.Tensor | None = None) -> tuple[torch.Tensor, ...]:
+        """Training: reconstruction log-likelihood (B,) and KL per layer (B, L) with reparameterized latents;
+        given ``other7`` (B, 7), other poses of the targets, also the posterior-mean ELBO there less the one at
+        the true pose (B,): the score difference the localizer ranks them by."""
+        p = self.prepare(images, poses7, target)
+        ll, kl = self.elbo_terms(p, target7, target, sigma, 1, noise, generator)
+        if other7 is None:
+            return ll, kl
+        ll2, kl2 = self.elbo_terms(p, torch.stack([target7, other7], 1).flatten(0, 1), target, sigma, 2)
+        elbo = (ll2 - kl2.sum(1)).unflatten(0, (-1, 2))
+        return ll, kl, elbo[:, 1] - elbo[:, 0]
 
     def latent_shape(self) -> tuple[int, int, int]:
         return (self.sizes.z_channels, 8, 8)

@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 
 from benchmark.belief import COMPONENTS
 from mcloc.errors import McLocError
@@ -50,6 +51,22 @@ def context_at(it: int, cfg: TrainConfig) -> int:
     if cfg.context_min == cfg.context:
         return cfg.context
     return int(np.random.default_rng([cfg.seed, 2, it]).integers(cfg.context_min, cfg.context + 1))
+
+
+RANK_NEAR, RANK_FAR = 0.15, 0.6   # --rank-weight: the displacement's range in x, y (episode-frame units)
+
+
+def displaced(cfg: TrainConfig, b: Batch, it: int, validation: bool = False) -> torch.Tensor:
+    """(B, 7): the batch's target poses moved in x, y by RANK_NEAR-RANK_FAR units in a uniform direction (one
+    draw per example from ``cfg.seed`` and ``it``), z, yaw and pitch kept."""
+    rng = np.random.default_rng([cfg.seed, 3, it, int(validation)])
+    n = b.target_pose.shape[0]
+    r = rng.uniform(RANK_NEAR, RANK_FAR, n)
+    a = rng.uniform(0.0, 2 * np.pi, n)
+    out = b.target_pose.clone()
+    shift = torch.from_numpy(np.stack([r * np.cos(a), r * np.sin(a)], 1)).to(out.dtype)
+    out[:, :2] += shift.to(out.device)
+    return out
 
 
 def _noise(cfg: TrainConfig, net: Any, it: int, n: int, validation: bool = False) -> list[torch.Tensor]:
@@ -108,16 +125,26 @@ class Distributed:
 
 
 def losses(net: Any, model: str, b: Batch, sigma: float, noise: list[torch.Tensor] | bool,
-           kl_weight: float = 1.0) -> tuple[torch.Tensor, dict[str, float]]:
+           kl_weight: float = 1.0, rank_weight: float = 0.0,
+           other7: torch.Tensor | None = None) -> tuple[torch.Tensor, dict[str, float]]:
     """The loss to minimize (mean over the batch) and the figures to log (``loss`` and ``bits_per_dim``: the
-    negative ELBO, whatever ``kl_weight`` the minimized loss gives the KL)."""
+    negative ELBO, whatever ``kl_weight`` and ``rank_weight`` (with ``other7``, displaced target poses, from
+    :func:`displaced`) add to the minimized loss)."""
     if model in GENERATIVE:
-        ll, kl = net(b.context_images, b.context_poses, b.target_image, b.target_pose, sigma, noise)
+        ranked = rank_weight > 0 and other7 is not None
+        out = net(b.context_images, b.context_poses, b.target_image, b.target_pose, sigma, noise,
+                  other7=other7 if ranked else None)
+        ll, kl = out[0], out[1]
         nelbo = (kl.sum(1) - ll).mean()
         loss = nelbo if kl_weight == 1.0 else (kl_weight * kl.sum(1) - ll).mean()
         dims = b.target_image[0].numel()
         stats = {"loss": float(nelbo.detach()), "recon": float(-ll.detach().mean()), "kl": float(kl.detach().sum(1).mean()),
                  "bits_per_dim": float(nelbo.detach()) / (dims * math.log(2))}
+        if ranked:
+            margin = out[2]
+            loss = loss + rank_weight * F.softplus(margin).mean()
+            stats["rank_margin"] = float(margin.detach().mean())          # ELBO(displaced) - ELBO(true), nats
+            stats["rank_wins"] = float((margin.detach() < 0).float().mean())  # the truth scored higher
         stats.update({f"kl_{i}": float(v) for i, v in enumerate(kl.detach().mean(0).tolist())})
         return loss, stats
     maps = net(b.context_images, b.context_poses, b.target_image)
@@ -302,7 +329,8 @@ def validation(net: Any, cfg: TrainConfig, data: TrainData, sigma: float) -> dic
         for j in range(cfg.val_batches):
             b = data.batch(cfg.seed, j, cfg.batch, cfg.context, validation=True).to(cfg.device, dtype_of(cfg))
             noise = _noise(cfg, net, j, cfg.batch, validation=True) if cfg.model in GENERATIVE else False
-            _, s = losses(net, cfg.model, b, sigma, noise)
+            other = displaced(cfg, b, j, validation=True) if cfg.model in GENERATIVE and cfg.rank_weight else None
+            _, s = losses(net, cfg.model, b, sigma, noise, cfg.kl_weight, cfg.rank_weight, other)
             for k, v in s.items():
                 acc[k] = acc.get(k, 0.0) + v / cfg.val_batches
     net.train()
@@ -390,15 +418,20 @@ def _train(cfg: TrainConfig, resume: bool, progress: bool) -> dict[str, Any]:
                 for it in range(start, cfg.iterations):
                     t0 = time.perf_counter()
                     k = context_at(it, cfg)
-                    b = data.batch(cfg.seed, it, cfg.batch, k).slice(lo, hi).to(cfg.device, dtype_of(cfg))
+                    full = data.batch(cfg.seed, it, cfg.batch, k)
+                    b = full.slice(lo, hi).to(cfg.device, dtype_of(cfg))
                     noise: list[torch.Tensor] | bool = False
                     if cfg.model in GENERATIVE:
                         noise = [n[lo:hi] for n in _noise(cfg, net, it, cfg.batch)]
+                    other7 = None
+                    if cfg.model in GENERATIVE and cfg.rank_weight:
+                        other7 = displaced(cfg, full, it)[lo:hi].to(cfg.device, dtype_of(cfg))
                     t_data = time.perf_counter() - t0
                     sigma = sigma_at(it, cfg)
                     step = compiled if compiled is not None and it >= cfg.anneal_iterations else model
                     with _autocast(cfg):
-                        loss, stats = losses(step, cfg.model, b, sigma, noise, cfg.kl_weight)
+                        loss, stats = losses(step, cfg.model, b, sigma, noise, cfg.kl_weight, cfg.rank_weight,
+                                             other7)
                     if ddp.any(not bool(torch.isfinite(loss.detach()))):  # before the step spoils the weights
                         raise TrainError(f"the loss is not finite at iteration {it + 1} (--lr {cfg.lr}): training "
                                          f"stopped; {out / LAST} holds the last checkpoint written before it, if any")

@@ -158,3 +158,49 @@ def test_a_run_from_before_a_setting_existed_resumes_at_its_default(train_data: 
     assert checkpoint.load(out / "last.pt")["iteration"] == 4
     with pytest.raises(TrainError, match="kl_weight"):
         train(_cfg(train_data, out, iterations=6, kl_weight=2.0), resume=True, progress=False)
+
+
+def test_the_ranking_term_is_softplus_of_the_displaced_poses_elbo_less_the_truths(train_data: Path) -> None:
+    import torch.nn.functional as F
+
+    from baselines.gqn.train import RANK_FAR, RANK_NEAR, displaced
+
+    data = TrainData(train_data, val_scenes=1)
+    b = data.batch(0, 0, 4, 3)
+    cfg = TrainConfig(model="gen_att", rank_weight=2.0)
+    other = displaced(cfg, b, 5)
+    moved = torch.linalg.vector_norm(other[:, :2] - b.target_pose[:, :2], dim=1)
+    assert torch.all((moved >= RANK_NEAR - 1e-6) & (moved <= RANK_FAR + 1e-6))
+    assert torch.equal(other[:, 2:], b.target_pose[:, 2:])
+    assert torch.equal(other, displaced(cfg, b, 5)) and not torch.equal(other, displaced(cfg, b, 6))
+    torch.manual_seed(0)
+    net = build("gen_att", PRESETS["tiny"])
+    with torch.no_grad():
+        p = net.prepare(b.context_images, b.context_poses, b.target_image)
+        lt, kt = net.elbo_terms(p, b.target_pose, b.target_image, 0.3)
+        lo, ko = net.elbo_terms(p, other, b.target_image, 0.3)
+        margin = (lo - ko.sum(1)) - (lt - kt.sum(1))
+        plain, stats = losses(net, "gen_att", b, 0.3, False)
+        ranked, rstats = losses(net, "gen_att", b, 0.3, False, 1.0, 2.0, other)
+        zero, _ = losses(net, "gen_att", b, 0.3, False, 1.0, 0.0, other)
+    assert torch.equal(plain, zero)
+    assert torch.allclose(ranked, plain + 2.0 * F.softplus(margin).mean(), rtol=1e-6, atol=1e-4)
+    assert rstats["loss"] == stats["loss"] and rstats["rank_wins"] == float((margin < 0).float().mean())
+    for bad in (-1.0, float("nan"), 101.0):
+        with pytest.raises(TrainError, match="--rank-weight"):
+            TrainConfig(model="gen", rank_weight=bad).resolved()
+
+
+def test_a_ranked_run_logs_its_margins_and_resumes_exactly(train_data: Path, tmp_path: Path) -> None:
+    from baselines.gqn import checkpoint
+    from baselines.gqn.runlog import read_log
+
+    a, b = tmp_path / "a", tmp_path / "b"
+    train(_cfg(train_data, a, rank_weight=1.0), progress=False)
+    train(_cfg(train_data, b, rank_weight=1.0, iterations=2), progress=False)
+    train(_cfg(train_data, b, rank_weight=1.0), resume=True, progress=False)
+    wa, wb = checkpoint.load(a / "last.pt")["model"], checkpoint.load(b / "last.pt")["model"]
+    assert all(torch.equal(wa[k], wb[k]) for k in wa)
+    rows = read_log(a)
+    assert all("rank_margin" in r and 0.0 <= r["rank_wins"] <= 1.0 for r in rows)
+    assert "val_rank_margin" in rows[-1]

@@ -38,7 +38,8 @@ def main() -> None:
     loc = make_localizer(model, {"preset": a.preset, "precision": "fp32", "temperature": 1.0}, "cpu", a.checkpoint)
     src = EpisodeSource(str(r["data"]), split="train")
     n_val = int(loc.trained_on["val_scenes"])  # type: ignore[attr-defined]
-    pool = {s.key(): s for s in validation_specs(src.n_scenes - n_val, n_val, src.frames, 10_000)}
+    per_k = int(np.unique(r["k"], return_counts=True)[1].max())   # the episodes per k the recording drew
+    pool = {s.key(): s for s in validation_specs(src.n_scenes - n_val, n_val, src.frames, per_k)}
     terms: dict[int, list[list[float]]] = {}
     for e in range(len(r["keys"])):
         k = int(r["k"][e])

@@ -122,8 +122,9 @@ class TrainConfig:
             raise TrainError(f"--lr must be in (0, {MAX_LR}], got {self.lr}")
         if not 0 <= self.seed < 2**63:
             raise TrainError(f"--seed must be in [0, 2^63), got {self.seed}")
-        if self.init and not_a_file(Path(self.init), "checkpoint file"):
-            raise TrainError(f"--init {self.init} {not_a_file(Path(self.init), 'checkpoint file')}")
+        why = not_a_file(Path(self.init), "checkpoint file") if self.init else None
+        if why:
+            raise TrainError(f"--init {self.init} {why}")
         if self.val_scenes is not None and self.val_scenes < 1:
             raise TrainError(f"--val-scenes must be >= 1 (validation needs held-back scenes), got {self.val_scenes}")
 

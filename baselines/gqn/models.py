@@ -49,6 +49,12 @@ class Context(nn.Module):
         return Condition(representation=rep, bins=bins)
 
 
+def _pixel_sigma(std: torch.Tensor | None, sigma: float) -> torch.Tensor | float:
+    """The output's standard deviation: ``sigma``, or with ``gen_variance`` the predicted ``std`` widened by what
+    ``sigma`` exceeds :data:`SIGMA_END` (the training's annealing)."""
+    return sigma if std is None else std + max(0.0, sigma - SIGMA_END)
+
+
 class GenerativeGQN(nn.Module):
     def __init__(self, sizes: Sizes, attention: bool):
         super().__init__()
@@ -70,9 +76,7 @@ class GenerativeGQN(nn.Module):
         mean, kl, _, std = self.draw.run(p, query7, m, target=target, noise=noise, generator=generator,
                                          log_ratio=log_ratio)
         x = target.repeat_interleave(m, 0) if m > 1 else target
-        if std is not None:
-            return normal_loglik(x, mean, std + max(0.0, sigma - SIGMA_END)), kl
-        return normal_loglik(x, mean, sigma), kl
+        return normal_loglik(x, mean, _pixel_sigma(std, sigma)), kl
 
     def prior_loglik(self, p: Prepared, query7: torch.Tensor, target: torch.Tensor, sigma: float,
                      m: int = 1) -> torch.Tensor:
@@ -80,7 +84,7 @@ class GenerativeGQN(nn.Module):
         the target with every latent at its prior mean, no posterior seen (``sigma`` as in :meth:`elbo_terms`)."""
         mean, _, _, std = self.draw.run(p, query7, m)
         x = target.repeat_interleave(m, 0) if m > 1 else target
-        return normal_loglik(x, mean, sigma if std is None else std + max(0.0, sigma - SIGMA_END))
+        return normal_loglik(x, mean, _pixel_sigma(std, sigma))
 
     def forward(self, images: torch.Tensor, poses7: torch.Tensor, target: torch.Tensor, target7: torch.Tensor,
                 sigma: float, noise: bool | list[torch.Tensor] = True,

@@ -26,7 +26,7 @@ import torch.nn.functional as F
 
 from benchmark.belief import COMPONENTS
 from mcloc.errors import McLocError
-from mcloc.files import claim_output, folder_lock, make_folder, not_a_file, read_json, write_text_atomic
+from mcloc.files import claim_output, folder_lock, make_folder, read_json, write_text_atomic
 from mcloc.signals import stops_handled
 from walker.shards import sha256
 
@@ -251,9 +251,7 @@ def setup(given: TrainConfig, resume: bool,
 
 
 def _init_sha256(cfg: TrainConfig) -> str:
-    why = not_a_file(Path(cfg.init), "checkpoint file")
-    if why:
-        raise TrainError(f"--init {cfg.init} {why}")
+    """The ``--init`` file's sha256 (:meth:`TrainConfig.resolved` has checked that it is a file)."""
     return sha256(Path(cfg.init))
 
 

@@ -173,6 +173,9 @@ def _card(cfg: dict[str, Any], blob: dict[str, Any], out: Path, rows: list[dict[
             "machine": {"platform": platform.platform(), "cpu": cpu_model(), "cores": os.cpu_count(),
                         "device": cfg.get("device"), "threads": cfg.get("threads"), "torch": torch.__version__},
             **_losses(rows), "note": note}
+    if cfg.get("init") is not None:
+        # the training command names --init by path; the digest says which weights it held then
+        card["init"] = {"path": cfg["init"], "sha256": cfg.get("init_sha256")}
     if cal is not None:
         card["calibration"] = {**{k: v for k, v in cal.items() if k not in ("per_k", "checkpoint")},
                                "per_k": {k: {a: v[a] for a in ("at_1", "at_fit")} for k, v in cal["per_k"].items()}}

@@ -216,6 +216,9 @@ def setup(given: TrainConfig, resume: bool,
         cfg_id["fingerprint"] = data.fingerprint
         if cfg.init:
             cfg_id["init_sha256"] = _init_sha256(cfg)
+        if saved_id.get("init_sha256"):  # the same starting weights, wherever the file lies now
+            cfg_id.pop("init", None)
+            saved_id.pop("init", None)
         if data.content_fingerprint and saved_id.get("content_fingerprint"):  # the same data, whatever the files
             cfg_id["content_fingerprint"] = data.content_fingerprint
             cfg_id.pop("fingerprint")

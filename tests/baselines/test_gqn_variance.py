@@ -6,6 +6,7 @@ existed resumes at its default."""
 
 from __future__ import annotations
 
+import json
 import math
 import shutil
 from pathlib import Path
@@ -97,7 +98,7 @@ def test_init_refuses_weights_that_do_not_fit(train_data: Path, tmp_path: Path, 
     assert not (tmp_path / "back").exists() or not (tmp_path / "back" / "last.pt").exists()
 
 
-def test_a_resumed_run_refuses_a_changed_init(train_data: Path, tmp_path: Path, fixed_run: Path) -> None:
+def test_a_resumed_run_takes_its_init_moved_and_refuses_it_changed(train_data: Path, tmp_path: Path, fixed_run: Path) -> None:
     init = tmp_path / "init.pt"
     shutil.copy(fixed_run, init)
     out = tmp_path / "run"
@@ -105,7 +106,13 @@ def test_a_resumed_run_refuses_a_changed_init(train_data: Path, tmp_path: Path, 
     train(cfg, progress=False)
     rec = torch.load(out / "last.pt", weights_only=True)
     assert "init_sha256" in rec["config"]
+    from baselines.gqn.bundled import bundle, sha256
+    card = json.loads(bundle(out, tmp_path / "bundles").with_suffix(".json").read_text())
+    assert card["init"] == {"path": str(init), "sha256": sha256(init)}   # --init names a path that may change
     train(_cfg(train_data, tmp_path / "other", iterations=2, seed=1), progress=False)
+    moved = tmp_path / "moved.pt"   # the same weights elsewhere: the digest, not the path, names them
+    shutil.copy(init, moved)
+    train(_cfg(train_data, out, preset="tiny_var", init=str(moved), iterations=3), resume=True, progress=False)
     shutil.copy(tmp_path / "other" / "last.pt", init)
     with pytest.raises(TrainError, match="init_sha256"):
         train(_cfg(train_data, out, preset="tiny_var", init=str(init), iterations=4), resume=True, progress=False)

@@ -376,9 +376,9 @@ class GenAttMap(_MAP):
     # the temperature fitted for MAP on the bundled weights' validation scenes (perf/fit_map_temperature.py ->
     # perf/results/map/gen_att_map_temperature.json); set "temperature" for other weights
     default_config: ClassVar[dict[str, Any]] = {**_MAP.default_config, "preset": SHIPPED[network],
-                                                "temperature": {"5": 17.45, "10": 3.668, "20": 1.297},
-                                                # chosen on validation: perf/results/map/gen_att_map_pruned_lattice_*
-                                                "prune_nats": {"5": 2.0, "10": 2.0, "20": 4.0}}
+                                                "temperature": {"5": 5.187, "10": 1.834, "20": 1.297},
+                                                # chosen on validation: perf/results/map/gen_att_map_pruned_lattice_val.json
+                                                "prune_nats": {"5": 1.0, "10": 2.0, "20": 4.0}}
 
 
 class Disc(_Discriminative):

@@ -2,8 +2,12 @@
 validation episodes.
 
     .venv/bin/python perf/search_modes.py record --model gen_att --data data/d6000 --validation --episodes 30 \
-        --config '{"temperature": 1.0}' --out perf/results/far_misses/gen_att_val.npz
-    .venv/bin/python perf/far_misses.py perf/results/far_misses/gen_att_val.npz --out perf/results/far_misses/gen_att.json
+        --config '{"precision": "fp32"}' --out perf/results/far_misses/gen_att_rank10_val.npz
+    .venv/bin/python perf/far_misses.py perf/results/far_misses/gen_att_rank10_val.npz \
+        --out perf/results/far_misses/gen_att_rank10.json
+
+A recording holds the raw ELBO (temperature 1, whatever the bundle carries): the margins and curves are in nats
+of the model's own likelihood.
 
 The cheap form (1/16 of the candidates, no yaw): ``record ... --lattice 4``, or ``--lattice 4`` here to judge a
 full recording the same way (to compare the two forms on the same episodes).

@@ -1,6 +1,6 @@
 """Fit the MAP rows' likelihood temperature per context size on validation episodes, never test ones.
 
-    .venv/bin/python perf/fit_map_temperature.py perf/results/far_misses/gen_att_val.npz \
+    .venv/bin/python perf/fit_map_temperature.py perf/results/far_misses/gen_att_rank10_val.npz \
         --out perf/results/map/gen_att_map_temperature.json
 
 The recording (``perf/search_modes.py record --validation``: the raw ELBO of every candidate of the run's held-back
@@ -27,7 +27,7 @@ from baselines.learned import FITTED_PRIOR
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("recording", type=Path, nargs="+")
-    ap.add_argument("--ml-temperature", default="perf/results/search_modes/gen_att_small_match_calibration.json")
+    ap.add_argument("--ml-temperature", default="perf/results/training/d6000/gen_att_rank10/calibration.json")
     ap.add_argument("--out", type=Path, required=True)
     a = ap.parse_args()
     r = load_recordings(a.recording)

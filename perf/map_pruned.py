@@ -1,9 +1,12 @@
 """The pruned MAP search, measured offline: a generative model's recorded searches replayed as the MAP plugins
 score them with ``"prune_nats": B`` (:func:`baselines.pose_prior.prune`), against the full MAP search.
 
-    .venv/bin/python perf/map_pruned.py perf/results/far_misses/gen_att_val.npz --nats 1,2,3,4,6 --modes refined
-    .venv/bin/python perf/map_pruned.py perf/results/search_modes/gen_att_small_match_d6000*.npz --data data/d6000 \\
-        --nats "5=2;10=2;20=4" --modes refined --out perf/results/map/gen_att_map_pruned_lattice_test.json
+    .venv/bin/python perf/map_pruned.py perf/results/far_misses/gen_att_rank10_val.npz --nats 1,2,3,4,6 --modes refined
+    .venv/bin/python perf/map_pruned.py perf/results/far_misses/gen_att_rank10_val.npz --nats "5=1;10=2;20=4" \\
+        --modes refined,coarse --out perf/results/map/gen_att_map_pruned_lattice_val.json
+
+On test recordings (``perf/search_modes.py record`` without ``--validation``) add ``--data``, and pass the
+``--ml-temperature`` of the weights recorded (the former bundle's: its calibration in perf/results/search_modes/).
 
 A candidate whose x, y prior is more than B nats below its episode's best cell's is not scored by the model:
 it takes its stand-in's likelihood (the same pose at the nearest cell of the lattice of every fourth cell). The
@@ -66,7 +69,7 @@ def main() -> None:
     ap.add_argument("--data", type=Path, default=None, help="the dataset of test recordings (their contexts)")
     ap.add_argument("--nats", default="8", help="comma-separated B values, or one table per k as 5=3;10=4;20=5")
     ap.add_argument("--modes", default="refined,coarse")
-    ap.add_argument("--ml-temperature", default="perf/results/search_modes/gen_att_small_match_calibration.json")
+    ap.add_argument("--ml-temperature", default="perf/results/training/d6000/gen_att_rank10/calibration.json")
     ap.add_argument("--out", type=Path, default=None)
     a = ap.parse_args()
     r = load_recordings(a.recording)

@@ -48,7 +48,10 @@ def _axes() -> tuple[np.ndarray, np.ndarray]:
 def record(a: argparse.Namespace) -> None:
     from benchmark.harness import make_localizer
 
-    loc = make_localizer(a.model, json.loads(a.config) if a.config else None, "cpu", a.checkpoint)
+    config = json.loads(a.config) if a.config else {}
+    if config.setdefault("temperature", 1.0) != 1.0:  # the replays and fits divide by their own temperatures
+        raise SystemExit("a recording holds the raw ELBO (temperature 1); leave 'temperature' out of --config")
+    loc = make_localizer(a.model, config, "cpu", a.checkpoint)
     if a.validation:  # the run's held-back train scenes, as mcloc-train calibrate draws them; never the test split
         from baselines.gqn.calibrate import validation_specs
 

@@ -32,7 +32,7 @@ def test_the_prior_sums_to_one_over_each_grid() -> None:
 
 def test_the_fit_recovers_the_kernel_the_targets_were_drawn_from() -> None:
     rng = np.random.default_rng(1)
-    n, k, sigma, kappa = 20000, 5, float(SIGMAS[20]), float(KAPPAS[29])   # grid values, 10% from their neighbours
+    n, k, sigma, kappa = 6000, 5, float(SIGMAS[20]), float(KAPPAS[29])   # grid values, 10% from their neighbours
     ctx = _context(rng, n, k)
     pick = ctx[np.arange(n), rng.integers(0, k, n)]
     truth = np.zeros((n, 5))

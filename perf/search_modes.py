@@ -250,8 +250,8 @@ def main() -> None:
     cmp.add_argument("recording", type=Path, nargs="+", help="recordings of one model, their episodes together")
     cmp.add_argument("--batch", type=int, default=1, help="episodes per search call (of one k, in recorded order)")
     cmp.add_argument("--temperature", default=None,
-                     help="replay the scores divided by this temperature (a number, or a calibrate JSON); record "
-                          "with --config '{\"temperature\": 1.0}' so that the recording holds the raw ELBO")
+                     help="replay the scores divided by this temperature (a number, or a calibrate JSON); "
+                          "recordings hold the raw ELBO")
     a = ap.parse_args()
     record(a) if a.cmd == "record" else compare(a)
 

@@ -28,7 +28,7 @@ import numpy as np
 from map_offline import METRICS, _WithPrior, test_contexts
 from search_modes import Lookup, load_recordings, temperature_of
 
-from baselines.learned import FITTED_PRIOR, GenAttMap
+from baselines.learned import FITTED_PRIOR, GenAttMap, GenMap
 from baselines.pose_prior import best_log_xy, prior_at, prune
 from benchmark.episodes import POSITION_SCALE, EpisodeBatch
 from benchmark.metrics import score_batch
@@ -79,8 +79,7 @@ def main() -> None:
         raise SystemExit("--data is needed for test recordings (their context poses)")
     else:
         contexts = test_contexts(r, a.data)
-    temperature = GenAttMap.default_config["temperature"] if "gen_att" in str(r["model"]) else \
-        {"5": 14.67, "10": 4.0, "20": 1.0}
+    temperature = (GenAttMap if "gen_att" in str(r["model"]) else GenMap).default_config["temperature"]
     modes = a.modes.split(",")
     rows: dict[str, dict[str, list[float]]] = {}
     ml_cost: dict[int, list[int]] = {}

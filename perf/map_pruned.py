@@ -1,12 +1,16 @@
 """The pruned MAP search, measured offline: a generative model's recorded searches replayed as the MAP plugins
 score them with ``"prune_nats": B`` (:func:`baselines.pose_prior.prune`), against the full MAP search.
 
-    .venv/bin/python perf/map_pruned.py perf/results/far_misses/gen_att_rank10_val.npz --nats 1,2,3,4,6 --modes refined
+    .venv/bin/python perf/map_pruned.py perf/results/far_misses/gen_att_rank10_val.npz --nats 1,2,3,4,6 --modes refined \\
+        --ml-temperature perf/results/training/d6000/gen_att_rank10/calibration.json
     .venv/bin/python perf/map_pruned.py perf/results/far_misses/gen_att_rank10_val.npz --nats "5=1;10=2;20=4" \\
-        --modes refined,coarse --out perf/results/map/gen_att_map_pruned_lattice_val.json
+        --modes refined,coarse --ml-temperature perf/results/training/d6000/gen_att_rank10/calibration.json \\
+        --out perf/results/map/gen_att_map_pruned_lattice_val.json
 
-On test recordings (``perf/search_modes.py record`` without ``--validation``) add ``--data``, and pass the
-``--ml-temperature`` of the weights recorded (the former bundle's: its calibration in perf/results/search_modes/).
+On test recordings (``perf/search_modes.py record`` without ``--validation``) add ``--data``. The ML temperature
+is the one the recorded weights carried (a bundle's calibration, stored in the recording); a recording of weights
+without one, or one older than that field, needs ``--ml-temperature`` (the former bundle's: its calibration in
+perf/results/search_modes/; the ranked bundle's: perf/results/training/d6000/gen_att_rank10/calibration.json).
 
 A candidate whose x, y prior is more than B nats below its episode's best cell's is not scored by the model:
 it takes its stand-in's likelihood (the same pose at the nearest cell of the lattice of every fourth cell). The
@@ -26,7 +30,7 @@ from typing import Any
 
 import numpy as np
 from map_offline import METRICS, _WithPrior, test_contexts
-from search_modes import Lookup, load_recordings, temperature_of
+from search_modes import Lookup, load_recordings, ml_temperature_of
 
 from baselines.learned import FITTED_PRIOR, GenAttMap, GenMap
 from baselines.pose_prior import best_log_xy, prior_at, prune
@@ -69,7 +73,8 @@ def main() -> None:
     ap.add_argument("--data", type=Path, default=None, help="the dataset of test recordings (their contexts)")
     ap.add_argument("--nats", default="8", help="comma-separated B values, or one table per k as 5=3;10=4;20=5")
     ap.add_argument("--modes", default="refined,coarse")
-    ap.add_argument("--ml-temperature", default="perf/results/training/d6000/gen_att_rank10/calibration.json")
+    ap.add_argument("--ml-temperature", default=None,
+                    help="a number or a calibration JSON [default: the one the recorded weights carried]")
     ap.add_argument("--out", type=Path, default=None)
     a = ap.parse_args()
     r = load_recordings(a.recording)
@@ -98,7 +103,7 @@ def main() -> None:
         else:
             plans = [("full", None, "full")] + [(m, float(b), m) for m in modes for b in a.nats.split(",")]
         # the ML refined search's candidates, the cost to beat (the bundle's own temperature)
-        tml = temperature_of(a.ml_temperature, k)
+        tml = ml_temperature_of(a.ml_temperature, r, k)
         st = SearchStats()
         search_scores(Lookup([r["xy"][e] / tml], [r["yaw"][e] / tml], truth, r["xs"], r["yaws"]), batch,
                       conditioning_of(truth), "refined", stats=st)

@@ -71,7 +71,8 @@ def record(a: argparse.Namespace) -> None:
     cj = np.concatenate([c[1].ravel() for c in cells])
     gx, gy = xs[ci], xs[cj]
     split = "validation" if a.validation else "test"
-    out: dict[str, Any] = {"xs": xs, "yaws": yaws, "keys": [], "k": [], "truth": [], "split": split, "context": []}
+    out: dict[str, Any] = {"xs": xs, "yaws": yaws, "keys": [], "k": [], "truth": [], "split": split, "context": [],
+                           "ml_temperature": json.dumps(getattr(loc, "extra", {}).get("temperature"))}
     xy_all: list[np.ndarray] = []
     yaw_all: list[np.ndarray] = []
     before = 0.0
@@ -130,7 +131,7 @@ def _save(a: argparse.Namespace, out: dict[str, Any], xy_all: list[np.ndarray], 
     np.savez_compressed(tmp, xy=np.array(xy_all).reshape(len(xy_all), xs.size, xs.size), yaw=np.array(yaw_all),
                         xs=xs, yaws=yaws, keys=np.array(out["keys"]), k=np.array(out["k"]),
                         truth=np.array(out["truth"]), model=a.model, data=str(a.data), seconds=seconds,
-                        split=out["split"], context=np.array(out["context"]))
+                        split=out["split"], context=np.array(out["context"]), ml_temperature=out["ml_temperature"])
     tmp.replace(a.out)
 
 
@@ -170,6 +171,20 @@ def temperature_of(arg: str | None, k: int) -> float:
         return temperature_at(json.loads(Path(arg).read_text())["temperature"], k)
 
 
+def ml_temperature_of(arg: str | None, recording: dict[str, Any], k: int) -> float:
+    """The ML temperature of the recorded weights at ``k``: ``--ml-temperature`` (as ``temperature_of`` reads it)
+    if given, else the one the weights carried when recorded (a bundle's calibration)."""
+    if arg is not None:
+        return temperature_of(arg, k)
+    t = recording.get("ml_temperature")
+    if t is None:
+        raise SystemExit("the recording carries no ML temperature (its weights had none, or it was made before "
+                         "recordings stored it): pass --ml-temperature, e.g. the run's calibration.json")
+    from baselines.gqn.calibrate import temperature_at
+
+    return temperature_at(t, k) if isinstance(t, dict) else float(t)
+
+
 def load_recordings(paths: list[Path]) -> dict[str, Any]:
     """Several recordings of one model and dataset as one (an episode recorded twice is kept once)."""
     rs = [np.load(p) for p in dict.fromkeys(p.resolve() for p in paths)]
@@ -186,6 +201,8 @@ def load_recordings(paths: list[Path]) -> dict[str, Any]:
                     out[k].append(r[k][e])
     if len({str(r["split"]) if "split" in r else "test" for r in rs}) > 1:
         raise SystemExit("the recordings are of different splits")
+    carried = {str(r["ml_temperature"]) if "ml_temperature" in r else "null" for r in rs}
+    out["ml_temperature"] = json.loads(carried.pop()) if len(carried) == 1 else None
     out.update(model=rs[0]["model"], data=rs[0]["data"], xs=rs[0]["xs"], yaws=rs[0]["yaws"],
                seconds=sum(float(r["seconds"]) for r in rs), split=str(rs[0]["split"]) if "split" in rs[0] else "test")
     return out

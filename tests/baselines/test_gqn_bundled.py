@@ -193,13 +193,14 @@ def paper_like_split(tmp_path_factory: pytest.TempPathFactory) -> Path:
 # xy_logp (the panorama's kernel maps around the context poses are a prior from the start), the bundled ones
 # 10.5 above it. `disc_att` (small_match), on yaw: initial weights 0.85 nats above uniform's summed yaw_logp,
 # the bundled ones 1.75 above it. The generative ones at one context size each, the one where the bundle leads
-# most, to keep the slow suite's scoring small (perf/results/bundled_margins_gen*.txt, AMD EPYC): `gen` on
-# yaw_logp at k = 20, initial weights 1.57 below uniform, the bundled ones 1.56 above (k = 10: 5.34 below, 0.63
-# above); `gen_att` (small_match, trained with the ranking term) on xy_logp at k = 10, initial weights 2.87
+# most, to keep the slow suite's scoring small (perf/results/bundled_margins_gen*.txt, AMD EPYC): `gen`
+# (`small`, trained with the ranking term) on xy_logp at k = 10, initial weights 9.82 below uniform, the
+# bundled ones 1.66 above, the former bundle without the ranking term 0.66 below (k = 5: 1.57 above; k = 20:
+# 0.96 above); `gen_att` (small_match, trained with the ranking term) on xy_logp at k = 10, initial weights 2.87
 # below, the bundled ones 3.15 above, the former bundle without the ranking term 1.42 above (k = 5: 1.48 below,
 # 1.44 above; k = 20: 3.66 below, 2.54 above). perf/bundled_margins.py measures these margins.
 BEATS_UNIFORM = {"disc": ("xy_logp", (5, 10, 20), 9.0), "disc_att": ("yaw_logp", (5, 10, 20), 1.3),
-                 "gen": ("yaw_logp", (20,), 0.8), "gen_att": ("xy_logp", (10,), 2.0)}
+                 "gen": ("xy_logp", (10,), 1.0), "gen_att": ("xy_logp", (10,), 2.0)}
 
 
 def test_only_models_that_beat_uniform_ship_one_each_at_its_plugins_preset() -> None:

@@ -75,6 +75,8 @@ def main() -> None:
     ap.add_argument("--modes", default="refined,coarse")
     ap.add_argument("--ml-temperature", default=None,
                     help="a number or a calibration JSON [default: the one the recorded weights carried]")
+    ap.add_argument("--map-temperature", type=Path, default=None,
+                    help="perf/fit_map_temperature.py's JSON [default: the MAP plugin's own default_config]")
     ap.add_argument("--out", type=Path, default=None)
     a = ap.parse_args()
     r = load_recordings(a.recording)
@@ -84,7 +86,8 @@ def main() -> None:
         raise SystemExit("--data is needed for test recordings (their context poses)")
     else:
         contexts = test_contexts(r, a.data)
-    temperature = (GenAttMap if "gen_att" in str(r["model"]) else GenMap).default_config["temperature"]
+    temperature = (json.loads(a.map_temperature.read_text())["temperature"] if a.map_temperature else
+                   (GenAttMap if "gen_att" in str(r["model"]) else GenMap).default_config["temperature"])
     modes = a.modes.split(",")
     rows: dict[str, dict[str, list[float]]] = {}
     ml_cost: dict[int, list[int]] = {}

@@ -366,9 +366,12 @@ class GenAtt(_Generative):
 
 class GenMap(_MAP):
     name, network = "gen_map", "gen"
-    # fitted for MAP on the bundled weights' validation scenes (perf/results/map/gen_map_temperature.json)
+    # the temperature fitted for MAP on the bundled weights' validation scenes (perf/fit_map_temperature.py ->
+    # perf/results/map/gen_map_temperature.json); set "temperature" for other weights
     default_config: ClassVar[dict[str, Any]] = {**_MAP.default_config, "preset": SHIPPED[network],
-                                                "temperature": {"5": 14.67, "10": 4.0, "20": 1.0}}
+                                                "temperature": {"5": 2.181, "10": 1.834, "20": 1.414},
+                                                # chosen on validation: perf/results/map/gen_map_pruned_val.md
+                                                "prune_nats": {"5": 1.0, "10": 1.0, "20": 1.0}}
 
 
 class GenAttMap(_MAP):

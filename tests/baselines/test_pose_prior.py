@@ -54,7 +54,7 @@ def test_a_map_plugin_scores_the_likelihood_plus_the_prior(train_data: Path, tmp
     cfg = {"preset": "tiny", "precision": "fp32", "temperature": 2.0}
     ml = make_localizer("gen", cfg, "cpu", run / "last.pt")
     table = {"5": {"sigma_xy": 0.1, "kappa_yaw": 3.0, "floor_xy": 0.05, "floor_yaw": 0.2}}
-    mp = make_localizer("gen_map", {**cfg, "prior": table}, "cpu", run / "last.pt")
+    mp = make_localizer("gen_map", {**cfg, "prior": table, "prune_nats": None}, "cpu", run / "last.pt")
     src = EpisodeSource(train_data, split="train")
     specs = src.specs((5,))[:2]
     batch = src.batch(specs)
@@ -81,7 +81,7 @@ def test_the_pruned_map_search_scores_what_its_prior_keeps_and_a_stand_in_elsewh
     train(TrainConfig(model="gen", preset="tiny", data=str(train_data), out=str(run), iterations=2, batch=2,
                       context=3, val_scenes=1, val_batches=1, precision="fp32"), progress=False)
     table = {"5": {"sigma_xy": 0.05, "kappa_yaw": 3.0, "floor_xy": 0.01, "floor_yaw": 0.2}}
-    cfg = {"preset": "tiny", "precision": "fp32", "temperature": 2.0, "prior": table}
+    cfg = {"preset": "tiny", "precision": "fp32", "temperature": 2.0, "prior": table, "prune_nats": None}
     full = make_localizer("gen_map", cfg, "cpu", run / "last.pt")
     pruned = make_localizer("gen_map", {**cfg, "prune_nats": {"5": 3.0}}, "cpu", run / "last.pt")
     src = EpisodeSource(train_data, split="train")

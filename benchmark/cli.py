@@ -20,7 +20,7 @@ import json
 import os
 import sys
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 import click
 
@@ -28,6 +28,7 @@ from mcloc.errors import McLocError
 from mcloc.files import claim_output, loads_bounded, read_json, write_text_atomic
 from mcloc.progress import LazyBar
 from mcloc.signals import stop_words
+from mcloc.values import context_sizes
 
 from .checker import check_localizer
 from .config import SEARCH_CHOICES, BenchConfig, option_fields
@@ -38,16 +39,16 @@ from .sandbox import Sandbox, check_available, plugin_paths, run_command
 from .search import SearchPlan
 
 
-def _fail(msg: str) -> None:
+def _fail(msg: str) -> NoReturn:
     click.echo(f"mcloc-bench: error: {msg}", err=True)
     sys.exit(2)
 
 
 def _contexts(s: str) -> tuple[int, ...]:
-    items = [v.strip() for v in s.split(",")]
-    if not all(v.lstrip("-").isdigit() for v in items):
-        _fail(f"--contexts must be comma-separated integers with none left empty, got {s!r}")
-    return tuple(int(v) for v in items)  # the harness checks that they are positive and distinct
+    try:
+        return context_sizes(s)
+    except ValueError as e:
+        _fail(str(e))
 
 
 def _config(s: str | None) -> dict:

@@ -1,5 +1,6 @@
-"""The one rule for a setting given over a scalar default (plugin configs, generation configs): it must have the
-default's type."""
+"""The project's shared rules for values given on the command line or over a default: a setting given over a
+scalar default (plugin configs, generation configs) must have the default's type; a list of context sizes is
+comma-separated positive, distinct integers."""
 
 from __future__ import annotations
 
@@ -22,3 +23,15 @@ def same_scalar_type(default: Any, value: Any) -> bool:
     if kind is str:
         return isinstance(value, str)
     return True
+
+
+def context_sizes(text: str, flag: str = "--contexts") -> tuple[int, ...]:
+    """The context sizes in ``text`` ("5,10,20"): comma-separated positive integers, none twice; a ValueError
+    naming ``flag`` and what is wrong otherwise."""
+    items = [x.strip() for x in text.split(",")]
+    if not all(x.isascii() and x.isdigit() and int(x) > 0 for x in items):  # "²".isdigit() too
+        raise ValueError(f"{flag} must be comma-separated positive integers with none left empty, got {text!r}")
+    ks = tuple(int(x) for x in items)
+    if len(set(ks)) != len(ks):
+        raise ValueError(f"{flag} names a context size twice: {text}")
+    return ks

@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 from dataclasses import fields
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 import click
 
@@ -15,13 +15,14 @@ from mcloc.files import atomic_open, claim_figure, claim_output
 from mcloc.memory import keep_freed_memory
 from mcloc.precision import CHOICES as PRECISIONS
 from mcloc.signals import stop_words
+from mcloc.values import context_sizes
 
 from .calibrate import calibrate, is_calibration
 from .config import CHOICES, TrainConfig
 from .presets import MODELS
 
 
-def _fail(msg: str) -> None:
+def _fail(msg: str) -> NoReturn:
     click.echo(f"error: {msg}", err=True)
     sys.exit(2)
 
@@ -89,13 +90,10 @@ def main(ctx: click.Context, resume: bool, no_progress: bool, compile_: bool, **
 
 def parse_contexts(text: str, flag: str = "--contexts") -> tuple[int, ...]:
     """Comma-separated positive, distinct context sizes; anything else is one line and exit 2."""
-    items = [x.strip() for x in text.split(",")]
-    if not all(x.isdigit() and int(x) > 0 for x in items):
-        _fail(f"{flag} must be comma-separated positive integers, got {text!r}")
-    ks = tuple(int(x) for x in items)
-    if len(set(ks)) != len(ks):
-        _fail(f"{flag} {text!r} names a context size twice")
-    return ks
+    try:
+        return context_sizes(text, flag)
+    except ValueError as e:
+        _fail(str(e))
 
 
 def _checkpoints(models: tuple[str, ...], checkpoints: tuple[Path, ...], allowed: tuple[str, ...]) -> dict[str, Path | None]:

@@ -73,6 +73,8 @@ CASES = {
     "config of the wrong type": (["run", "--model", "nearest_image", "--data", "{data}", "--config",
                                   '{"cells": "8"}'], "'cells' must be int"),
     "model not a python file": (["run", "--model", "/etc/passwd:X", "--data", "{data}"], "is not a Python file"),
+    "contexts a superscript digit": (["run", "--model", "uniform", "--data", "{data}", "--contexts", "5,\u00b2"],
+                                     "comma-separated positive integers"),
     "contexts twice": (["run", "--model", "uniform", "--data", "{data}", "--contexts", "5,5"],
                        "names a context size twice"),
     "checkpoint a folder": (["run", "--model", "disc", "--data", "{data}", "--checkpoint", "{tmp}"],

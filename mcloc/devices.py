@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from .errors import McLocError
+from .values import is_digits
 
 
 class DeviceError(McLocError, ValueError):
@@ -13,7 +14,7 @@ def check_device(device: str, error: type[McLocError] = DeviceError, here: bool 
     """``cpu`` or ``cuda[:N]``, with that CUDA device present unless ``here`` is false (the device is another
     machine's: a Dask worker's); raises ``error`` (one line) otherwise."""
     base, _, index = device.partition(":")
-    if base not in ("cpu", "cuda") or (base == "cpu" and index) or (index and not index.isdigit()):
+    if base not in ("cpu", "cuda") or (base == "cpu" and index) or (index and not is_digits(index)):
         raise error(f"--device must be cpu or cuda[:N], got {device!r}")
     if base == "cuda" and here:
         import torch

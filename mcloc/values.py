@@ -25,11 +25,17 @@ def same_scalar_type(default: Any, value: Any) -> bool:
     return True
 
 
+def is_digits(text: str) -> bool:
+    """Whether ``text`` is a non-empty run of the ASCII digits 0-9, the integers ``int()`` reads as written.
+    ``str.isdigit`` alone also passes "²" (which ``int()`` refuses) and "٣" (which it reads as 3)."""
+    return text.isascii() and text.isdigit()
+
+
 def context_sizes(text: str, flag: str = "--contexts") -> tuple[int, ...]:
     """The context sizes in ``text`` ("5,10,20"): comma-separated positive integers, none twice; a ValueError
     naming ``flag`` and what is wrong otherwise."""
     items = [x.strip() for x in text.split(",")]
-    if not all(x.isascii() and x.isdigit() and int(x) > 0 for x in items):  # "²".isdigit() too
+    if not all(is_digits(x) and int(x) > 0 for x in items):
         raise ValueError(f"{flag} must be comma-separated positive integers with none left empty, got {text!r}")
     ks = tuple(int(x) for x in items)
     if len(set(ks)) != len(ks):

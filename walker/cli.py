@@ -26,6 +26,7 @@ from mcloc.errors import McLocError
 from mcloc.files import read_bounded, read_json
 from mcloc.progress import LazyBar
 from mcloc.signals import raise_stop, stop_words, stops_handled
+from mcloc.values import is_digits
 from worldgen.config import ConfigError
 
 from .checks import dataset_fingerprint
@@ -62,7 +63,7 @@ def read_seed_file(path: Path) -> int:
         text = read_bounded(path, 4096, "--seed-file").decode().strip()
     except UnicodeDecodeError:
         text = ""
-    if not text.isdigit() or not 0 <= int(text) < 2**63:
+    if not is_digits(text) or not 0 <= int(text) < 2**63:
         raise McLocError(f"--seed-file {path} does not hold a seed (one integer in [0, 2^63))")
     return int(text)
 

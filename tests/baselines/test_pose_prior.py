@@ -66,6 +66,11 @@ def test_a_map_plugin_scores_the_likelihood_plus_the_prior(train_data: Path, tmp
     assert np.allclose(got, prior.log_prob(batch.context_poses, cand), rtol=0, atol=1e-9)
     with pytest.raises(LocalizerError, match="floor_xy and floor_yaw must be in"):
         make_localizer("gen_map", {**cfg, "prior": {"5": {**table["5"], "floor_xy": 1.5}}}, "cpu", run / "last.pt")
+    for k in ("0", "\u00b2", "-5"):  # a context size is a positive integer in ASCII digits
+        with pytest.raises(LocalizerError, match="a table"):
+            make_localizer("gen_map", {**cfg, "prior": {k: table["5"]}}, "cpu", run / "last.pt")
+        with pytest.raises(LocalizerError, match="'temperature' as a table"):
+            make_localizer("gen_map", {**cfg, "temperature": {k: 2.0}, "prior": table}, "cpu", run / "last.pt")
 
 
 def test_the_pruned_map_search_scores_what_its_prior_keeps_and_a_stand_in_elsewhere(train_data: Path,

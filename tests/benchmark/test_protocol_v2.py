@@ -290,6 +290,8 @@ def test_make_localizer_keeps_the_cuda_index_and_refuses_bad_devices() -> None:
         make_localizer("uniform", device="cuda:x")
     with pytest.raises(BenchError, match="--device must be"):
         make_localizer("uniform", device="cpu:0")
+    with pytest.raises(BenchError, match="--device must be"):
+        make_localizer("uniform", device="cuda:\u00b2")
 
 
 def test_prebuilt_full_search_candidates_score_as_built_on_the_fly(bench_data: Path, tmp_path: Path) -> None:

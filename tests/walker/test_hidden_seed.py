@@ -67,9 +67,11 @@ def test_the_same_seed_file_resumes_and_another_is_refused(tmp_path: Path) -> No
 
 
 def test_bad_seed_files_are_one_line(tmp_path: Path) -> None:
-    bad = tmp_path / "bad"
+    bad, superscript = tmp_path / "bad", tmp_path / "superscript"
     bad.write_text("not a seed\n")
+    superscript.write_text("12\u00b3\n")  # str.isdigit passes it, int() refuses it
     for args, want in ((["--seed-file", str(bad)], "does not hold a seed"),
+                       (["--seed-file", str(superscript)], "does not hold a seed"),
                        (["--seed-file", str(tmp_path / "s"), "--seed", "3"], "both give the seed")):
         r = _gen(*args, "--out", str(tmp_path / "o"))
         assert r.returncode == 2 and want in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr

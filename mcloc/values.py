@@ -1,6 +1,6 @@
 """The project's shared rules for values given on the command line or over a default: a setting given over a
-scalar default (plugin configs, generation configs) must have the default's type; a list of context sizes is
-comma-separated positive, distinct integers."""
+scalar default (plugin configs, generation configs) must have the default's type; an integer written as text is
+ASCII digits; a list of context sizes is comma-separated positive, distinct integers."""
 
 from __future__ import annotations
 

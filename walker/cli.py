@@ -31,11 +31,12 @@ from worldgen.config import ConfigError
 
 from .checks import dataset_fingerprint
 from .config import COMPRESSIONS, GenConfig
-from .content import content_fingerprint, diff, shard_content
+from .content import diff, shard_content
 from .generate import generate
 from .presets import PRESETS, merge
 from .preview import preview
 from .reader import WalkDataset
+from .shards import content_fingerprint
 
 
 def _fail(msg: str) -> None:

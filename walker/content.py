@@ -63,14 +63,6 @@ def shard_content(path: Path) -> dict[str, Any]:
     return {"sha256": hashlib.sha256(json.dumps(fields, sort_keys=True).encode()).hexdigest(), "fields": fields}
 
 
-def content_fingerprint(config: dict[str, Any], shard_digests: list[str]) -> str:
-    """A short hash of the recorded config and the shards' content digests, in the manifest's shard order."""
-    h = hashlib.sha256(json.dumps(config, sort_keys=True, separators=(",", ":")).encode())
-    for d in shard_digests:
-        h.update(d.encode())
-    return h.hexdigest()[:16]
-
-
 def made_by(gl: dict[str, str] | None) -> dict[str, Any]:
     """What made a dataset: the versions of mcloc, Python and the libraries that write or render it (h5py with
     its HDF5), the GL strings of the renderer the workers used, and the CPU."""

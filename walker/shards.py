@@ -178,6 +178,15 @@ def tally(items: Any) -> dict[str, int]:
     return dict(sorted(Counter(items).items()))
 
 
+def content_fingerprint(config: dict[str, Any], shard_digests: list[str]) -> str:
+    """A short hash of the recorded config and the shards' content digests
+    (:func:`walker.content.shard_content`), in the manifest's shard order."""
+    h = hashlib.sha256(json.dumps(config, sort_keys=True, separators=(",", ":")).encode())
+    for d in shard_digests:
+        h.update(d.encode())
+    return h.hexdigest()[:16]
+
+
 def write_manifest(cfg: GenConfig, out: Path, plans: list[ShardPlan], work: Path,
                    config: dict[str, Any] | None = None, made_by: dict[str, Any] | None = None) -> None:
     """The manifest of a finished dataset; ``config``: the config as recorded (default ``cfg.to_dict()``);
@@ -206,8 +215,6 @@ def write_manifest(cfg: GenConfig, out: Path, plans: list[ShardPlan], work: Path
            "rejected": rejected, "bytes": sum(s["bytes"] for s in shards),
            "camera": camera_record(cfg.size, cfg.render.fov)}
     if all("content" in s for s in shards):
-        from .content import content_fingerprint  # content imports this module
-
         man["content_fingerprint"] = content_fingerprint(man["config"], [s["content"]["sha256"] for s in shards])
     if made_by is not None:
         man["made_by"] = made_by

@@ -72,6 +72,7 @@ def test_the_diagnostic_runs_on_a_tiny_models_cells(train_data: Path, tmp_path: 
     assert r["margin"] == pytest.approx(xy.max() - xy[X.index(truth[0]), Y.index(truth[1])])
 
 
+@pytest.mark.slow  # a model scored 2 x K times per candidate: seconds
 def test_the_iwae_score_is_the_importance_weighted_bound_of_its_fixed_draws() -> None:
     import torch
 

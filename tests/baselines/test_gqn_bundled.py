@@ -93,6 +93,7 @@ def test_the_cards_training_command_reproduces_the_weights(disc_run: Path, tmp_p
     assert all(torch.equal(a[k], b[k]) for k in a)
 
 
+@pytest.mark.slow  # two tiny training runs: seconds
 def test_a_continued_generative_runs_card_command_trains_its_checkpoint_from_scratch(train_data: Path,
                                                                                       tmp_path: Path) -> None:
     """A run started with --iterations 20 (sigma annealed over 2) and continued to 40 with --resume: the card

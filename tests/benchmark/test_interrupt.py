@@ -87,8 +87,9 @@ def straight(bench_data: Path, tmp_path_factory: pytest.TempPathFactory) -> dict
                                       figures=0, config=CFG, workers=1, contexts=(5, 10))).read_text())
 
 
-@pytest.mark.parametrize(("backend", "stop"), [("local", "ctrl-c"), ("dask", "ctrl-c"), ("local", "slurm"),
-                                               ("local", "kill"), ("dask", "slurm")])
+# the fast suite stops one local run; the other four ways start more processes (a LocalCluster for dask)
+@pytest.mark.parametrize(("backend", "stop"), [("local", "ctrl-c"), *(pytest.param(*c, marks=pytest.mark.slow) for c in (
+    ("dask", "ctrl-c"), ("local", "slurm"), ("local", "kill"), ("dask", "slurm")))])
 def test_a_stopped_generative_run_resumes_to_the_same_results(bench_data: Path, tmp_path: Path, straight: dict,
                                                               backend: str, stop: str) -> None:
     """With ``--backend dask`` the LocalCluster's worker processes get the SIGINT too: no traceback of theirs."""

@@ -138,6 +138,7 @@ def test_nothing_is_written_outside_the_sandbox(data: Path, tmp_path: Path, wher
         target.unlink(missing_ok=True)
 
 
+@pytest.mark.slow  # four runs, two of them failing inside the sandbox: seconds
 def test_processes_and_memory_are_limited(data: Path, tmp_path: Path) -> None:
     forks = {"n": 100}
     free = _bench(f"{ADV}:ForksMany", data, tmp_path / "f1", sandbox=False, config=forks)
@@ -175,7 +176,8 @@ def test_no_sandbox_no_run(data: Path, tmp_path: Path) -> None:
     assert not (tmp_path / "uniform").exists()
 
 
-@pytest.mark.parametrize("model", ["uniform", "context_prior", "nearest_view", "disc"])
+@pytest.mark.parametrize("model", ["uniform", "context_prior", *(pytest.param(m, marks=pytest.mark.slow)
+                                                                  for m in ("nearest_view", "disc"))])
 def test_the_built_ins_score_the_same_in_the_sandbox(data: Path, tmp_path: Path, model: str) -> None:
     runs = {}
     for boxed in (False, True):

@@ -126,6 +126,7 @@ def test_nan_or_bad_pose_fails_clearly(bad: tuple) -> None:
         Pose.from_array(bad)
 
 
+@pytest.mark.slow  # many worlds rendered: seconds
 def test_renderer_reused_over_many_worlds_does_not_leak() -> None:
     proc = psutil.Process(os.getpid())
     with Renderer({"size": 32, "view_distance": 24}) as r:

@@ -16,6 +16,7 @@ out=${2:?results folder}
 gen_episodes=${3:-}
 jobs=${MCLOC_JOBS:-2}
 bench=${MCLOC_BENCH:-.venv/bin/mcloc-bench}
+[ -f "$data/manifest.json" ] || { echo "table1.sh: $data is not a dataset folder (no manifest.json)" >&2; exit 2; }
 mkdir -p "$out"
 
 run() {  # name, then mcloc-bench run arguments

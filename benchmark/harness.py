@@ -75,8 +75,9 @@ def _header(info: ModelInfo, src: EpisodeSource, cfg: BenchConfig) -> RunHeader:
                      sandbox=cfg.box.record() if cfg.box is not None else None)
 
 
-def _open_run(run_dir: Path, header: RunHeader) -> tuple[Path, PartialLog | None]:
-    """results.json's path, and the partial log to resume (None when the same run is already finished)."""
+def _open_run(run_dir: Path, header: RunHeader, started: float) -> tuple[Path, PartialLog | None]:
+    """results.json's path, and the partial log to resume (None when the same run is already finished);
+    ``started``: when this part of the run began (``time.perf_counter()``)."""
     results_path = run_dir / "results.json"
     if results_path.exists():
         try:
@@ -87,7 +88,7 @@ def _open_run(run_dir: Path, header: RunHeader) -> tuple[Path, PartialLog | None
             return results_path, None
         raise BenchError(f"{results_path} holds a run with other arguments; use another --out or remove it")
     try:
-        return results_path, PartialLog(run_dir / "partial.jsonl", header)
+        return results_path, PartialLog(run_dir / "partial.jsonl", header, started)
     except ResultsError as e:
         raise BenchError(str(e)) from e
 
@@ -154,7 +155,7 @@ def _run_locked(info: ModelInfo, spec: PluginSpec, box: list[Localizer], client:
     src = EpisodeSource(cfg.data, image_size=cfg.image_size, use_cache=cfg.use_cache)
     specs = src.specs(contexts, cfg.seed, cfg.episodes)
     header = _header(info, src, cfg)
-    results_path, log = _open_run(run_dir, header)
+    results_path, log = _open_run(run_dir, header, t_start)
     if log is None:
         return results_path
     todo = [s for s in specs if s.key() not in log.done]
@@ -187,6 +188,7 @@ def _finish(job: Job, per_context: dict[str, Any], figure_maps: dict[str, Any], 
     parallel = plugin_timing.get("processes", 1) > 1  # the plugin's seconds are summed over its processes
     timing = {"total_s": total, "model_s": model_s, "harness_s": None if parallel else total - model_s,
               "episodes_scored_now": todo, "model_s_per_episode": model_s / max(todo, 1),
+              "parts": log.parts, "total_s_all_parts": log.all_parts_s(total),
               "plugin_processes": plugin_timing.get("processes", 1), "cpu": cpu_model(), "cores": os.cpu_count()}
     if job.generative:
         timing["candidates"] = plugin_timing["candidates"]

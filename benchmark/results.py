@@ -13,6 +13,7 @@ import dataclasses
 import datetime
 import json
 import os
+import time
 import zlib
 from dataclasses import dataclass
 from pathlib import Path
@@ -177,19 +178,45 @@ class PartialLog:
     """``partial.jsonl``: the header on the first line, then one scored episode per line, flushed per batch.
 
     Opening it resumes: a header for other arguments is refused, a last line cut short by a kill is
-    truncated away (its episodes are scored again), and the episodes already scored are returned."""
+    truncated away (its episodes are scored again), and the episodes already scored are returned.
 
-    def __init__(self, path: Path, header: RunHeader):
+    Beside it ``partial.time.json`` keeps the wall seconds of the run's parts so far, rewritten per batch, so
+    that the finished run can report its time over every part (:attr:`earlier_s`, :attr:`parts`); a part's
+    time after its last batch (a stop, a kill) is not counted."""
+
+    def __init__(self, path: Path, header: RunHeader, started: float | None = None):
+        """``started``: the ``time.perf_counter()`` at which this part of the run began (default: now)."""
         self.path = path
+        self.time_path = path.with_name(path.stem + ".time.json")
+        self._started = time.perf_counter() if started is None else started
         self.done: dict[str, dict[str, Any]] = {}
         self.encoded: dict[str, str] = {}
         if path.is_symlink() or (path.exists() and not path.is_file()):
             raise ResultsError(f"{path} is not a regular file, so it is not a partial log of a run: remove it")
+        #: wall seconds of the earlier parts (None when they are not known: a log written without its times)
+        self.earlier_s: float | None = 0.0
+        self.parts: int | None = 1  # this part included
         if path.exists():
             self._resume(header)
+            self.earlier_s, self.parts = self._earlier_parts()
         else:
+            self.time_path.unlink(missing_ok=True)  # another run's, left behind
             write_text_atomic(path, dumps(header.to_json()) + "\n")
         self._f = open(path, "a")
+
+    def _earlier_parts(self) -> tuple[float | None, int | None]:
+        try:
+            t = json.loads(self.time_path.read_text()) if self.time_path.is_file() else None
+        except (OSError, ValueError):
+            t = None
+        ok = (isinstance(t, dict) and isinstance(t.get("seconds"), int | float) and isinstance(t.get("parts"), int)
+              and 0 <= t["seconds"] < float("inf") and t["parts"] >= 1)
+        return (float(t["seconds"]), t["parts"] + 1) if ok else (None, None)
+
+    def all_parts_s(self, this_part_s: float) -> float | None:
+        """The run's wall seconds over every part, this one taking ``this_part_s``; None if an earlier one's is
+        not known."""
+        return None if self.earlier_s is None else self.earlier_s + this_part_s
 
     def _resume(self, header: RunHeader) -> None:
         with open(self.path, "rb") as f:
@@ -217,6 +244,9 @@ class PartialLog:
         self._f.flush()  # in the OS's hands: survives the process being killed
         for r, line in zip(records, lines, strict=True):
             self.done[r["key"]], self.encoded[r["key"]] = r, line
+        so_far = self.all_parts_s(time.perf_counter() - self._started)
+        if so_far is not None:
+            write_text_atomic(self.time_path, dumps({"seconds": so_far, "parts": self.parts}))
 
     def close(self) -> None:
         self._f.close()
@@ -224,3 +254,4 @@ class PartialLog:
     def remove(self) -> None:
         self.close()
         self.path.unlink()
+        self.time_path.unlink(missing_ok=True)

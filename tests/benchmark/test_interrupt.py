@@ -109,6 +109,10 @@ def test_a_stopped_generative_run_resumes_to_the_same_results(bench_data: Path, 
     assert r.returncode == 0, r.stderr
     resumed = json.loads((partial.parent / "results.json").read_text())
     assert resumed["episodes"] == straight["episodes"] and resumed["per_context"] == straight["per_context"]
+    # the stopped part's seconds up to its last batch count in the run's time; the times file goes with the log
+    timing = resumed["timing"]
+    assert timing["parts"] == 2 and timing["total_s_all_parts"] > timing["total_s"], timing
+    assert not partial.exists() and not (partial.parent / "partial.time.json").exists()
     by_key = {e["key"]: e for e in resumed["episodes"]}
     assert all(by_key[r["key"]] == r for r in (read_partial_line(x, n, partial) for n, x in enumerate(kept[1:], 2)))
 

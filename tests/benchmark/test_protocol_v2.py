@@ -225,6 +225,9 @@ def test_resume_truncates_a_cut_last_line(bench_data: Path, tmp_path: Path) -> N
     part.write_text("\n".join(lines) + "\n" + partial_line(json.dumps(first["episodes"][2]))[:40])  # a kill mid-line
     again = json.loads(run(BenchConfig("uniform", bench_data, out=tmp_path / "b", figures=0)).read_text())
     assert again["episodes"] == first["episodes"] and again["timing"]["episodes_scored_now"] == len(first["episodes"]) - 2
+    # one part, its time is the run's; a log written without its times: the earlier parts' time is not known
+    assert first["timing"]["parts"] == 1 and first["timing"]["total_s_all_parts"] == first["timing"]["total_s"]
+    assert again["timing"]["parts"] is None and again["timing"]["total_s_all_parts"] is None
 
 
 def test_same_run_is_recognized_by_fingerprint_not_path(bench_data: Path, tmp_path: Path,

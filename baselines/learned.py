@@ -27,7 +27,7 @@ from benchmark.api import DiscriminativeLocalizer, GenerativeLocalizer, Localize
 from benchmark.belief import COMPONENTS, PoseBelief
 from benchmark.episodes import EpisodeBatch
 from mcloc.precision import resolve
-from mcloc.values import is_digits
+from mcloc.values import is_context_size
 from walker.labels import to_model_vector
 
 from .gqn.presets import SHIPPED, preset
@@ -153,8 +153,7 @@ class _Generative(_Learned, GenerativeLocalizer):
         self._noise: list[list[Any]] | None = None  # the iwae score's draws, made on first use
         t = self.config["temperature"]
         if isinstance(t, dict):  # fitted per context size, as a bundle's calibration is
-            if not t or not all(isinstance(k, str) and is_digits(k) and int(k) > 0
-                                and isinstance(v, int | float)
+            if not t or not all(is_context_size(k) and isinstance(v, int | float)
                                 and not isinstance(v, bool) and 0 < v < float("inf") for k, v in t.items()):
                 raise LocalizerError(f"{self.name}: config key 'temperature' as a table must map context sizes "
                                      f"(\"5\") to finite numbers > 0, got {t!r}")

@@ -23,7 +23,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from benchmark.grids import YAW, X, Y
-from mcloc.values import is_digits
+from mcloc.values import is_context_size
 
 from .per_k import at_k
 
@@ -112,7 +112,7 @@ def prior_at(table: dict[str, dict[str, float]], k: int) -> PosePrior:
     """The prior for ``k`` context images from a table fitted per context size ({"5": {field: value}, ...}):
     each field by :func:`baselines.per_k.at_k`. Raises ValueError for a malformed table."""
     if not isinstance(table, dict) or not table or not all(
-            isinstance(kk, str) and is_digits(kk) and int(kk) > 0 and isinstance(v, dict) and set(v) == set(FIELDS)
+            is_context_size(kk) and isinstance(v, dict) and set(v) == set(FIELDS)
             for kk, v in table.items()):
         raise ValueError(f"pose prior: a table {{k: {{{', '.join(FIELDS)}}}}} per context size, got {table!r}")
     for v in table.values():

@@ -31,11 +31,17 @@ def is_digits(text: str) -> bool:
     return text.isascii() and text.isdigit()
 
 
+def is_context_size(text: Any) -> bool:
+    """Whether ``text`` names a context size: a string of ASCII digits, read as an integer > 0 (a key of a table
+    fitted per context size, {"5": ..., "10": ...}, or an item of a ``--contexts`` list)."""
+    return isinstance(text, str) and is_digits(text) and int(text) > 0
+
+
 def context_sizes(text: str, flag: str = "--contexts") -> tuple[int, ...]:
     """The context sizes in ``text`` ("5,10,20"): comma-separated positive integers, none twice; a ValueError
     naming ``flag`` and what is wrong otherwise."""
     items = [x.strip() for x in text.split(",")]
-    if not all(is_digits(x) and int(x) > 0 for x in items):
+    if not all(is_context_size(x) for x in items):
         raise ValueError(f"{flag} must be comma-separated positive integers with none left empty, got {text!r}")
     ks = tuple(int(x) for x in items)
     if len(set(ks)) != len(ks):

@@ -181,8 +181,9 @@ class PartialLog:
     truncated away (its episodes are scored again), and the episodes already scored are returned.
 
     Beside it ``partial.time.json`` keeps the wall seconds of the run's parts so far, rewritten per batch, so
-    that the finished run can report its time over every part (:attr:`earlier_s`, :attr:`parts`); a part's
-    time after its last batch (a stop, a kill) is not counted."""
+    that the finished run can report its time over every part (:attr:`earlier_s`, :attr:`parts`). It is
+    written when a part opens the log too, so a part stopped at any point, even between a batch's lines and
+    their times, is counted; a part's time after its last write (a stop, a kill) is not."""
 
     def __init__(self, path: Path, header: RunHeader, started: float | None = None):
         """``started``: the ``time.perf_counter()`` at which this part of the run began (default: now)."""
@@ -202,6 +203,7 @@ class PartialLog:
         else:
             self.time_path.unlink(missing_ok=True)  # another run's, left behind
             write_text_atomic(path, dumps(header.to_json()) + "\n")
+        self._write_times()
         self._f = open(path, "a")
 
     def _earlier_parts(self) -> tuple[float | None, int | None]:
@@ -244,6 +246,9 @@ class PartialLog:
         self._f.flush()  # in the OS's hands: survives the process being killed
         for r, line in zip(records, lines, strict=True):
             self.done[r["key"]], self.encoded[r["key"]] = r, line
+        self._write_times()
+
+    def _write_times(self) -> None:
         so_far = self.all_parts_s(time.perf_counter() - self._started)
         if so_far is not None:
             write_text_atomic(self.time_path, dumps({"seconds": so_far, "parts": self.parts}))

@@ -10,6 +10,7 @@ import os
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -22,7 +23,7 @@ from benchmark.belief import PoseBelief
 from benchmark.episodes import POSITION_SCALE, EpisodeBatch, EpisodeSource
 from benchmark.harness import BenchConfig, BenchError, make_localizer, run
 from benchmark.registry import resolve
-from benchmark.results import partial_line
+from benchmark.results import PartialLog, RunHeader, partial_line
 
 HERE = Path(__file__).parent
 PLUGINS = HERE / "plugins_for_tests.py"
@@ -228,6 +229,20 @@ def test_resume_truncates_a_cut_last_line(bench_data: Path, tmp_path: Path) -> N
     # one part, its time is the run's; a log written without its times: the earlier parts' time is not known
     assert first["timing"]["parts"] == 1 and first["timing"]["total_s_all_parts"] == first["timing"]["total_s"]
     assert again["timing"]["parts"] is None and again["timing"]["total_s_all_parts"] is None
+
+
+def test_a_part_stopped_before_its_first_batch_still_counts(bench_data: Path, tmp_path: Path) -> None:
+    """A stop can land between a batch's lines and their times, or before any batch: the part that opened the
+    log is counted all the same (its seconds up to the opening, at least), so parts never goes unknown."""
+    first = json.loads(run(BenchConfig("uniform", bench_data, out=tmp_path / "a", figures=0)).read_text())
+    header = RunHeader.from_json(first["header"])
+    path = tmp_path / "b" / "partial.jsonl"
+    path.parent.mkdir()
+    started = time.perf_counter() - 1.0  # this part began a second ago
+    PartialLog(path, header, started=started).close()  # stopped before its first batch
+    log = PartialLog(path, header)  # the same run, resumed
+    assert log.parts == 2 and log.earlier_s is not None and log.earlier_s >= 1.0
+    assert log.all_parts_s(0.5) == log.earlier_s + 0.5
 
 
 def test_same_run_is_recognized_by_fingerprint_not_path(bench_data: Path, tmp_path: Path,

@@ -201,7 +201,6 @@ class PartialLog:
             self._resume(header)
             self.earlier_s, self.parts = self._earlier_parts()
         else:
-            self.time_path.unlink(missing_ok=True)  # another run's, left behind
             write_text_atomic(path, dumps(header.to_json()) + "\n")
         self._write_times()
         self._f = open(path, "a")

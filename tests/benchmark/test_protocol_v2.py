@@ -238,10 +238,11 @@ def test_a_part_stopped_before_its_first_batch_still_counts(bench_data: Path, tm
     header = RunHeader.from_json(first["header"])
     path = tmp_path / "b" / "partial.jsonl"
     path.parent.mkdir()
+    (tmp_path / "b" / "partial.time.json").write_text('{"seconds": 1e6, "parts": 7}')  # another run's, left behind
     started = time.perf_counter() - 1.0  # this part began a second ago
     PartialLog(path, header, started=started).close()  # stopped before its first batch
     log = PartialLog(path, header)  # the same run, resumed
-    assert log.parts == 2 and log.earlier_s is not None and log.earlier_s >= 1.0
+    assert log.parts == 2 and log.earlier_s is not None and 1.0 <= log.earlier_s < 1e6
     assert log.all_parts_s(0.5) == log.earlier_s + 0.5
 
 

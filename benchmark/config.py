@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from mcloc.dask_client import BACKENDS, check_scheduler_address
+from mcloc.values import check_context_sizes
 
 from .episodes import DEFAULT_CONTEXTS, DEFAULT_IMAGE_SIZE, DEFAULT_SEED
 from .plugins import BenchError
@@ -105,11 +106,10 @@ class BenchConfig:
             check_scheduler_address(self.scheduler, BenchError)
         if not 0 <= self.seed < 2**63:
             raise BenchError(f"--seed must be in [0, 2^63), got {self.seed}")
-        ks = ",".join(map(str, self.contexts))
-        if not self.contexts or any(k < 1 for k in self.contexts):
-            raise BenchError(f"--contexts must be positive integers, got {ks}")
-        if len(set(self.contexts)) != len(self.contexts):
-            raise BenchError(f"--contexts names a context size twice: {ks}")
+        try:
+            check_context_sizes(self.contexts)
+        except ValueError as e:
+            raise BenchError(str(e)) from None
         if (why := self.search.problem()) is not None:
             raise BenchError(why)
         if (why := self.limits.problem()) is not None:

@@ -4,6 +4,7 @@ ASCII digits; a list of context sizes is comma-separated positive, distinct inte
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 SCALARS = (bool, int, float, str)
@@ -43,7 +44,15 @@ def context_sizes(text: str, flag: str = "--contexts") -> tuple[int, ...]:
     items = [x.strip() for x in text.split(",")]
     if not all(is_context_size(x) for x in items):
         raise ValueError(f"{flag} must be comma-separated positive integers with none left empty, got {text!r}")
-    ks = tuple(int(x) for x in items)
+    return check_context_sizes([int(x) for x in items], flag)
+
+
+def check_context_sizes(ks: Sequence[int], flag: str = "--contexts") -> tuple[int, ...]:
+    """``ks`` as a tuple if it is one or more positive, distinct context sizes; a ValueError naming ``flag``
+    and what is wrong otherwise."""
+    text = ",".join(map(str, ks))
+    if not ks or any(k < 1 for k in ks):
+        raise ValueError(f"{flag} must be positive integers, got {text}")
     if len(set(ks)) != len(ks):
         raise ValueError(f"{flag} names a context size twice: {text}")
-    return ks
+    return tuple(ks)

@@ -313,6 +313,15 @@ def test_make_localizer_keeps_the_cuda_index_and_refuses_bad_devices() -> None:
         make_localizer("uniform", device="cuda:\u00b2")
 
 
+def test_a_library_run_refuses_context_sizes_as_the_cli_does(bench_data: Path, tmp_path: Path) -> None:
+    """BenchConfig from Python, not from --contexts text: the same rule, checked before anything is written."""
+    for ks, want in (((), "must be positive integers"), ((5, 0), "must be positive integers, got 5,0"),
+                     ((-5,), "must be positive integers"), ((10, 5, 10), "names a context size twice: 10,5,10")):
+        with pytest.raises(BenchError, match=want):
+            run(BenchConfig("uniform", bench_data, out=tmp_path, figures=0, contexts=ks))
+    assert not list(tmp_path.iterdir())
+
+
 def test_prebuilt_full_search_candidates_score_as_built_on_the_fly(bench_data: Path, tmp_path: Path) -> None:
     """The harness builds a full search's candidates ahead (in its loader thread); the maps must be those of
     the plain grid search over the same episodes."""
